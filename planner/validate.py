@@ -1,0 +1,56 @@
+"""Checks applied once where data enters the library; inside, arrays are trusted."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .errors import InputError
+
+
+def finite_array(value, name: str, shape: tuple[int | None, ...]) -> np.ndarray:
+    """Return ``value`` as a float64 array of ``shape`` (None = any size) or raise InputError."""
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"{name} must be numeric with shape {_fmt(shape)}; got {type(value).__name__}") from exc
+    if arr.ndim != len(shape) or any(s is not None and s != a for s, a in zip(shape, arr.shape)):
+        raise InputError(f"{name} must have shape {_fmt(shape)}; got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        bad = int(np.sum(~np.isfinite(arr)))
+        raise InputError(f"{name} contains {bad} NaN or inf value(s); all entries must be finite")
+    return arr
+
+
+def configuration(q, n: int, name: str = "q") -> np.ndarray:
+    """A joint configuration of shape (n,)."""
+    return finite_array(q, name, (n,))
+
+
+def configurations(q, n: int, name: str = "q") -> np.ndarray:
+    """One (n,) or several (B, n) configurations, returned as (B, n)."""
+    arr = np.asarray(q, dtype=np.float64) if not isinstance(q, np.ndarray) else q
+    if np.ndim(arr) == 1:
+        return configuration(arr, n, name)[None]
+    return finite_array(arr, name, (None, n))
+
+
+def points(p, name: str = "points") -> np.ndarray:
+    """Query points of shape (N, 3); a single (3,) point is accepted and returned as (1, 3)."""
+    arr = np.asarray(p, dtype=np.float64) if not isinstance(p, np.ndarray) else p
+    if np.ndim(arr) == 1 and np.shape(arr) == (3,):
+        arr = arr[None]
+    return finite_array(arr, name, (None, 3))
+
+
+def within_limits(q: np.ndarray, lower: np.ndarray, upper: np.ndarray, name: str, tol: float = 1e-9) -> None:
+    """Raise InputError naming the first joint outside [lower, upper]."""
+    bad = np.flatnonzero((q < lower - tol) | (q > upper + tol))
+    if bad.size:
+        i = int(bad[0])
+        raise InputError(
+            f"{name}[{i}] = {q[i]:.6g} is outside the joint limits [{lower[i]:.6g}, {upper[i]:.6g}]"
+        )
+
+
+def _fmt(shape: tuple[int | None, ...]) -> str:
+    return "(" + ", ".join("N" if s is None else str(s) for s in shape) + ("," if len(shape) == 1 else "") + ")"
