@@ -1,0 +1,1 @@
+"""Learned per-body signed distance: data, stacked networks, training, evaluation, reconstruction."""

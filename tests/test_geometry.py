@@ -1,0 +1,105 @@
+"""Exact geometry: signed point distance against independent methods, self-collision, obstacles."""
+
+import coal
+import igl
+import numpy as np
+import pytest
+
+import planner
+from planner.geometry import Obstacle
+
+READY = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
+
+
+def test_signed_distance_sign_agrees_with_containment(panda, rng):
+    body = panda.bodies_info[3]
+    points = body.mesh.bounds[0] - 0.02 + rng.uniform(size=(3000, 3)) * (np.ptp(body.mesh.bounds, 0) + 0.04)
+    d = panda.geometry.body_distance(3, points)
+    V, F = np.asarray(body.meshes[0].vertices), np.asarray(body.meshes[0].faces, dtype=np.int64)
+    inside = igl.winding_number(V, F, points) > 0.5  # generalised winding number: an independent sign
+    confident = np.abs(d) > 1e-6
+    assert np.all((d < 0)[confident] == inside[confident])
+    assert inside.sum() > 100 and (~inside).sum() > 100
+
+
+def test_signed_distance_magnitude_agrees_with_coal(panda, rng):
+    body = panda.bodies_info[5]
+    bvh = panda.collision_model.geometryObjects[5].geometry  # coal's BVH of the same STL, in its own frame
+    points = rng.uniform(-0.4, 0.4, size=(300, 3))
+    d = panda.geometry.body_distance(5, points)
+    outside = d > 1e-4
+    req, point = coal.DistanceRequest(), coal.Sphere(1e-12)
+    ref = []
+    for p in points[outside]:
+        res = coal.DistanceResult()
+        ref.append(coal.distance(bvh, coal.Transform3s(), point, coal.Transform3s(np.eye(3), p), req, res))
+    assert outside.sum() > 100 and len(body.meshes) == 1
+    assert np.allclose(d[outside], ref, atol=1e-6)
+
+
+def test_whole_robot_distance_is_min_over_bodies(panda, rng):
+    q = panda.random_configurations(1, rng)[0]
+    points = rng.uniform(-0.8, 0.8, size=(500, 3)) + [0, 0, 0.5]
+    poses = panda.body_poses(q)
+    per_body = [panda.geometry.body_distance(k, (points - T[:3, 3]) @ T[:3, :3]) for k, T in enumerate(poses)]
+    assert np.allclose(panda.exact_distance(q, points), np.min(per_body, axis=0), atol=1e-12)
+
+
+def test_self_collision(panda):
+    assert not panda.in_self_collision(READY)
+    folded = READY.copy()
+    folded[1], folded[3], folded[5] = 1.7, panda.lower[3], 2.0  # elbow folded fully, hand into the upper arm
+    assert panda.in_self_collision(folded)
+    assert panda.geometry.num_self_pairs == 44
+    rng = np.random.default_rng(0)
+    frac = np.mean([panda.in_self_collision(q) for q in panda.random_configurations(2000, rng)])
+    assert 0.03 < frac < 0.10  # about 6 % for the Panda with fingers at 0.04 m
+
+
+def test_obstacle_clearance_matches_point_distance(panda, rng):
+    box = Obstacle("box", (0.2, 0.3, 0.1), np.array([[1, 0, 0, 0.55], [0, 1, 0, 0.0], [0, 0, 1, 0.3], [0, 0, 0, 1.0]]))
+    clearance = panda.geometry.obstacle_clearance(READY, [box])
+    cloud = box.sample_surface(20000, rng)
+    cloud_min = panda.exact_distance(READY, cloud).min()
+    assert clearance > 0
+    assert clearance <= cloud_min + 1e-9 and cloud_min - clearance < 0.01  # dense cloud ~ true clearance
+    far = Obstacle("sphere", (0.05,), np.array([[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 3.0], [0, 0, 0, 1.0]]))
+    assert panda.geometry.obstacle_clearance(READY, [far]) > 1.5
+    hit = Obstacle("sphere", (0.05,), np.eye(4))  # at the base origin, inside link0
+    assert panda.geometry.obstacle_clearance(READY, [hit]) <= 0
+
+
+@pytest.mark.parametrize("kind,size", [("box", (0.2, 0.4, 0.6)), ("sphere", (0.3,)), ("cylinder", (0.5, 0.2))])
+def test_primitive_signed_distance(kind, size, rng):
+    ob = Obstacle(kind, size)
+    surface = ob.sample_surface(500, rng)
+    assert np.abs(ob.signed_distance(surface)).max() < 2e-3  # tessellated surface vs analytic
+    assert ob.signed_distance(np.zeros((1, 3)))[0] < 0
+    top = {"box": 0.3, "sphere": 0.3, "cylinder": 0.25}[kind]  # half extent along z
+    assert np.isclose(ob.signed_distance(np.array([[0.0, 0.0, 2.0]]))[0], 2.0 - top)
+
+
+def test_bad_inputs_raise_specific_errors(panda):
+    with pytest.raises(planner.InputError, match=r"shape \(7,\)"):
+        panda.body_poses(np.zeros(6))
+    with pytest.raises(planner.InputError, match="NaN"):
+        panda.exact_distance(np.full(7, np.nan), np.zeros((1, 3)))
+    with pytest.raises(planner.InputError, match=r"\(N, 3\)"):
+        panda.exact_distance(READY, np.zeros((4, 2)))
+    with pytest.raises(planner.InputError, match="inf"):
+        panda.exact_distance(READY, np.array([[0, 0, np.inf]]))
+    with pytest.raises(planner.InputError, match="kind"):
+        Obstacle("cone", (1.0, 1.0))
+    with pytest.raises(planner.InputError, match="positive"):
+        Obstacle("box", (1.0, -1.0, 1.0))
+
+
+def test_robot_errors(tmp_path):
+    with pytest.raises(planner.RobotError, match="available"):
+        planner.Robot.load("pandaa")
+    bad = tmp_path / "bad.urdf"
+    bad.write_text("<robot name='x'><link name='a'></robot")
+    with pytest.raises(planner.RobotError, match="parse"):
+        planner.Robot.load(bad)
+    with pytest.raises(planner.RobotError, match="not found"):
+        planner.Robot.load(tmp_path / "missing.urdf")

@@ -1,0 +1,54 @@
+"""Both FKs (CasADi, batched torch) against Pinocchio's own FK, float64, for two different arms."""
+
+import numpy as np
+import pinocchio as pin
+import pytest
+import torch
+
+
+def pinocchio_poses(robot, q):
+    data = robot.model.createData()
+    pin.forwardKinematics(robot.model, data, q)
+    pin.updateFramePlacements(robot.model, data)
+    return np.array([data.oMf[b.frame_id].homogeneous for b in robot.bodies_info])
+
+
+@pytest.mark.parametrize("name", ["panda", "ur5"])
+def test_fk_matches_pinocchio(name, rng, request):
+    robot = request.getfixturevalue(name)
+    Q = robot.random_configurations(50, rng)
+    expected = np.array([pinocchio_poses(robot, q) for q in Q])
+    torch_poses = robot.fk_torch(torch.as_tensor(Q, dtype=torch.float64)).numpy()
+    fk = robot.fk_casadi
+    casadi_poses = np.array([[np.array(T) for T in fk(q)] for q in Q])
+    for got in (torch_poses, casadi_poses, np.array([robot.body_poses(q) for q in Q])):
+        assert got.shape == (50, robot.K, 4, 4)
+        assert np.abs(got[..., :3, 3] - expected[..., :3, 3]).max() < 1e-10
+        assert np.abs(got[..., :3, :3] - expected[..., :3, :3]).max() < 1e-10
+
+
+def test_panda_layout(panda):
+    assert panda.n == 7 and panda.K == 9
+    assert panda.bodies[0] == "panda_link0" and panda.bodies[-1] == "panda_hand"
+    assert panda.lower.shape == panda.upper.shape == panda.velocity_limits.shape == (7,)
+    assert panda.tool_frame == "panda_hand_tcp"
+    # link0 is fixed to the world: its pose never depends on q
+    a, b = panda.body_poses(panda.lower), panda.body_poses(panda.upper)
+    assert np.allclose(a[0], b[0]) and not np.allclose(a[1], b[1])
+    # the hand body carries the hand mesh plus 4 boxes per finger at the 0.04 m opening
+    assert len(panda.bodies_info[-1].meshes) == 9
+    assert all(m.is_watertight for b in panda.bodies_info for m in b.meshes)
+
+
+def test_fk_casadi_is_named_function(panda):
+    fk = panda.fk_casadi
+    assert fk.name() == "fk" and fk.n_in() == 1 and fk.n_out() == panda.K
+    assert fk.size_in(0) == (7, 1) and fk.size_out(0) == (4, 4)
+
+
+def test_torch_fk_float32_and_batch(panda, rng):
+    Q = panda.random_configurations(8, rng)
+    p32 = panda.fk_torch(torch.as_tensor(Q, dtype=torch.float32))
+    p64 = panda.fk_torch(torch.as_tensor(Q))
+    assert p32.dtype == torch.float32
+    assert torch.allclose(p32.double(), p64, atol=1e-5)
