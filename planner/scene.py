@@ -41,6 +41,7 @@ import numpy as np
 import yaml
 from scipy.spatial.transform import Rotation
 
+from . import validate
 from .errors import InputError, PlannerError, ProblemError
 from .geometry import OBSTACLE_KINDS, Obstacle
 from .resources import problems_dir
@@ -88,7 +89,8 @@ class Scene:
         """(N, 3) points (m) on the obstacles' surfaces, spread over obstacles in proportion to their area.
 
         N is ``count`` if given, else round(density_per_m2 * total area). The same integer seed gives the same
-        cloud; a Generator is used (and advanced) as is.
+        cloud, None a fresh one; a Generator is used (and advanced) as is. Where obstacles overlap, the points of
+        one that lie inside another are kept: they are never the nearest to anything outside, only redundant.
         """
         if count is None:
             if not (np.isfinite(density_per_m2) and density_per_m2 > 0):
@@ -108,7 +110,7 @@ class Scene:
 
     def signed_distance(self, points: np.ndarray) -> np.ndarray:
         """(N,) exact signed distance (m, negative inside) from world points (N, 3) to the nearest obstacle."""
-        points = np.asarray(points, dtype=float).reshape(-1, 3)
+        points = validate.points(points)
         d = np.full(len(points), np.inf)
         for o in self.obstacles:
             d = np.minimum(d, o.signed_distance(points))
@@ -233,6 +235,12 @@ def _obstacle(kind: str, dims: Any, pose: np.ndarray, name: str, where: str) -> 
     return Obstacle(kind, tuple(float(s) for s in size), pose, name)
 
 
+def _check_unique(names: list[str], what: str, path: Path) -> None:
+    repeated = sorted({n for n in names if names.count(n) > 1})
+    if repeated:
+        raise ProblemError(f"{path}: {what} names must be unique; repeated: {repeated}")
+
+
 def _joint_vector(value: Any, robot: Robot, where: str, what: str) -> np.ndarray:
     """A finite (n,) joint vector; not checked against the limits (that is the planner's verdict)."""
     return _numbers(value, robot.n, where, f"{what} ({robot.n} joint values for {robot.name}: {robot.joint_names})")
@@ -256,10 +264,7 @@ def _parse_scene(data: dict, path: Path) -> Scene:
             raise ProblemError(f"{where}: unknown type {kind!r}; valid types: {list(OBSTACLE_KINDS)}")
         pose = _pose(_get(entry, "position", where), entry.get("orientation", [0, 0, 0, 1]), where)
         parsed.append(_obstacle(kind, _get(entry, "size", where), pose, name, where))
-    names = [o.name for o in parsed]
-    duplicates = sorted({n for n in names if names.count(n) > 1})
-    if duplicates:
-        raise ProblemError(f"{path}: obstacle names must be unique; repeated: {duplicates}")
+    _check_unique([o.name for o in parsed], "obstacle", path)
     return Scene(parsed, str(data.get("name", path.stem)), str(path))
 
 
@@ -314,10 +319,7 @@ def load_problems(path: str | Path, robot: Robot | None = None) -> list[Problem]
         start = _joint_vector(_get(entry, "start", where), robot, where, "start")
         goal = _joint_vector(_get(entry, "goal", where), robot, where, "goal")
         problems.append(Problem(name, scene, start, goal, robot_name, str(path), density))
-    names = [p.name for p in problems]
-    duplicates = sorted({n for n in names if names.count(n) > 1})
-    if duplicates:
-        raise ProblemError(f"{path}: problem names must be unique; repeated: {duplicates}")
+    _check_unique([p.name for p in problems], "problem", path)
     return problems
 
 
@@ -520,7 +522,8 @@ def load_any(path_or_pair: str | Path | tuple[str | Path, str | Path], robot: Ro
     """Problems from whatever names them, for command lines and benchmarks.
 
     Accepts an MBM (scene, request) pair; one of our YAML files; an MBM family folder; or a bare name: a bundled
-    problem file (``simple``, ``complex``) or an MBM family (``box_panda``).
+    problem file (``simple``, ``complex``) or an MBM family (``box_panda``). ``robot`` is the robot of MBM
+    problems; our files name their own (a Robot given here must match it).
     """
     if isinstance(path_or_pair, tuple | list):
         if len(path_or_pair) != 2:

@@ -51,11 +51,11 @@ SCENES = {
         obstacle("table", "box", [0.6, 1.4, 0.04], [0.6, 0.0, -0.03]),  # top at z = -0.01, in front of link0
         obstacle("post_left", "cylinder", [0.6, 0.03], [0.45, 0.35, 0.29]),
         obstacle("post_right", "cylinder", [0.6, 0.03], [0.45, -0.35, 0.29]),
-        obstacle("bar", "cylinder", [0.5, 0.025], [0.4, 0.0, 0.75], X_AXIS_90),
+        obstacle("bar", "cylinder", [0.5, 0.025], [0.45, 0.0, 0.82], X_AXIS_90),
         obstacle("ball_front", "sphere", [0.08], [0.55, 0.05, 0.5]),
         obstacle("ball_low", "sphere", [0.07], [0.35, 0.18, 0.18]),
         obstacle("ball_back", "sphere", [0.08], [-0.3, 0.35, 0.45]),
-        obstacle("crate", "box", [0.15, 0.15, 0.15], [0.6, -0.15, 0.065]),
+        obstacle("crate", "box", [0.15, 0.15, 0.15], [0.5, -0.15, 0.08]),
         obstacle("shelf", "box", [0.3, 0.2, 0.02], [0.05, 0.5, 0.55]),
         obstacle("cabinet", "box", [0.2, 0.2, 0.3], [-0.35, -0.35, 0.15]),
     ],
