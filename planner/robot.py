@@ -177,6 +177,11 @@ class Robot:
         return fk_casadi(self.chain)
 
     @cached_property
+    def tool_fk_casadi(self):
+        """``casadi.Function`` "tool_fk": q (n,) -> 4x4 world-from-tool transform."""
+        return fk_casadi(chain_from_pinocchio(self.model, [self.tool_frame_id]), "tool_fk")
+
+    @cached_property
     def fk_torch(self) -> TorchFK:
         """Batched torch FK: q (B, n) -> (B, K, 4, 4)."""
         return TorchFK(self.chain)

@@ -27,7 +27,7 @@ class SdfTrainSettings:
     patience: int = 30  # epochs without validation improvement
     surface_weight: float = 4.0  # extra weight exp(-|d| / 5 cm) towards the surface
     validation_fraction: float = 0.02
-    threads: int = 2
+    threads: int = 1  # measured: 2 threads spin-wait badly when the other core is busy
     seed: int = 0
 
 
@@ -77,6 +77,8 @@ def train(robot: Robot, data: dict[str, np.ndarray], settings: SdfTrainSettings,
             loss.backward()
             opt.step()
             step += 1
+            if s % 200 == 0:
+                bar.set_postfix(step=s, loss_cm=f"{100 * float(loss) ** 0.5:.3f}", lr=f"{lr:.1e}")
         val = validation_rmse(net, Xv, Yv)
         history.append({"epoch": epoch, "val_rmse_cm": 100 * val, "lr": lr, "time_s": time.perf_counter() - start})
         bar.set_postfix(val_cm=f"{100 * val:.3f}", lr=f"{lr:.1e}")

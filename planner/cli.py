@@ -1,0 +1,257 @@
+"""The ``planner`` command: demo, plan, train, eval, reconstruct, react, bench."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .errors import PlannerError
+
+
+def _threads(n: int) -> None:
+    import torch
+
+    torch.set_num_threads(n)
+    os.environ.setdefault("OMP_NUM_THREADS", str(n))
+
+
+def _write_json(data: dict, path: str | None) -> None:
+    text = json.dumps(data, indent=2)
+    if path:
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        Path(path).write_text(text)
+        print(f"wrote {path}")
+    else:
+        print(text)
+
+
+def _print_result(name: str, r) -> None:
+    t = r.timings
+    clearance = f"{1e3 * r.min_clearance:6.1f} mm" if np.isfinite(r.min_clearance) else "      -  "
+    print(f"{name:28s} {r.status:20s} clearance {clearance}  cost {r.cost:7.3f}  "
+          f"seed {t.get('seed', 0):5.2f}s  optimise {t.get('optimise', 0):5.2f}s  verify {t.get('verify', 0):5.2f}s  "
+          f"total {t.get('total', 0):5.2f}s  {r.info.get('source', '')}")
+
+
+def cmd_demo(args) -> int:
+    from .planning import solve
+    from .resources import problems_dir
+    from .scene import load_problems
+
+    problems = load_problems(problems_dir() / "simple.yaml")[: args.count]
+    print(f"planner demo: {len(problems)} problems of the bundled simple scene (3 obstacles), Panda, "
+          "learned model + IPOPT, every path judged by the exact geometry")
+    out = Path(args.out)
+    ok = 0
+    for p in problems:
+        r = solve(p.start, p.goal, robot=p.robot, scene=p.scene)
+        _print_result(p.name, r)
+        ok += r.success
+        if r.success:
+            r.save(out / f"{p.name.replace('/', '_')}.json")
+    print(f"{ok}/{len(problems)} exact-verified; plans written to {out}/")
+    return 0 if ok == len(problems) else 1
+
+
+def cmd_plan(args) -> int:
+    from tqdm.auto import tqdm
+
+    from .planning import solve
+    from .scene import load_any, load_mbm_problem
+
+    if args.scene or args.request:
+        if not (args.scene and args.request):
+            raise PlannerError("--scene and --request go together (a MotionBenchMaker pair)")
+        problems = [load_mbm_problem(args.scene, args.request, args.robot)]
+    elif args.problem:
+        problems = load_any(args.problem, args.robot)
+    else:
+        raise PlannerError("give a PROBLEM file, or --scene SCENE.yaml --request REQUEST.yaml")
+    if args.index is not None:
+        problems = [problems[args.index]]
+    out = Path(args.out)
+    bar = tqdm(problems, desc="planning", disable=len(problems) == 1)
+    ok = 0
+    for p in bar:
+        r = solve(p.start, p.goal, robot=p.robot, scene=p.scene)
+        ok += r.success
+        _print_result(p.name, r)
+        path = out if len(problems) == 1 else out.with_name(f"{out.stem}_{p.name.replace('/', '_')}{out.suffix}")
+        r.save(path)
+    print(f"{ok}/{len(problems)} exact-verified")
+    return 0 if ok == len(problems) else 1
+
+
+def cmd_train(args) -> int:
+    from .resources import models_dir
+    from .robot import Robot
+
+    robot = Robot.load(args.robot)
+    folder = Path(args.out) if args.out else models_dir() / robot.name
+    if args.what == "sdf":
+        from .sdf.data import SdfDataSettings
+        from .sdf.pipeline import train_sdf_model
+        from .sdf.train import SdfTrainSettings
+
+        meta = train_sdf_model(robot, folder, SdfDataSettings(points_per_body=args.points, seed=args.seed),
+                               SdfTrainSettings(time_budget_s=args.time_budget, max_epochs=args.epochs,
+                                                activation=args.activation, seed=args.seed),
+                               n_jobs=args.jobs)
+        print(json.dumps(meta["training"], indent=1))
+    else:
+        from .selfcollision import SelfCollisionSettings, train_selfcollision
+
+        settings = SelfCollisionSettings(seed=args.seed) if args.small is None else SelfCollisionSettings.small(
+            args.small, seed=args.seed)
+        model = train_selfcollision(robot, settings)
+        model.save(folder)
+        print(f"saved {folder}")
+    return 0
+
+
+def cmd_eval(args) -> int:
+    from .model import load_model
+
+    model = load_model(args.robot, folder=args.model)
+    if args.what == "sdf":
+        from .sdf.data import SdfDataSettings
+        from .sdf.evaluate import evaluate_sdf
+
+        data = model.meta.get("data", {})
+        settings = SdfDataSettings(**{k: tuple(v) if isinstance(v, list) else v for k, v in data.items()
+                                      if k in SdfDataSettings.__dataclass_fields__})
+        out = evaluate_sdf(model.robot, model, settings, test_points=args.points, n_jobs=args.jobs,
+                           configurations=args.configurations)
+    else:
+        from .selfcollision import evaluate_selfcollision
+
+        out = evaluate_selfcollision(model.robot, model.selfcollision)
+    out["robot"] = model.robot.name
+    _write_json(out, args.json)
+    return 0
+
+
+def cmd_reconstruct(args) -> int:
+    from .model import load_model
+    from .sdf.reconstruct import reconstruct
+
+    model = load_model(args.robot)
+    q = np.array(args.q, dtype=float) if args.q else 0.5 * (model.robot.lower + model.robot.upper)
+    paths = reconstruct(model, q, Path(args.out), levels=tuple(args.levels), resolution=args.resolution)
+    for p in paths:
+        print(f"wrote {p}")
+    return 0
+
+
+def cmd_bench(args) -> int:
+    if args.what == "distance":
+        from .bench.distance import bench_distance
+
+        out = bench_distance(repeats=args.repeats)
+    elif args.what == "trajopt":
+        from .bench.trajopt import bench_trajopt
+
+        out = bench_trajopt(problems=args.problems, rrtstar_budget=args.rrtstar_budget, families=args.families)
+    else:
+        from .reactive.bench import bench_reactive
+
+        out = bench_reactive(trials=args.trials)
+    _write_json(out, args.json)
+    return 0
+
+
+def cmd_react(args) -> int:
+    from .reactive.bench import run_scenario_cli
+
+    return run_scenario_cli(args.scenario, args.controller, args.out)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="planner", description=__doc__)
+    p.add_argument("--threads", type=int, default=1, help="torch/BLAS threads (default 1: fastest here)")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    d = sub.add_parser("demo", help="plan the bundled simple scene and print the verified results")
+    d.add_argument("--count", type=int, default=5, help="how many of its 50 problems")
+    d.add_argument("--out", default="out/demo", help="folder for the plan files")
+    d.set_defaults(func=cmd_demo)
+
+    pl = sub.add_parser("plan", help="plan a problem file (ours or a MotionBenchMaker scene/request pair)")
+    pl.add_argument("problem", nargs="?", help="our problem YAML, an MBM family folder or name")
+    pl.add_argument("--scene", help="MotionBenchMaker sceneNNNN.yaml")
+    pl.add_argument("--request", help="MotionBenchMaker requestNNNN.yaml")
+    pl.add_argument("--index", type=int, help="only this problem of the file")
+    pl.add_argument("--robot", default="panda")
+    pl.add_argument("--out", default="plan.json", help=".json, .csv or .npz")
+    pl.set_defaults(func=cmd_plan)
+
+    t = sub.add_parser("train", help="train the learned SDF or the self-collision SVM")
+    t.add_argument("what", choices=["sdf", "selfcollision"])
+    t.add_argument("--robot", default="panda")
+    t.add_argument("--out", help="model folder (default models/<robot>)")
+    t.add_argument("--points", type=int, default=4_000_000, help="sdf: training points per body")
+    t.add_argument("--time-budget", type=float, default=2700.0, help="sdf: training seconds at most")
+    t.add_argument("--epochs", type=int, default=400, help="sdf: epochs at most")
+    t.add_argument("--activation", default="relu", choices=["relu", "silu", "softplus"])
+    t.add_argument("--small", type=int, help="selfcollision: train on this many configurations (tests)")
+    t.add_argument("--jobs", type=int, default=2)
+    t.add_argument("--seed", type=int, default=0)
+    t.set_defaults(func=cmd_train)
+
+    e = sub.add_parser("eval", help="accuracy of the learned SDF or SVM on independent data")
+    e.add_argument("what", choices=["sdf", "selfcollision"])
+    e.add_argument("--robot", default="panda")
+    e.add_argument("--model", help="model folder (default the shipped one)")
+    e.add_argument("--json", help="write the figures here")
+    e.add_argument("--points", type=int, default=200_000, help="sdf: test points per body")
+    e.add_argument("--configurations", type=int, default=100, help="sdf: whole-robot configurations")
+    e.add_argument("--jobs", type=int, default=2)
+    e.set_defaults(func=cmd_eval)
+
+    r = sub.add_parser("reconstruct", help="zero and 5 cm isosurfaces of the learned SDF (mesh + PNG)")
+    r.add_argument("--robot", default="panda")
+    r.add_argument("--q", type=float, nargs="+", help="configuration (default mid-range)")
+    r.add_argument("--levels", type=float, nargs="+", default=[0.0, 0.05])
+    r.add_argument("--resolution", type=float, default=0.01, help="grid step, m")
+    r.add_argument("--out", default="out/reconstruction")
+    r.set_defaults(func=cmd_reconstruct)
+
+    b = sub.add_parser("bench", help="benchmarks, JSON out")
+    b.add_argument("what", choices=["distance", "trajopt", "reactive"])
+    b.add_argument("--json", help="write the results here")
+    b.add_argument("--repeats", type=int, default=50, help="distance: timed repetitions")
+    b.add_argument("--problems", type=int, default=50, help="trajopt: problems per scene")
+    b.add_argument("--families", type=int, default=10, help="trajopt: MBM problems per family")
+    b.add_argument("--rrtstar-budget", type=float, default=50.0, help="trajopt: RRT* seconds")
+    b.add_argument("--trials", type=int, default=50, help="reactive: scenarios")
+    b.set_defaults(func=cmd_bench)
+
+    rc = sub.add_parser("react", help="run one reactive-control scenario and write its trajectory")
+    rc.add_argument("scenario", type=int, help="scenario seed")
+    rc.add_argument("--controller", default="NEO-SS", choices=["NEO", "NEO-SS"])
+    rc.add_argument("--out", default="out/react.json")
+    rc.set_defaults(func=cmd_react)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    _threads(args.threads)
+    start = time.perf_counter()
+    try:
+        code = args.func(args)
+    except PlannerError as exc:
+        print(f"planner {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    print(f"({time.perf_counter() - start:.1f} s)", file=sys.stderr)
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

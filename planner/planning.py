@@ -1,0 +1,131 @@
+"""``planner.solve``: seed (OMPL), optimise (IPOPT on the learned distance), verify (exact geometry)."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field, replace
+from functools import cache
+
+import numpy as np
+
+from . import validate
+from .model import CollisionModel, load_model
+from .result import PlanResult, path_cost, time_parametrise
+from .scene import Scene
+from .seed import SeedSettings, plan_joint_path, resample
+from .trajopt import TrajectoryOptimiser, TrajOptSettings
+from .verify import PathChecker
+
+
+@dataclass(frozen=True)
+class PlanOptions:
+    trajopt: TrajOptSettings = field(default_factory=TrajOptSettings)
+    seed: SeedSettings = field(default_factory=SeedSettings)
+    seed_validity: str = "exact"  # "exact" (coal / libigl) or "learned" (D > seed_clearance)
+    seed_clearance: float = 0.0  # m, extra clearance the seed's states must keep (learned validity)
+    seed_attempts: int = 3  # new OMPL seeds after a failed seed or a failed optimisation
+    refine_attempts: int = 2  # re-solves with more waypoints and clearance after a failed verification
+    cloud_density: float = 1500.0  # points per m^2 sampled from a scene when no cloud is given
+    verify_resolution: float = 0.01  # m of body motion between exact self-collision checks
+    fallback_to_seed: bool = True  # return the exact-verified seed path if optimisation cannot verify
+
+
+@cache
+def _cached_model(name: str) -> CollisionModel:
+    return load_model(name)
+
+
+def solve(start, goal, pointcloud=None, *, robot: str | CollisionModel = "panda", scene: Scene | None = None,
+          options: PlanOptions | None = None) -> PlanResult:
+    """Plan from start (n,) to goal (n,) around ``pointcloud`` (N, 3) and/or the primitives of ``scene``.
+
+    ``success`` is true only when the exact geometry certified the whole returned path.
+    """
+    t_start = time.perf_counter()
+    options = options or PlanOptions()
+    model = robot if isinstance(robot, CollisionModel) else _cached_model(robot)
+    rob = model.robot
+    start = validate.configuration(start, rob.n, "start")
+    goal = validate.configuration(goal, rob.n, "goal")
+    cloud = np.zeros((0, 3)) if pointcloud is None else validate.points(pointcloud, "pointcloud")
+    learned_cloud = cloud
+    if scene is not None and len(scene.obstacles) and len(cloud) == 0:
+        learned_cloud = scene.pointcloud(options.cloud_density, seed=options.seed.seed)
+    checker = PathChecker(rob, scene.obstacles if scene is not None else None, cloud if len(cloud) else None)
+    timings = {"seed": 0.0, "optimise": 0.0, "verify": 0.0}
+
+    def fail(status: str, message: str, info: dict | None = None) -> PlanResult:
+        timings["total"] = time.perf_counter() - t_start
+        return PlanResult(False, status, np.zeros((0, rob.n)), np.zeros(0), rob.joint_names, np.nan, np.nan,
+                          timings, message, info or {})
+
+    for name, q in (("start", start), ("goal", goal)):
+        bad = np.flatnonzero((q < rob.lower) | (q > rob.upper))
+        if bad.size:
+            j = int(bad[0])
+            return fail(f"invalid_{name}", f"{name}[{j}] = {q[j]:.4f} is outside [{rob.lower[j]:.4f}, {rob.upper[j]:.4f}]")
+        if rob.in_self_collision(q):
+            return fail(f"invalid_{name}", f"{name} is in self-collision (exact check)")
+        c = checker.clearance(q)
+        if c <= 0:
+            return fail(f"invalid_{name}", f"{name} touches an obstacle (exact clearance {c * 1e3:.2f} mm)")
+
+    def valid(q: np.ndarray) -> bool:
+        if rob.in_self_collision(q):
+            return False
+        if options.seed_validity == "learned":
+            return len(learned_cloud) == 0 or float(model.distance(q, learned_cloud).min()) > options.seed_clearance
+        return checker.clearance(q) > 0
+
+    info: dict = {"seeds": 0, "solves": 0, "iterations": 0, "exact_checks": 0}
+    best_seed: np.ndarray | None = None
+    for attempt in range(options.seed_attempts):
+        t0 = time.perf_counter()
+        straight = np.vstack([start, goal])
+        if attempt == 0 and checker.verify(straight, options.verify_resolution).ok:
+            raw = straight
+            info["straight_line"] = True
+        else:
+            raw = plan_joint_path(rob, start, goal, valid, replace(options.seed, seed=options.seed.seed + attempt))
+        info["seeds"] += 1
+        timings["seed"] += time.perf_counter() - t0
+        if raw is None:
+            continue
+        best_seed = raw if best_seed is None else best_seed
+        settings = options.trajopt
+        for refine in range(options.refine_attempts + 1):
+            t0 = time.perf_counter()
+            Q0 = resample(raw, settings.waypoints)
+            result = TrajectoryOptimiser(model, start, goal, learned_cloud, settings).solve(Q0)
+            timings["optimise"] += time.perf_counter() - t0
+            info["solves"] += 1
+            info["iterations"] += result.iterations
+            info["active_pairs"] = result.active_pairs
+            info["solver_status"] = result.status
+            t0 = time.perf_counter()
+            check = checker.verify(result.q, options.verify_resolution)
+            timings["verify"] += time.perf_counter() - t0
+            info["exact_checks"] += check.checks + check.self_checks
+            if check.ok:
+                info["source"] = "optimised"
+                return _success(rob, result.q, check.min_clearance, timings, t_start, info)
+            info["last_failure"] = check.reason
+            settings = replace(settings, waypoints=int(settings.waypoints * 1.5),
+                               clearance=settings.clearance * 1.5, margin=settings.margin * 1.25)
+            raw = result.q if result.converged else raw
+    if best_seed is None:
+        return fail("seed_failed", f"OMPL found no path in {options.seed_attempts} attempts", info)
+    if options.fallback_to_seed:
+        t0 = time.perf_counter()
+        check = checker.verify(best_seed, options.verify_resolution)
+        timings["verify"] += time.perf_counter() - t0
+        if check.ok:
+            info["source"] = "seed"
+            return _success(rob, best_seed, check.min_clearance, timings, t_start, info)
+    return fail("verification_failed", info.get("last_failure", "no optimised path passed the exact check"), info)
+
+
+def _success(robot, q: np.ndarray, clearance: float, timings: dict, t_start: float, info: dict) -> PlanResult:
+    timings["total"] = time.perf_counter() - t_start
+    return PlanResult(True, "success", q, time_parametrise(q, robot.velocity_limits), robot.joint_names,
+                      float(clearance), path_cost(robot, q), timings, "exact-verified", info)

@@ -1,0 +1,71 @@
+"""Seeds for trajectory optimisation: OMPL RRTConnect in joint space, then resampled to T waypoints."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from ompl import base as ob
+from ompl import geometric as og
+from ompl import util as ou
+
+from .robot import Robot
+
+
+@dataclass(frozen=True)
+class SeedSettings:
+    planner: str = "rrtconnect"  # or "rrtstar"
+    time_limit: float = 5.0  # s per attempt
+    resolution: float = 0.01  # OMPL motion-check resolution, fraction of the space's extent
+    simplify: bool = True  # shortcut and smooth the raw path
+    seed: int = 0
+
+
+ou.setLogLevel(ou.LogLevel.LOG_WARN)
+
+
+def plan_joint_path(robot: Robot, start: np.ndarray, goal: np.ndarray, is_valid: Callable[[np.ndarray], bool],
+                    settings: SeedSettings) -> np.ndarray | None:
+    """A valid joint path (M, n) from start to goal by OMPL, or None if none was found in time."""
+    n = robot.n
+    ou.RNG.setSeed(int(settings.seed) + 1)
+    space = ob.RealVectorStateSpace(n)
+    bounds = ob.RealVectorBounds(n)
+    for i in range(n):
+        bounds.setLow(i, float(robot.lower[i]))
+        bounds.setHigh(i, float(robot.upper[i]))
+    space.setBounds(bounds)
+    si = ob.SpaceInformation(space)
+    si.setStateValidityChecker(lambda s: bool(is_valid(np.array([s[i] for i in range(n)]))))
+    si.setStateValidityCheckingResolution(settings.resolution)
+    si.setup()
+    a, b = space.allocState(), space.allocState()
+    for i in range(n):
+        a[i], b[i] = float(start[i]), float(goal[i])
+    pdef = ob.ProblemDefinition(si)
+    pdef.setStartAndGoalStates(a, b)
+    if settings.planner == "rrtstar":
+        pdef.setOptimizationObjective(ob.PathLengthOptimizationObjective(si))
+        planner = og.RRTstar(si)
+    else:
+        planner = og.RRTConnect(si)
+    planner.setProblemDefinition(pdef)
+    planner.setup()
+    status = planner.solve(settings.time_limit)
+    if not pdef.hasExactSolution() or not bool(status):
+        return None
+    path = pdef.getSolutionPath()
+    if settings.simplify:
+        og.PathSimplifier(si).simplifyMax(path)
+    return np.array([[path.getState(k)[i] for i in range(n)] for k in range(path.getStateCount())])
+
+
+def resample(path: np.ndarray, count: int) -> np.ndarray:
+    """(count, n) waypoints evenly spaced in joint-space arc length along the polyline ``path``."""
+    seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    if s[-1] == 0.0:
+        return np.repeat(path[:1], count, axis=0)
+    targets = np.linspace(0.0, s[-1], count)
+    return np.stack([np.interp(targets, s, path[:, j]) for j in range(path.shape[1])], axis=1)
