@@ -34,9 +34,11 @@ def _write_json(data: dict, path: str | None) -> None:
 def _print_result(name: str, r) -> None:
     t = r.timings
     clearance = f"{1e3 * r.min_clearance:6.1f} mm" if np.isfinite(r.min_clearance) else "      -  "
-    print(f"{name:28s} {r.status:20s} clearance {clearance}  cost {r.cost:7.3f}  "
-          f"seed {t.get('seed', 0):5.2f}s  optimise {t.get('optimise', 0):5.2f}s  verify {t.get('verify', 0):5.2f}s  "
-          f"total {t.get('total', 0):5.2f}s  {r.info.get('source', '')}")
+    print(
+        f"{name:28s} {r.status:20s} clearance {clearance}  cost {r.cost:7.3f}  "
+        f"seed {t.get('seed', 0):5.2f}s  optimise {t.get('optimise', 0):5.2f}s  verify {t.get('verify', 0):5.2f}s  "
+        f"total {t.get('total', 0):5.2f}s  {r.info.get('source', '')}"
+    )
 
 
 def cmd_demo(args) -> int:
@@ -45,8 +47,10 @@ def cmd_demo(args) -> int:
     from .scene import load_problems
 
     problems = load_problems(problems_dir() / "simple.yaml")[: args.count]
-    print(f"planner demo: {len(problems)} problems of the bundled simple scene (3 obstacles), Panda, "
-          "learned model + IPOPT, every path judged by the exact geometry")
+    print(
+        f"planner demo: {len(problems)} problems of the bundled simple scene (3 obstacles), Panda, "
+        "learned model + IPOPT, every path judged by the exact geometry"
+    )
     out = Path(args.out)
     ok = 0
     for p in problems:
@@ -99,16 +103,24 @@ def cmd_train(args) -> int:
         from .sdf.pipeline import train_sdf_model
         from .sdf.train import SdfTrainSettings
 
-        meta = train_sdf_model(robot, folder, SdfDataSettings(points_per_body=args.points, seed=args.seed),
-                               SdfTrainSettings(time_budget_s=args.time_budget, max_epochs=args.epochs,
-                                                activation=args.activation, seed=args.seed),
-                               n_jobs=args.jobs)
+        meta = train_sdf_model(
+            robot,
+            folder,
+            SdfDataSettings(points_per_body=args.points, seed=args.seed),
+            SdfTrainSettings(
+                time_budget_s=args.time_budget, max_epochs=args.epochs, activation=args.activation, seed=args.seed
+            ),
+            n_jobs=args.jobs,
+        )
         print(json.dumps(meta["training"], indent=1))
     else:
         from .selfcollision import SelfCollisionSettings, train_selfcollision
 
-        settings = SelfCollisionSettings(seed=args.seed) if args.small is None else SelfCollisionSettings.small(
-            args.small, seed=args.seed)
+        settings = (
+            SelfCollisionSettings(seed=args.seed)
+            if args.small is None
+            else SelfCollisionSettings.small(args.small, seed=args.seed)
+        )
         model = train_selfcollision(robot, settings)
         model.save(folder)
         print(f"saved {folder}")
@@ -124,10 +136,16 @@ def cmd_eval(args) -> int:
         from .sdf.evaluate import evaluate_sdf
 
         data = model.meta.get("data", {})
-        settings = SdfDataSettings(**{k: tuple(v) if isinstance(v, list) else v for k, v in data.items()
-                                      if k in SdfDataSettings.__dataclass_fields__})
-        out = evaluate_sdf(model.robot, model, settings, test_points=args.points, n_jobs=args.jobs,
-                           configurations=args.configurations)
+        settings = SdfDataSettings(
+            **{
+                k: tuple(v) if isinstance(v, list) else v
+                for k, v in data.items()
+                if k in SdfDataSettings.__dataclass_fields__
+            }
+        )
+        out = evaluate_sdf(
+            model.robot, model, settings, test_points=args.points, n_jobs=args.jobs, configurations=args.configurations
+        )
     else:
         from .selfcollision import evaluate_selfcollision
 

@@ -88,8 +88,10 @@ class ExactGeometry:
     def __init__(self, robot: Robot):
         self.robot = robot
         self.components = [
-            [(np.ascontiguousarray(m.vertices, dtype=np.float64), np.ascontiguousarray(m.faces, dtype=np.int64))
-             for m in body.meshes]
+            [
+                (np.ascontiguousarray(m.vertices, dtype=np.float64), np.ascontiguousarray(m.faces, dtype=np.int64))
+                for m in body.meshes
+            ]
             for body in robot.bodies_info
         ]
         self.spheres = [body.bounding_sphere for body in robot.bodies_info]
@@ -136,8 +138,8 @@ class ExactGeometry:
         than the best distance so far are skipped (their distance cannot be smaller)."""
         poses = self.robot.body_poses(q)
         lower = np.stack(
-            [np.linalg.norm(points - (T[:3, :3] @ c + T[:3, 3]), axis=1) - r
-             for T, (c, r) in zip(poses, self.spheres)], axis=1,
+            [np.linalg.norm(points - (T[:3, :3] @ c + T[:3, 3]), axis=1) - r for T, (c, r) in zip(poses, self.spheres)],
+            axis=1,
         )
         best = np.full(len(points), np.inf)
         for k in np.argsort(lower.min(0)):
@@ -166,7 +168,7 @@ class ExactGeometry:
         pin.updateGeometryPlacements(robot.model, robot.data, robot.collision_model, self.collision_data, q)
         shapes = [(o.coal_shape(), coal.Transform3s(o.pose[:3, :3], o.pose[:3, 3])) for o in obstacles]
         req, candidates = coal.DistanceRequest(), []
-        for g, (geom, hull) in enumerate(zip(robot.collision_model.geometryObjects, self._hulls)):
+        for g, (_geom, hull) in enumerate(zip(robot.collision_model.geometryObjects, self._hulls)):
             T_g = coal.Transform3s(self.collision_data.oMg[g].rotation, self.collision_data.oMg[g].translation)
             for shape, T_o in shapes:
                 res = coal.DistanceResult()

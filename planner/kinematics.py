@@ -136,7 +136,5 @@ class TorchFK(torch.nn.Module):
             parent = eye if chain.parents[j] < 0 else T_world_joint[chain.parents[j]]
             T_world_joint.append(parent @ self.T_parent_joint[j].to(dtype) @ motion)
         T_joint_body = self.T_joint_body.to(dtype)
-        poses = [
-            (eye if j < 0 else T_world_joint[j]) @ T_joint_body[k] for k, j in enumerate(chain.body_joint)
-        ]
+        poses = [(eye if j < 0 else T_world_joint[j]) @ T_joint_body[k] for k, j in enumerate(chain.body_joint)]
         return torch.stack(poses, dim=1)

@@ -26,9 +26,16 @@ from .sdf.store import load_sdf
 class CollisionModel:
     """Learned collision distance for one robot. Distances in metres, negative = collision."""
 
-    def __init__(self, robot: Robot, sdf: LinkSDF, selfcollision=None, meta: dict | None = None,
-                 device: str | torch.device | None = None, dtype: torch.dtype = torch.float32,
-                 cutoff: float | None = 0.3):
+    def __init__(
+        self,
+        robot: Robot,
+        sdf: LinkSDF,
+        selfcollision=None,
+        meta: dict | None = None,
+        device: str | torch.device | None = None,
+        dtype: torch.dtype = torch.float32,
+        cutoff: float | None = 0.3,
+    ):
         self.robot = robot
         self.selfcollision = selfcollision
         self.meta = meta or {}
@@ -52,8 +59,15 @@ class CollisionModel:
 
     def to(self, device=None, dtype: torch.dtype | None = None) -> CollisionModel:
         """The same model on another device or in another precision."""
-        return CollisionModel(self.robot, self.net.cpu(), self.selfcollision, self.meta, device or self.device,
-                              dtype or self.dtype, self.cutoff)
+        return CollisionModel(
+            self.robot,
+            self.net.cpu(),
+            self.selfcollision,
+            self.meta,
+            device or self.device,
+            dtype or self.dtype,
+            self.cutoff,
+        )
 
     # --- kinematics for one configuration --------------------------------------------------------
     def _kinematics(self, q: np.ndarray, with_joints: bool = False):
@@ -68,8 +82,11 @@ class CollisionModel:
         oMi = [robot.data.oMi[j] for j in self._joint_ids]
         axes = np.array([M.rotation @ a for M, a in zip(oMi, self._axes_local)])
         origins = np.array([M.translation for M in oMi])
-        return (T, torch.as_tensor(axes, dtype=self.dtype, device=self.device),
-                torch.as_tensor(origins, dtype=self.dtype, device=self.device))
+        return (
+            T,
+            torch.as_tensor(axes, dtype=self.dtype, device=self.device),
+            torch.as_tensor(origins, dtype=self.dtype, device=self.device),
+        )
 
     def _body_points(self, T: torch.Tensor, P: torch.Tensor) -> torch.Tensor:
         """(K, N, 3) points in each body frame: R^T (p - t)."""
@@ -86,23 +103,25 @@ class CollisionModel:
                 return value_and_gradient(net, p_body)
             return net(p_body), None
         mask = sphere < self.cutoff
-        counts = mask.sum(1)
-        M = int(counts.max())
+        k_idx, n_idx = mask.nonzero(as_tuple=True)  # sorted by body
         out = sphere.clone()
         g_out = rel / norm[..., None] if grad else None
-        if M == 0:
+        if k_idx.numel() == 0:
             return out, g_out
-        order = torch.argsort((~mask).to(torch.int8), dim=1, stable=True)[:, :M]
-        valid = torch.arange(M, device=self.device)[None] < counts[:, None]
+        counts = torch.bincount(k_idx, minlength=self.robot.K)
+        M = int(counts.max())
+        starts = torch.cumsum(counts, 0) - counts
+        slot = torch.arange(k_idx.numel(), device=self.device) - starts[k_idx]
+        order = torch.zeros(self.robot.K, M, dtype=torch.long, device=self.device)
+        order[k_idx, slot] = n_idx  # padding slots point at point 0 and are discarded below
         x = p_body.gather(1, order[..., None].expand(-1, -1, 3))
         if grad:
-            val, g = value_and_gradient(net, x)
-            g_out.scatter_(1, order[..., None].expand(-1, -1, 3),
-                           torch.where(valid[..., None], g, g_out.gather(1, order[..., None].expand(-1, -1, 3))))
+            val, g = value_and_gradient(self.net, x)
+            g_out[k_idx, n_idx] = g[k_idx, slot]
         else:
             with torch.no_grad():
-                val = net(x)
-        out.scatter_(1, order, torch.where(valid, val, sphere.gather(1, order)))
+                val = self.net(x)
+        out[k_idx, n_idx] = val[k_idx, slot]
         return out, g_out
 
     # --- public API --------------------------------------------------------------------------
@@ -185,8 +204,10 @@ def load_model(robot: str | Robot = "panda", folder: str | Path | None = None, *
     robot = robot if isinstance(robot, Robot) else Robot.load(robot)
     folder = Path(folder) if folder is not None else models_dir() / robot.name
     if not folder.is_dir():
-        raise ModelError(f"no model folder for '{robot.name}' at {folder}; available: "
-                         f"{sorted(p.name for p in models_dir().iterdir() if p.is_dir())}")
+        raise ModelError(
+            f"no model folder for '{robot.name}' at {folder}; available: "
+            f"{sorted(p.name for p in models_dir().iterdir() if p.is_dir())}"
+        )
     sdf, meta = load_sdf(folder, robot)
     selfcollision = None
     if (folder / "selfcollision.npz").is_file():

@@ -35,8 +35,15 @@ def _cached_model(name: str) -> CollisionModel:
     return load_model(name)
 
 
-def solve(start, goal, pointcloud=None, *, robot: str | CollisionModel = "panda", scene: Scene | None = None,
-          options: PlanOptions | None = None) -> PlanResult:
+def solve(
+    start,
+    goal,
+    pointcloud=None,
+    *,
+    robot: str | CollisionModel = "panda",
+    scene: Scene | None = None,
+    options: PlanOptions | None = None,
+) -> PlanResult:
     """Plan from start (n,) to goal (n,) around ``pointcloud`` (N, 3) and/or the primitives of ``scene``.
 
     ``success`` is true only when the exact geometry certified the whole returned path.
@@ -56,14 +63,26 @@ def solve(start, goal, pointcloud=None, *, robot: str | CollisionModel = "panda"
 
     def fail(status: str, message: str, info: dict | None = None) -> PlanResult:
         timings["total"] = time.perf_counter() - t_start
-        return PlanResult(False, status, np.zeros((0, rob.n)), np.zeros(0), rob.joint_names, np.nan, np.nan,
-                          timings, message, info or {})
+        return PlanResult(
+            False,
+            status,
+            np.zeros((0, rob.n)),
+            np.zeros(0),
+            rob.joint_names,
+            np.nan,
+            np.nan,
+            timings,
+            message,
+            info or {},
+        )
 
     for name, q in (("start", start), ("goal", goal)):
         bad = np.flatnonzero((q < rob.lower) | (q > rob.upper))
         if bad.size:
             j = int(bad[0])
-            return fail(f"invalid_{name}", f"{name}[{j}] = {q[j]:.4f} is outside [{rob.lower[j]:.4f}, {rob.upper[j]:.4f}]")
+            return fail(
+                f"invalid_{name}", f"{name}[{j}] = {q[j]:.4f} is outside [{rob.lower[j]:.4f}, {rob.upper[j]:.4f}]"
+            )
         if rob.in_self_collision(q):
             return fail(f"invalid_{name}", f"{name} is in self-collision (exact check)")
         c = checker.clearance(q)
@@ -93,7 +112,7 @@ def solve(start, goal, pointcloud=None, *, robot: str | CollisionModel = "panda"
             continue
         best_seed = raw if best_seed is None else best_seed
         settings = options.trajopt
-        for refine in range(options.refine_attempts + 1):
+        for _ in range(options.refine_attempts + 1):
             t0 = time.perf_counter()
             Q0 = resample(raw, settings.waypoints)
             result = TrajectoryOptimiser(model, start, goal, learned_cloud, settings).solve(Q0)
@@ -110,8 +129,12 @@ def solve(start, goal, pointcloud=None, *, robot: str | CollisionModel = "panda"
                 info["source"] = "optimised"
                 return _success(rob, result.q, check.min_clearance, timings, t_start, info)
             info["last_failure"] = check.reason
-            settings = replace(settings, waypoints=int(settings.waypoints * 1.5),
-                               clearance=settings.clearance * 1.5, margin=settings.margin * 1.25)
+            settings = replace(
+                settings,
+                waypoints=int(settings.waypoints * 1.5),
+                clearance=settings.clearance * 1.5,
+                margin=settings.margin * 1.25,
+            )
             raw = result.q if result.converged else raw
     if best_seed is None:
         return fail("seed_failed", f"OMPL found no path in {options.seed_attempts} attempts", info)
@@ -127,5 +150,15 @@ def solve(start, goal, pointcloud=None, *, robot: str | CollisionModel = "panda"
 
 def _success(robot, q: np.ndarray, clearance: float, timings: dict, t_start: float, info: dict) -> PlanResult:
     timings["total"] = time.perf_counter() - t_start
-    return PlanResult(True, "success", q, time_parametrise(q, robot.velocity_limits), robot.joint_names,
-                      float(clearance), path_cost(robot, q), timings, "exact-verified", info)
+    return PlanResult(
+        True,
+        "success",
+        q,
+        time_parametrise(q, robot.velocity_limits),
+        robot.joint_names,
+        float(clearance),
+        path_cost(robot, q),
+        timings,
+        "exact-verified",
+        info,
+    )

@@ -11,8 +11,15 @@ import numpy as np
 
 from .errors import InputError
 
-STATUSES = ("success", "invalid_start", "invalid_goal", "seed_failed", "solver_failed", "verification_failed",
-            "ik_failed")
+STATUSES = (
+    "success",
+    "invalid_start",
+    "invalid_goal",
+    "seed_failed",
+    "solver_failed",
+    "verification_failed",
+    "ik_failed",
+)
 
 
 @dataclass
@@ -38,7 +45,9 @@ class PlanResult:
         """JSON shaped like a ROS trajectory_msgs/JointTrajectory plus the result fields."""
         return {
             "joint_names": list(self.joint_names),
-            "points": [{"positions": [float(v) for v in q], "time_from_start": float(t)} for q, t in zip(self.q, self.t)],
+            "points": [
+                {"positions": [float(v) for v in q], "time_from_start": float(t)} for q, t in zip(self.q, self.t)
+            ],
             "success": bool(self.success),
             "status": self.status,
             "message": self.message,
@@ -63,8 +72,16 @@ class PlanResult:
                 writer.writerow(["t", *self.joint_names])
                 writer.writerows([[float(t), *map(float, q)] for t, q in zip(self.t, self.q)])
         else:
-            np.savez(path, q=self.q, t=self.t, joint_names=np.array(self.joint_names), success=self.success,
-                     status=np.array(self.status), min_clearance=self.min_clearance, cost=self.cost)
+            np.savez(
+                path,
+                q=self.q,
+                t=self.t,
+                joint_names=np.array(self.joint_names),
+                success=self.success,
+                status=np.array(self.status),
+                min_clearance=self.min_clearance,
+                cost=self.cost,
+            )
         return path
 
     @classmethod
@@ -73,8 +90,18 @@ class PlanResult:
         data = json.loads(Path(path).read_text())
         q = np.array([p["positions"] for p in data["points"]], dtype=float).reshape(-1, len(data["joint_names"]))
         t = np.array([p["time_from_start"] for p in data["points"]], dtype=float)
-        return cls(data["success"], data["status"], q, t, data["joint_names"], _den(data["min_clearance"]),
-                   _den(data["cost"]), data.get("timings", {}), data.get("message", ""), data.get("info", {}))
+        return cls(
+            data["success"],
+            data["status"],
+            q,
+            t,
+            data["joint_names"],
+            _den(data["min_clearance"]),
+            _den(data["cost"]),
+            data.get("timings", {}),
+            data.get("message", ""),
+            data.get("info", {}),
+        )
 
 
 def _num(x: float):

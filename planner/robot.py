@@ -109,21 +109,32 @@ class Robot:
             raise RobotError(f"tool frame '{tool_frame}' is not a frame of {urdf.name}")
         self.tool_frame = tool_frame
         self.tool_frame_id = self.model.getFrameId(tool_frame)
-        self.fingerprint = hashlib.sha256(
-            urdf.read_bytes() + repr(sorted(self.locked.items())).encode()
-        ).hexdigest()[:16]
+        self.fingerprint = hashlib.sha256(urdf.read_bytes() + repr(sorted(self.locked.items())).encode()).hexdigest()[
+            :16
+        ]
         self.chain: Chain = chain_from_pinocchio(self.model, [b.frame_id for b in self.bodies_info])
 
     @classmethod
-    def load(cls, name_or_urdf: str | Path, srdf: str | Path | None = None, *, tool_frame: str | None = None,
-             locked: dict[str, float] | None = None) -> Robot:
+    def load(
+        cls,
+        name_or_urdf: str | Path,
+        srdf: str | Path | None = None,
+        *,
+        tool_frame: str | None = None,
+        locked: dict[str, float] | None = None,
+    ) -> Robot:
         """A named robot (``"panda"``, ``"ur5"``) from example-robot-data, or any URDF (+ SRDF) path."""
         key = str(name_or_urdf)
         if key in ROBOTS:
             spec = ROBOTS[key]
             share = example_robot_data_share()
-            return cls(key, share / spec.urdf, share / spec.srdf, tool_frame or spec.tool_frame,
-                       spec.locked if locked is None else locked)
+            return cls(
+                key,
+                share / spec.urdf,
+                share / spec.srdf,
+                tool_frame or spec.tool_frame,
+                spec.locked if locked is None else locked,
+            )
         path = Path(key)
         if path.suffix.lower() != ".urdf":
             raise RobotError(f"unknown robot '{key}'; available: {sorted(ROBOTS)}, or a path to a .urdf file")
@@ -131,6 +142,7 @@ class Robot:
 
     def _collect_bodies(self, full: pin.Model, locked: set[str]) -> list[Body]:
         """Group collision geometry by URDF link; links behind a locked joint merge into their parent link."""
+
         def owner(frame_name: str) -> str:
             fid = full.getFrameId(frame_name)
             while True:

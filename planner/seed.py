@@ -25,8 +25,9 @@ class SeedSettings:
 ou.setLogLevel(ou.LogLevel.LOG_WARN)
 
 
-def plan_joint_path(robot: Robot, start: np.ndarray, goal: np.ndarray, is_valid: Callable[[np.ndarray], bool],
-                    settings: SeedSettings) -> np.ndarray | None:
+def plan_joint_path(
+    robot: Robot, start: np.ndarray, goal: np.ndarray, is_valid: Callable[[np.ndarray], bool], settings: SeedSettings
+) -> np.ndarray | None:
     """A valid joint path (M, n) from start to goal by OMPL, or None if none was found in time."""
     n = robot.n
     ou.RNG.setSeed(int(settings.seed) + 1)

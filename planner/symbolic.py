@@ -31,8 +31,10 @@ class SymbolicModel:
         self.robot = model.robot
         arrays = model.net.to_arrays()
         self.act = model.net.act_name
-        self.layers = [(arrays[f"W{i}"].astype(np.float64), arrays[f"b{i}"].astype(np.float64))
-                       for i in range(model.net.layers + 1)]
+        self.layers = [
+            (arrays[f"W{i}"].astype(np.float64), arrays[f"b{i}"].astype(np.float64))
+            for i in range(model.net.layers + 1)
+        ]
         self.centre = arrays["centre"].astype(np.float64)
         self.radius = arrays["radius"].astype(np.float64)
         self.scale = arrays["scale"].astype(np.float64)

@@ -188,17 +188,24 @@ class TrajectoryOptimiser:
             rows["ee_step"] += 1
         nlp = {"x": ca.vec(X), "f": cost, "g": ca.vertcat(*g)}
         opts = {
-            "ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
-            "ipopt.max_iter": s.max_iter, "ipopt.tol": s.tol, "ipopt.acceptable_tol": 10 * s.tol,
-            "ipopt.constr_viol_tol": 1e-5, "ipopt.hessian_approximation": s.hessian,
-            "ipopt.mu_strategy": "adaptive", "ipopt.warm_start_init_point": "yes",
+            "ipopt.print_level": 0,
+            "print_time": False,
+            "ipopt.sb": "yes",
+            "ipopt.max_iter": s.max_iter,
+            "ipopt.tol": s.tol,
+            "ipopt.acceptable_tol": 10 * s.tol,
+            "ipopt.constr_viol_tol": 1e-5,
+            "ipopt.hessian_approximation": s.hessian,
+            "ipopt.mu_strategy": "adaptive",
+            "ipopt.warm_start_init_point": "yes",
         }
         solver = ca.nlpsol("trajopt", "ipopt", nlp, opts)
         lbx = np.tile(robot.lower, T - 2)
         ubx = np.tile(robot.upper, T - 2)
         x0 = np.clip(Q0[1:-1].reshape(-1), lbx, ubx)
-        return TrajOptProblem(solver, x0, lbx, ubx, np.concatenate(lbg), np.concatenate(ubg), taus, active, rows,
-                              time.perf_counter() - t0)
+        return TrajOptProblem(
+            solver, x0, lbx, ubx, np.concatenate(lbg), np.concatenate(ubg), taus, active, rows, time.perf_counter() - t0
+        )
 
     def solve(self, Q0: np.ndarray) -> TrajOptResult:
         """Solve from the initial trajectory Q0 (T, n), refreshing the active set between solves."""
@@ -220,5 +227,13 @@ class TrajectoryOptimiser:
             if worst <= 1e-4 and sum(v.size for v in grown.values()) == sum(v.size for v in active.values()):
                 break
             active = grown
-        return TrajOptResult(Q, converged and worst <= 1e-3, status, iterations, rounds,
-                             sum(v.size for v in active.values()), time.perf_counter() - t0, worst)
+        return TrajOptResult(
+            Q,
+            converged and worst <= 1e-3,
+            status,
+            iterations,
+            rounds,
+            sum(v.size for v in active.values()),
+            time.perf_counter() - t0,
+            worst,
+        )

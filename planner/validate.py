@@ -47,9 +47,7 @@ def within_limits(q: np.ndarray, lower: np.ndarray, upper: np.ndarray, name: str
     bad = np.flatnonzero((q < lower - tol) | (q > upper + tol))
     if bad.size:
         i = int(bad[0])
-        raise InputError(
-            f"{name}[{i}] = {q[i]:.6g} is outside the joint limits [{lower[i]:.6g}, {upper[i]:.6g}]"
-        )
+        raise InputError(f"{name}[{i}] = {q[i]:.6g} is outside the joint limits [{lower[i]:.6g}, {upper[i]:.6g}]")
 
 
 def _fmt(shape: tuple[int | None, ...]) -> str:

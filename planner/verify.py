@@ -83,7 +83,7 @@ class PathChecker:
             L = self.motion_bound(dq)
             # self-collision at <= resolution of body motion
             steps = max(1, int(np.ceil(L / resolution)))
-            for s in np.linspace(0.0, 1.0, steps + 1)[(1 if seg else 0):]:
+            for s in np.linspace(0.0, 1.0, steps + 1)[(1 if seg else 0) :]:
                 out.self_checks += 1
                 if robot.geometry.in_self_collision(qa + s * dq):
                     return _fail(out, f"self-collision on segment {seg} at s={s:.3f}", seg)

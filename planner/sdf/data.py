@@ -58,29 +58,36 @@ def _chunk_task(components, surface, centre, settings: SdfDataSettings, k: int, 
     return k, c, points.astype(np.float32), d.astype(np.float32)
 
 
-def generate(robot: Robot, settings: SdfDataSettings, n_jobs: int = 2, backend: str = "loky",
-             progress: bool = True) -> dict[str, np.ndarray]:
+def generate(
+    robot: Robot, settings: SdfDataSettings, n_jobs: int = 2, backend: str = "loky", progress: bool = True
+) -> dict[str, np.ndarray]:
     """``{"points": (K, N, 3), "distance": (K, N)}`` in body frames (m), float32."""
     geometry = robot.geometry
     K, N = robot.K, settings.points_per_body
-    chunks = [(k, c, min(settings.chunk, N - c * settings.chunk)) for k in range(K)
-              for c in range((N + settings.chunk - 1) // settings.chunk)]
+    chunks = [
+        (k, c, min(settings.chunk, N - c * settings.chunk))
+        for k in range(K)
+        for c in range((N + settings.chunk - 1) // settings.chunk)
+    ]
     points = np.empty((K, N, 3), np.float32)
     distance = np.empty((K, N), np.float32)
     surfaces = [(b.mesh.vertices, b.mesh.faces) for b in robot.bodies_info]
     centres = [b.bounding_sphere[0] for b in robot.bodies_info]
-    tasks = (joblib.delayed(_chunk_task)(geometry.components[k], surfaces[k], centres[k], settings, k, c, n)
-             for k, c, n in chunks)
+    tasks = (
+        joblib.delayed(_chunk_task)(geometry.components[k], surfaces[k], centres[k], settings, k, c, n)
+        for k, c, n in chunks
+    )
     with joblib.parallel_backend(backend, n_jobs=n_jobs):
         results = joblib.Parallel(return_as="generator_unordered")(tasks)
         for k, c, p, d in tqdm(results, total=len(chunks), desc="sdf data", disable=not progress):
             s = c * settings.chunk
-            points[k, s:s + len(d)], distance[k, s:s + len(d)] = p, d
+            points[k, s : s + len(d)], distance[k, s : s + len(d)] = p, d
     return {"points": points, "distance": distance}
 
 
-def load_or_generate(robot: Robot, settings: SdfDataSettings, n_jobs: int = 2, progress: bool = True,
-                     use_cache: bool = True) -> dict[str, np.ndarray]:
+def load_or_generate(
+    robot: Robot, settings: SdfDataSettings, n_jobs: int = 2, progress: bool = True, use_cache: bool = True
+) -> dict[str, np.ndarray]:
     """Cached under ``PLANNER_CACHE/sdf``, keyed by the settings and the robot's fingerprint."""
     path = cache_dir() / "sdf" / f"{robot.name}-{settings.key(robot)}.npz"
     if use_cache and path.exists():

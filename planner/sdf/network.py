@@ -28,8 +28,16 @@ def activation(name: str):
 class LinkSDF(torch.nn.Module):
     """Stacked per-body SDF networks: points (K, N, 3) in each body's frame -> distances (K, N)."""
 
-    def __init__(self, centre: np.ndarray, radius: np.ndarray, scale: np.ndarray, hidden: int = 64,
-                 layers: int = 2, act: str = "silu", seed: int = 0):
+    def __init__(
+        self,
+        centre: np.ndarray,
+        radius: np.ndarray,
+        scale: np.ndarray,
+        hidden: int = 64,
+        layers: int = 2,
+        act: str = "silu",
+        seed: int = 0,
+    ):
         super().__init__()
         K = len(centre)
         self.K, self.hidden, self.layers, self.act_name = K, hidden, layers, act

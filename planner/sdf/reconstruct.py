@@ -9,9 +9,22 @@ import torch
 import trimesh
 from skimage.measure import marching_cubes
 
-COLOURS = np.array([[0.55, 0.55, 0.6], [0.89, 0.1, 0.11], [0.22, 0.49, 0.72], [0.3, 0.69, 0.29],
-                    [0.6, 0.31, 0.64], [1.0, 0.5, 0.0], [0.65, 0.34, 0.16], [0.97, 0.51, 0.75],
-                    [0.2, 0.7, 0.7], [0.9, 0.8, 0.2], [0.4, 0.4, 0.9], [0.1, 0.1, 0.1]])
+COLOURS = np.array(
+    [
+        [0.55, 0.55, 0.6],
+        [0.89, 0.1, 0.11],
+        [0.22, 0.49, 0.72],
+        [0.3, 0.69, 0.29],
+        [0.6, 0.31, 0.64],
+        [1.0, 0.5, 0.0],
+        [0.65, 0.34, 0.16],
+        [0.97, 0.51, 0.75],
+        [0.2, 0.7, 0.7],
+        [0.9, 0.8, 0.2],
+        [0.4, 0.4, 0.9],
+        [0.1, 0.1, 0.1],
+    ]
+)
 
 
 @torch.no_grad()
@@ -19,9 +32,12 @@ def sdf_grid(model, q: np.ndarray, resolution: float = 0.01, pad: float = 0.1):
     """Gamma and the nearest body on a regular grid around the posed robot: (values, bodies, origin)."""
     robot = model.robot
     poses = robot.body_poses(q)
-    corners = [trimesh.transform_points(b.mesh.bounds_corners if hasattr(b.mesh, "bounds_corners")
-                                        else trimesh.bounds.corners(b.mesh.bounds), T)
-               for b, T in zip(robot.bodies_info, poses)]
+    corners = [
+        trimesh.transform_points(
+            b.mesh.bounds_corners if hasattr(b.mesh, "bounds_corners") else trimesh.bounds.corners(b.mesh.bounds), T
+        )
+        for b, T in zip(robot.bodies_info, poses)
+    ]
     lo = np.min([c.min(0) for c in corners], axis=0) - pad
     hi = np.max([c.max(0) for c in corners], axis=0) + pad
     axes = [np.arange(lo[i], hi[i] + resolution, resolution) for i in range(3)]
@@ -29,7 +45,7 @@ def sdf_grid(model, q: np.ndarray, resolution: float = 0.01, pad: float = 0.1):
     T, _, _ = model._kinematics(q)
     values, bodies = [], []
     for i in range(0, len(grid), 50_000):
-        P = torch.as_tensor(grid[i:i + 50_000], dtype=model.dtype, device=model.device)
+        P = torch.as_tensor(grid[i : i + 50_000], dtype=model.dtype, device=model.device)
         d, _ = model._per_body(model._body_points(T, P), grad=False)
         v, k = d.min(0)
         values.append(v.cpu().numpy())
@@ -38,8 +54,9 @@ def sdf_grid(model, q: np.ndarray, resolution: float = 0.01, pad: float = 0.1):
     return np.concatenate(values).reshape(shape), np.concatenate(bodies).reshape(shape), lo
 
 
-def reconstruct(model, q: np.ndarray, out: Path, levels: tuple[float, ...] = (0.0, 0.05),
-                resolution: float = 0.01) -> list[Path]:
+def reconstruct(
+    model, q: np.ndarray, out: Path, levels: tuple[float, ...] = (0.0, 0.05), resolution: float = 0.01
+) -> list[Path]:
     """Write ``<out>_<level>.ply`` per level (vertices coloured by nearest body) and ``<out>.png``."""
     import matplotlib
 
@@ -66,12 +83,17 @@ def reconstruct(model, q: np.ndarray, out: Path, levels: tuple[float, ...] = (0.
         ax = fig.add_subplot(1, len(meshes), i + 1, projection="3d")
         tri = mesh.vertices[mesh.faces]
         face_colour = colour[mesh.faces].mean(1)
-        ax.add_collection3d(Poly3DCollection(tri, facecolors=face_colour, edgecolor="none", alpha=1.0 if level == 0
-                                             else 0.35))
+        ax.add_collection3d(
+            Poly3DCollection(tri, facecolors=face_colour, edgecolor="none", alpha=1.0 if level == 0 else 0.35)
+        )
         lo, hi = mesh.vertices.min(0), mesh.vertices.max(0)
         centre, half = (lo + hi) / 2, (hi - lo).max() / 2
-        ax.set(xlim=(centre[0] - half, centre[0] + half), ylim=(centre[1] - half, centre[1] + half),
-               zlim=(centre[2] - half, centre[2] + half), title=f"learned SDF = {level * 100:.0f} cm")
+        ax.set(
+            xlim=(centre[0] - half, centre[0] + half),
+            ylim=(centre[1] - half, centre[1] + half),
+            zlim=(centre[2] - half, centre[2] + half),
+            title=f"learned SDF = {level * 100:.0f} cm",
+        )
         ax.view_init(elev=20, azim=-60)
     fig.tight_layout()
     png = out.with_suffix(".png")

@@ -18,10 +18,19 @@ def save_sdf(net: LinkSDF, robot: Robot, meta: dict, folder: Path) -> None:
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     np.savez(folder / SDF_ARRAYS, **net.to_arrays())
-    meta = {"robot": robot.name, "fingerprint": robot.fingerprint, "bodies": robot.bodies,
-            "architecture": {"hidden": net.hidden, "layers": net.layers, "activation": net.act_name,
-                             "inputs": "body-frame point, normalised (p - centre) / scale",
-                             "output": "sphere prior |p - c| - r plus scale * MLP residual"}, **meta}
+    meta = {
+        "robot": robot.name,
+        "fingerprint": robot.fingerprint,
+        "bodies": robot.bodies,
+        "architecture": {
+            "hidden": net.hidden,
+            "layers": net.layers,
+            "activation": net.act_name,
+            "inputs": "body-frame point, normalised (p - centre) / scale",
+            "output": "sphere prior |p - c| - r plus scale * MLP residual",
+        },
+        **meta,
+    }
     (folder / SDF_META).write_text(json.dumps(meta, indent=2))
 
 

@@ -38,8 +38,9 @@ def body_frames(robot: Robot) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return centre, radius, np.maximum(radius, 0.05)
 
 
-def train(robot: Robot, data: dict[str, np.ndarray], settings: SdfTrainSettings,
-          progress: bool = True) -> tuple[LinkSDF, dict]:
+def train(
+    robot: Robot, data: dict[str, np.ndarray], settings: SdfTrainSettings, progress: bool = True
+) -> tuple[LinkSDF, dict]:
     """Fit the networks; returns the best-on-validation model and a training log."""
     torch.manual_seed(settings.seed)
     torch.set_num_threads(settings.threads)
@@ -66,7 +67,7 @@ def train(robot: Robot, data: dict[str, np.ndarray], settings: SdfTrainSettings,
         order = torch.randperm(Xt.shape[1], generator=gen)
         net.train()
         for s in range(steps_per_epoch):
-            idx = order[s * settings.batch:(s + 1) * settings.batch]
+            idx = order[s * settings.batch : (s + 1) * settings.batch]
             frac = min(1.0, max(step / total_steps, (time.perf_counter() - start) / settings.time_budget_s))
             lr = settings.lr_final + 0.5 * (settings.lr - settings.lr_final) * (1 + math.cos(math.pi * frac))
             for g in opt.param_groups:
@@ -91,14 +92,20 @@ def train(robot: Robot, data: dict[str, np.ndarray], settings: SdfTrainSettings,
             break
     if best_state is not None:
         net.load_state_dict(best_state)
-    log = {"settings": asdict(settings), "epochs": len(history), "steps": step,
-           "train_time_s": time.perf_counter() - start, "best_val_rmse_cm": 100 * best,
-           "train_points_per_body": int(Xt.shape[1]), "validation_points_per_body": int(n_val)}
+    log = {
+        "settings": asdict(settings),
+        "epochs": len(history),
+        "steps": step,
+        "train_time_s": time.perf_counter() - start,
+        "best_val_rmse_cm": 100 * best,
+        "train_points_per_body": int(Xt.shape[1]),
+        "validation_points_per_body": int(n_val),
+    }
     return net, log
 
 
 @torch.no_grad()
 def validation_rmse(net: LinkSDF, X: torch.Tensor, Y: torch.Tensor, chunk: int = 20000) -> float:
     net.eval()
-    err = torch.cat([net(X[:, i:i + chunk]) - Y[:, i:i + chunk] for i in range(0, X.shape[1], chunk)], dim=1)
+    err = torch.cat([net(X[:, i : i + chunk]) - Y[:, i : i + chunk] for i in range(0, X.shape[1], chunk)], dim=1)
     return float(err.pow(2).mean().sqrt())

@@ -1,0 +1,97 @@
+"""``planner bench distance``: time of D and of D with dD/dq for 1 ... 10,000 points, side by side.
+
+Rows: our torch path (with the bounding-sphere cutoff, and without), the CasADi twin (no cutoff),
+and the exact geometry (libigl signed distance over the meshes; the paper's "GJK" row; no
+Jacobian). One configuration, points uniform in a box around the arm; one thread and all threads.
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import torch
+
+from ..model import load_model
+from .common import machine, median_ms
+
+POINTS = (1, 100, 1000, 10000)
+BOX = ((-0.9, -0.9, -0.1), (0.9, 0.9, 1.3))  # m, around the Panda's reach
+
+
+def _casadi_pair(model, n_points: int):
+    f = model.casadi(n_points)
+    q, P = f.mx_in(0), f.mx_in(1)
+    d = f(q, P)
+    jac = ca.Function("distance_jacobian", [q, P], [d, ca.jacobian(d, q)])
+    return f, jac
+
+
+def bench_distance(repeats: int = 50, seed: int = 0, casadi_max_points: int = 10000) -> dict:
+    rng = np.random.default_rng(seed)
+    model = load_model("panda")
+    robot = model.robot
+    q = robot.random_configurations(1, rng)[0]
+    clouds = {n: rng.uniform(*BOX, size=(n, 3)) for n in POINTS}
+    exact = load_model("panda", cutoff=None)
+    rows: dict[str, dict] = {}
+    for threads in (1, torch.get_num_threads() if torch.get_num_threads() > 1 else 2):
+        torch.set_num_threads(threads)
+        suffix = f", {threads} thread{'s' if threads > 1 else ''}"
+        for name, m in ((f"torch float32, cutoff {model.cutoff} m", model), ("torch float32, no cutoff", exact)):
+            rows[name + suffix] = {
+                "distance_ms": [median_ms(lambda P=P, m=m: m.distance(q, P), repeats) for P in clouds.values()],
+                "jacobian_ms": [
+                    median_ms(lambda P=P, m=m: m.distance_and_jacobian(q, P), repeats) for P in clouds.values()
+                ],
+            }
+        if threads == 1:
+            dist, jac = [], []
+            for n, P in clouds.items():
+                if n > casadi_max_points:
+                    dist.append(None)
+                    jac.append(None)
+                    continue
+                f, J = _casadi_pair(model, n)
+                reps = max(3, repeats // (1 + n // 1000))
+                dist.append(median_ms(lambda f=f, P=P: f(q, P.T), reps, warmup=2))
+                jac.append(median_ms(lambda J=J, P=P: J(q, P.T), reps, warmup=2))
+            rows["casadi twin (MX, no cutoff), 1 thread"] = {"distance_ms": dist, "jacobian_ms": jac}
+            rows["exact geometry (libigl), 1 thread"] = {
+                "distance_ms": [
+                    median_ms(lambda P=P: robot.exact_distance(q, P), max(3, repeats // 5), 2) for P in clouds.values()
+                ],
+                "jacobian_ms": [None] * len(POINTS),
+            }
+    torch.set_num_threads(1)
+    err = {
+        n: float(
+            np.abs(model.distance(q, P) - exact.distance(q, P))[exact.distance(q, P) < model.cutoff].max(initial=0.0)
+        )
+        for n, P in clouds.items()
+    }
+    return {
+        "points": list(POINTS),
+        "rows": rows,
+        "box_m": BOX,
+        "cutoff_m": model.cutoff,
+        "cutoff_max_abs_difference_below_cutoff_m": err,
+        "self_collision_term": model.selfcollision is not None,
+        "machine": machine(),
+        "repeats": repeats,
+    }
+
+
+def markdown(result: dict) -> str:
+    """The README table of a bench_distance result."""
+    head = (
+        "| row | "
+        + " | ".join(f"D {n}" for n in result["points"])
+        + " | "
+        + " | ".join(f"D+J {n}" for n in result["points"])
+        + " |"
+    )
+    lines = [head, "|" + "---|" * (1 + 2 * len(result["points"]))]
+    for name, r in result["rows"].items():
+        cells = [f"{v:.3f}" if v is not None else "-" for v in r["distance_ms"] + r["jacobian_ms"]]
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)

@@ -1,0 +1,117 @@
+"""``planner bench trajopt``: ours vs the paper's route, RRT*, and RRTConnect + shortcutting, side by side.
+
+Scenes: the paper's simple (3 obstacles) and complex (10 obstacles) problems and the MotionBenchMaker
+families (fingers at the model's 0.04 m, not MBM's 0.065 m). Every path of every planner is judged by
+the same exact checker (conservative advancement against the primitives, dense self-collision).
+Problems whose start or goal is invalid under the exact geometry are counted apart.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+
+from ..planning import _cached_model, solve
+from ..resources import problems_dir
+from ..scene import load_mbm_family, load_problems, mbm_families
+from ..verify import PathChecker
+from .baselines import paper_route, path_metrics, sampling_planner
+from .common import machine
+
+PLANNERS = ("ours", "paper_route", "rrtconnect", "rrtstar")
+
+
+def _scenes(problems: int, families: int) -> dict[str, list]:
+    scenes = {name: load_problems(problems_dir() / f"{name}.yaml")[:problems] for name in ("simple", "complex")}
+    for family in mbm_families():
+        scenes[family] = load_mbm_family(family)[:families]
+    return scenes
+
+
+def _summary(rows: list[dict]) -> dict:
+    ok = [r for r in rows if r["success"]]
+    times = [r["time_s"] for r in rows]
+
+    def med(key):
+        vals = [r[key] for r in ok if r.get(key) is not None]
+        return float(np.median(vals)) if vals else None
+
+    return {
+        "problems": len(rows),
+        "success": len(ok) / len(rows) if rows else None,
+        "cost_median": med("cost"),
+        "length_median_rad": med("length_rad"),
+        "min_clearance_m": min((r["min_clearance_m"] for r in ok), default=None),
+        "time_median_s": float(np.median(times)) if times else None,
+        "time_p95_s": float(np.percentile(times, 95)) if times else None,
+    }
+
+
+def bench_trajopt(
+    problems: int = 50,
+    families: int = 10,
+    rrtstar_budget: float = 50.0,
+    planners: tuple[str, ...] = PLANNERS,
+    progress: bool = True,
+) -> dict:
+    torch.set_num_threads(1)
+    model = _cached_model("panda")
+    robot = model.robot
+    results: dict[str, dict[str, list]] = {p: {} for p in planners}
+    invalid: dict[str, list[str]] = {}
+    scenes = _scenes(problems, families)
+    total = sum(len(v) for v in scenes.values())
+    bar = tqdm(total=total, desc="bench trajopt", disable=not progress)
+    for scene_name, items in scenes.items():
+        for p in items:
+            bar.update()
+            checker = PathChecker(robot, p.scene.obstacles)
+            ours = solve(p.start, p.goal, robot=model, scene=p.scene)
+            if ours.status in ("invalid_start", "invalid_goal"):
+                invalid.setdefault(scene_name, []).append(f"{p.name}: {ours.status} ({ours.message})")
+                continue
+            cloud = p.scene.pointcloud(1500.0, seed=0)
+            for planner in planners:
+                t = time.perf_counter()
+                if planner == "ours":
+                    row = {
+                        "success": ours.success,
+                        "time_s": ours.timings["total"],
+                        "cost": ours.cost,
+                        "length_rad": float(np.linalg.norm(np.diff(ours.q, axis=0), axis=1).sum())
+                        if ours.success
+                        else None,
+                        "min_clearance_m": ours.min_clearance if ours.success else None,
+                        "source": ours.info.get("source"),
+                        "status": ours.status,
+                    }
+                elif planner == "paper_route":
+                    path, secs = paper_route(model, checker, p.start, p.goal, cloud)
+                    row = path_metrics(robot, path, checker, secs)
+                else:
+                    limit = rrtstar_budget if planner == "rrtstar" else 5.0
+                    path, secs = sampling_planner(checker, p.start, p.goal, planner, limit)
+                    row = path_metrics(robot, path, checker, secs)
+                row["name"] = p.name
+                row["wall_s"] = time.perf_counter() - t
+                results[planner].setdefault(scene_name, []).append(row)
+    bar.close()
+    summary = {planner: {scene: _summary(rows) for scene, rows in per.items()} for planner, per in results.items()}
+    return {
+        "rows": summary,
+        "invalid": invalid,
+        "machine": machine(),
+        "threads": 1,
+        "settings": {
+            "problems_per_scene": problems,
+            "mbm_per_family": families,
+            "rrtstar_budget_s": rrtstar_budget,
+            "rrtconnect_budget_s": 5.0,
+            "finger_opening_m": 0.04,
+            "cloud_density_per_m2": 1500.0,
+        },
+        "per_problem": results,
+    }

@@ -1,0 +1,47 @@
+"""The command line as a user runs it."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+from planner.cli import build_parser
+
+
+def run(*args, timeout=300):
+    return subprocess.run(
+        [sys.executable, "-m", "planner.cli", *args], capture_output=True, text=True, timeout=timeout, cwd=ROOT
+    )
+
+
+def test_every_command_has_help():
+    parser = build_parser()
+    commands = parser._subparsers._group_actions[0].choices
+    assert {"demo", "plan", "train", "eval", "reconstruct", "bench", "react"} <= set(commands)
+    for name in commands:
+        out = run(name, "--help")
+        assert out.returncode == 0 and "usage" in out.stdout
+
+
+def test_plan_command_writes_plan(tmp_path):
+    out = run("plan", "problems/simple.yaml", "--index", "2", "--out", str(tmp_path / "plan.json"))
+    assert out.returncode == 0, out.stderr
+    data = json.loads((tmp_path / "plan.json").read_text())
+    assert data["success"] and data["status"] == "success"
+
+
+def test_plan_command_reports_bad_input(tmp_path):
+    out = run("plan", str(tmp_path / "missing.yaml"))
+    assert out.returncode == 2 and "error" in out.stderr and "missing.yaml" in out.stderr
+    out = run("plan", "--scene", "x.yaml")
+    assert out.returncode == 2 and "--request" in out.stderr
+
+
+@pytest.mark.parametrize("what", ["sdf"])
+def test_eval_rejects_unknown_robot(what):
+    out = run("eval", what, "--robot", "nosuchrobot")
+    assert out.returncode == 2 and "available" in out.stderr

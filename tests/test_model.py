@@ -1,0 +1,134 @@
+"""The learned distance: torch fast path vs CasADi twin vs finite differences, batching, cutoff, files."""
+
+import casadi as ca
+import numpy as np
+import pytest
+import torch
+
+import planner
+from planner.model import CollisionModel
+from planner.sdf.network import LinkSDF
+from planner.sdf.train import body_frames
+
+
+@pytest.fixture(scope="module", params=["relu", "silu"])
+def random_model(request, panda):
+    """An untrained network: derivative identities hold for any weights."""
+    c, r, s = body_frames(panda)
+    net = LinkSDF(c, r, s, act=request.param, seed=7)
+    shipped = planner.load_model("panda")
+    return CollisionModel(panda, net, shipped.selfcollision, dtype=torch.float64, cutoff=None)
+
+
+@pytest.fixture(scope="module")
+def shipped():
+    return planner.load_model("panda")
+
+
+def _points(rng, n=60):
+    return rng.uniform([-0.6, -0.6, 0.0], [0.6, 0.6, 1.0], size=(n, 3))
+
+
+def _casadi_jacobian(model, n):
+    f = model.casadi(n)
+    q, P = f.mx_in(0), f.mx_in(1)
+    return f, ca.Function("J", [q, P], [ca.jacobian(f(q, P), q)])
+
+
+def test_twin_equals_torch_float64(random_model, panda, rng):
+    P = _points(rng)
+    f, J = _casadi_jacobian(random_model, len(P))
+    for q in panda.random_configurations(5, rng):
+        d, jac = random_model.distance_and_jacobian(q, P)
+        assert np.abs(np.array(f(q, P.T)).ravel() - d).max() < 1e-10
+        assert np.abs(np.array(J(q, P.T)) - jac).max() < 1e-9
+
+
+def test_twin_equals_torch_float32(shipped, panda, rng):
+    exact = shipped.to(dtype=torch.float32)
+    exact.cutoff = None
+    P = _points(rng)
+    f = shipped.casadi(len(P))
+    for q in panda.random_configurations(5, rng):
+        assert np.abs(np.array(f(q, P.T)).ravel() - exact.distance(q, P)).max() < 1e-6
+
+
+def test_jacobian_matches_finite_differences(random_model, panda, rng):
+    P = _points(rng, 40)
+    h = 1e-6
+    for q in panda.random_configurations(3, rng):
+        _, J = random_model.distance_and_jacobian(q, P)
+        fd = np.stack(
+            [
+                (random_model.distance(q + h * e, P) - random_model.distance(q - h * e, P)) / (2 * h)
+                for e in np.eye(panda.n)
+            ],
+            axis=1,
+        )
+        assert np.abs(J - fd).max() < 1e-6
+
+
+def test_batch_equals_loop(shipped, panda, rng):
+    P = _points(rng)
+    Q = panda.random_configurations(4, rng)
+    batch = shipped.distance_batch(Q, P)
+    loop = np.stack([shipped.distance(q, P) for q in Q])
+    assert batch.shape == (4, len(P)) and np.abs(batch - loop).max() < 1e-5
+
+
+def test_cutoff_is_exact_below_and_a_bound_above(shipped, panda, rng):
+    full = shipped.to()
+    full.cutoff = None
+    P = rng.uniform([-1, -1, -0.2], [1, 1, 1.4], size=(3000, 3))
+    for q in panda.random_configurations(3, rng):
+        fast, ref = shipped.sdf(q, P), full.sdf(q, P)
+        near = ref < shipped.cutoff - 0.01
+        assert np.abs(fast[near] - ref[near]).max() < 1e-6
+        assert np.all(fast[~near] >= shipped.cutoff - 0.02)
+
+
+def test_learned_sdf_close_to_exact(shipped, panda, rng):
+    """The shipped model against the exact geometry near the arm (RMSE well under 5 mm)."""
+    errs = []
+    for q in panda.random_configurations(5, rng):
+        poses = panda.body_poses(q)
+        P = np.vstack(
+            [panda.bodies_info[k].mesh.sample(100) @ poses[k][:3, :3].T + poses[k][:3, 3] for k in range(panda.K)]
+        )
+        P += rng.normal(size=P.shape) * 0.02
+        errs.append(shipped.sdf(q, P) - panda.exact_distance(q, P))
+    assert np.sqrt(np.mean(np.concatenate(errs) ** 2)) < 0.005
+
+
+def test_float64_and_device(shipped, panda, rng):
+    P = _points(rng)
+    q = panda.random_configurations(1, rng)[0]
+    d64 = shipped.to(dtype=torch.float64).distance(q, P)
+    assert np.abs(d64 - shipped.distance(q, P)).max() < 1e-5
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device")
+def test_cuda_matches_cpu(shipped, panda, rng):
+    P = _points(rng)
+    q = panda.random_configurations(1, rng)[0]
+    gpu = shipped.to(device="cuda")
+    assert np.abs(gpu.distance(q, P) - shipped.distance(q, P)).max() < 1e-5
+    assert np.abs(gpu.distance_and_jacobian(q, P)[1] - shipped.distance_and_jacobian(q, P)[1]).max() < 1e-4
+
+
+def test_model_errors(shipped, ur5, tmp_path):
+    with pytest.raises(planner.ModelError, match="trained for robot 'panda'"):
+        planner.load_model(ur5, folder=planner.resources.models_dir() / "panda")
+    with pytest.raises(planner.ModelError, match="no model folder"):
+        planner.load_model("panda", folder=tmp_path / "nothing")
+    with pytest.raises(planner.InputError, match=r"shape \(7,\)"):
+        shipped.distance(np.zeros(3), np.zeros((2, 3)))
+    with pytest.raises(planner.InputError, match="NaN"):
+        shipped.distance(np.zeros(7), np.full((2, 3), np.nan))
+
+
+def test_model_files_are_plain_arrays():
+    folder = planner.resources.models_dir() / "panda"
+    for path in folder.glob("*.npz"):
+        with np.load(path, allow_pickle=False) as f:
+            assert all(f[k].dtype != object for k in f.files)

@@ -1,0 +1,121 @@
+"""planner.solve: verified success, named failures, the exact check that can fail, plan files."""
+
+import json
+
+import numpy as np
+import pytest
+
+import planner
+from planner.geometry import Obstacle
+from planner.resources import problems_dir
+from planner.result import PlanResult
+from planner.scene import Scene, load_mbm_problem, mbm_root
+from planner.verify import PathChecker, lever_arms
+
+READY = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
+
+
+@pytest.fixture(scope="module")
+def simple():
+    return planner.load_problems(problems_dir() / "simple.yaml")
+
+
+def _independent_check(robot, scene, q, step=0.005):
+    """Dense re-check at <= 5 mm of body motion, by another route (primitive SDF of posed mesh vertices)."""
+    lever = lever_arms(robot)
+    worst = np.inf
+    for a, b in zip(q[:-1], q[1:]):
+        n = max(1, int(np.ceil(np.abs(b - a) @ lever / step)))
+        for s in np.linspace(0, 1, n + 1):
+            x = a + s * (b - a)
+            assert not robot.in_self_collision(x)
+            poses = robot.body_poses(x)
+            verts = np.vstack(
+                [m.vertices @ T[:3, :3].T + T[:3, 3] for body, T in zip(robot.bodies_info, poses) for m in body.meshes]
+            )
+            worst = min(worst, scene.signed_distance(verts).min())
+    return worst
+
+
+def test_solve_simple_problems_verified(simple, panda):
+    for p in simple[:3]:
+        r = planner.solve(p.start, p.goal, robot="panda", scene=p.scene)
+        assert r.success and r.status == "success", r.message
+        assert np.allclose(r.q[0], p.start) and np.allclose(r.q[-1], p.goal)
+        assert r.min_clearance > 0 and np.all(np.diff(r.t) >= 0)
+        assert set(r.timings) == {"seed", "optimise", "verify", "total"}
+        # vertices of the meshes never enter an obstacle along the path (an independent, necessary condition)
+        assert _independent_check(panda, p.scene, r.q) > 0
+
+
+def test_solve_with_pointcloud_only(simple):
+    p = simple[1]
+    cloud = p.scene.pointcloud(800.0, seed=1)
+    r = planner.solve(p.start, p.goal, cloud)
+    assert r.success, r.message
+    assert r.min_clearance > 0
+
+
+def test_invalid_start_and_goal(simple, panda):
+    p = simple[0]
+    goal = p.goal.copy()
+    goal[3] = panda.upper[3] + 0.02
+    assert planner.solve(p.start, goal, scene=p.scene).status == "invalid_goal"
+    ball = Obstacle("sphere", (0.1,), _translation(panda.frame_pose(READY)[:3, 3]))
+    r = planner.solve(READY, p.goal, scene=Scene([ball]))
+    assert r.status == "invalid_start" and not r.success and "obstacle" in r.message
+
+
+def _translation(p):
+    T = np.eye(4)
+    T[:3, 3] = p
+    return T
+
+
+def test_mbm_goal_outside_limits_is_invalid_goal():
+    root = mbm_root() / "table_under_pick_panda"
+    if not root.is_dir():
+        pytest.skip("MotionBenchMaker problems not present")
+    p = load_mbm_problem(root / "scene0003.yaml", root / "request0003.yaml")
+    r = planner.solve(p.start, p.goal, scene=p.scene)
+    assert r.status == "invalid_goal" and "outside" in r.message
+
+
+def test_checker_fails_on_colliding_path(panda):
+    """The judge can say no: a straight line through a box fails, the same line beside it passes."""
+    a, b = READY.copy(), READY.copy()
+    a[0], b[0] = -1.2, 1.2
+    tool = panda.frame_pose(READY)[:3, 3]
+    box = Obstacle("box", (0.1, 0.1, 0.1), _translation(tool + [0.0, 0.0, 0.0]))
+    check = PathChecker(panda, [box]).verify(np.vstack([a, b]))
+    assert not check.ok and "collision" in check.reason
+    far = Obstacle("box", (0.1, 0.1, 0.1), _translation([0.0, 0.0, 2.0]))
+    assert PathChecker(panda, [far]).verify(np.vstack([a, b])).ok
+    folded = READY.copy()
+    folded[1], folded[3], folded[5] = 1.7, panda.lower[3], 2.0
+    check = PathChecker(panda).verify(np.vstack([READY, folded]))
+    assert not check.ok and "self-collision" in check.reason
+
+
+def test_plan_files_round_trip(simple, tmp_path):
+    p = simple[0]
+    r = planner.solve(p.start, p.goal, scene=p.scene)
+    for suffix in (".json", ".csv", ".npz"):
+        path = r.save(tmp_path / f"plan{suffix}")
+        assert path.stat().st_size > 0
+    data = json.loads((tmp_path / "plan.json").read_text())
+    assert data["joint_names"][0] == "panda_joint1" and len(data["points"]) == len(r.q)
+    assert {"positions", "time_from_start"} <= set(data["points"][0])
+    back = PlanResult.load(tmp_path / "plan.json")
+    assert np.allclose(back.q, r.q) and back.success == r.success
+    header = (tmp_path / "plan.csv").read_text().splitlines()[0]
+    assert header.startswith("t,panda_joint1")
+    with pytest.raises(planner.InputError, match=".json, .csv or .npz"):
+        r.save(tmp_path / "plan.txt")
+
+
+def test_solve_bad_input():
+    with pytest.raises(planner.InputError, match="start"):
+        planner.solve(np.zeros(6), READY)
+    with pytest.raises(planner.InputError, match="pointcloud"):
+        planner.solve(READY, READY, np.zeros((3, 2)))

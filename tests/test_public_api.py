@@ -1,0 +1,48 @@
+"""Every name the README and DESIGN use is importable from ``planner``, so docs and code cannot drift."""
+
+import re
+from pathlib import Path
+
+import planner
+
+README = Path(__file__).resolve().parents[1] / "README.md"
+
+
+def test_all_names_exist():
+    for name in planner.__all__:
+        assert hasattr(planner, name), name
+
+
+def test_readme_names_exist():
+    used = set(re.findall(r"planner\.([A-Za-z_]\w*)", README.read_text()))
+    modules = {
+        "cli",
+        "sdf",
+        "bench",
+        "reactive",
+        "scene",
+        "model",
+        "robot",
+        "geometry",
+        "selfcollision",
+        "symbolic",
+        "trajopt",
+        "verify",
+        "seed",
+        "result",
+        "resources",
+        "planning",
+        "kinematics",
+    }
+    missing = sorted(n for n in used - modules if not hasattr(planner, n))
+    assert not missing, f"README uses planner.{missing} which planner does not export"
+
+
+def test_design_surface():
+    robot = planner.Robot.load("panda")
+    for attr in ("n", "lower", "upper", "bodies", "body_poses", "fk_casadi", "exact_distance", "in_self_collision"):
+        assert hasattr(robot, attr)
+    model = planner.load_model("panda")
+    for attr in ("sdf", "distance", "distance_and_jacobian", "is_colliding", "casadi", "distance_batch"):
+        assert hasattr(model, attr)
+    assert issubclass(planner.InputError, planner.PlannerError)
