@@ -81,7 +81,8 @@ def solve(
         if bad.size:
             j = int(bad[0])
             return fail(
-                f"invalid_{name}", f"{name}[{j}] = {q[j]:.4f} is outside [{rob.lower[j]:.4f}, {rob.upper[j]:.4f}]"
+                f"invalid_{name}",
+                f"{name}[{j}] = {q[j]:.4f} is outside the joint limits [{rob.lower[j]:.4f}, {rob.upper[j]:.4f}]",
             )
         if rob.in_self_collision(q):
             return fail(f"invalid_{name}", f"{name} is in self-collision (exact check)")

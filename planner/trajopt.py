@@ -214,7 +214,8 @@ class TrajectoryOptimiser:
         Q, active, iterations, status, converged = Q0.copy(), None, 0, "not_run", False
         rounds = 0
         active, worst = self.select(Q, active)
-        for rounds in range(1, s.refresh + 1):
+        for _ in range(s.refresh):
+            rounds += 1
             problem = self.build(Q, active)
             sol = problem.solver(x0=problem.x0, lbx=problem.lbx, ubx=problem.ubx, lbg=problem.lbg, ubg=problem.ubg)
             stats = problem.solver.stats()

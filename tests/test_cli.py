@@ -7,9 +7,9 @@ from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
-
 from planner.cli import build_parser
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def run(*args, timeout=300):

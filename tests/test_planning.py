@@ -110,7 +110,7 @@ def test_plan_files_round_trip(simple, tmp_path):
     assert np.allclose(back.q, r.q) and back.success == r.success
     header = (tmp_path / "plan.csv").read_text().splitlines()[0]
     assert header.startswith("t,panda_joint1")
-    with pytest.raises(planner.InputError, match=".json, .csv or .npz"):
+    with pytest.raises(planner.InputError, match=r"\.json, \.csv or \.npz"):
         r.save(tmp_path / "plan.txt")
 
 

@@ -46,7 +46,7 @@ def train(
     torch.set_num_threads(settings.threads)
     points = torch.from_numpy(np.ascontiguousarray(data["points"]))
     target = torch.from_numpy(np.ascontiguousarray(data["distance"]))
-    K, N = target.shape
+    N = target.shape[1]
     gen = torch.Generator().manual_seed(settings.seed)
     perm = torch.randperm(N, generator=gen)
     n_val = max(1, int(N * settings.validation_fraction))
