@@ -80,10 +80,8 @@ def solve(
         bad = np.flatnonzero((q < rob.lower) | (q > rob.upper))
         if bad.size:
             j = int(bad[0])
-            return fail(
-                f"invalid_{name}",
-                f"{name}[{j}] = {q[j]:.4f} is outside the joint limits [{rob.lower[j]:.4f}, {rob.upper[j]:.4f}]",
-            )
+            limits = f"[{rob.lower[j]:.4f}, {rob.upper[j]:.4f}]"
+            return fail(f"invalid_{name}", f"{name}[{j}] = {q[j]:.4f} is outside the joint limits {limits}")
         if rob.in_self_collision(q):
             return fail(f"invalid_{name}", f"{name} is in self-collision (exact check)")
         c = checker.clearance(q)
