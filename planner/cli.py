@@ -175,7 +175,10 @@ def cmd_bench(args) -> int:
     elif args.what == "trajopt":
         from .bench.trajopt import bench_trajopt
 
+        from .bench.trajopt import bench_injected_selfcollision
+
         out = bench_trajopt(problems=args.problems, rrtstar_budget=args.rrtstar_budget, families=args.families)
+        out["selfcollision_injection"] = bench_injected_selfcollision()
     else:
         from .reactive.bench import bench_reactive
 

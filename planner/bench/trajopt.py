@@ -115,3 +115,41 @@ def bench_trajopt(
         },
         "per_problem": results,
     }
+
+
+def bench_injected_selfcollision(trajectories: int = 20, seed: int = 0, samples: int = 50) -> dict:
+    """The paper's experiment: trajectories through an injected self-colliding configuration.
+
+    Each trajectory runs start -> q_c -> goal with q_c in exact self-collision and start, goal free.
+    Detection: the model's verdict flags at least one of ``samples`` configurations along it.
+    Then the trajectory is optimised (it seeds our NLP, no obstacles) and the result is checked
+    exactly for self-collision.
+    """
+    from ..seed import resample
+    from ..trajopt import TrajectoryOptimiser, TrajOptSettings
+    from ..verify import PathChecker
+
+    model = _cached_model("panda")
+    robot = model.robot
+    rng = np.random.default_rng(seed)
+    checker = PathChecker(robot)
+    rows = []
+    while len(rows) < trajectories:
+        q_c = robot.random_configurations(1, rng)[0]
+        if not robot.in_self_collision(q_c):
+            continue
+        start, goal = (robot.random_configurations(1, rng)[0] for _ in range(2))
+        if robot.in_self_collision(start) or robot.in_self_collision(goal):
+            continue
+        half = samples // 2
+        path = np.vstack([resample(np.vstack([start, q_c]), half), resample(np.vstack([q_c, goal]), half)])
+        exact = np.array([robot.in_self_collision(q) for q in path])
+        flagged = np.array([model.is_colliding(q) for q in path])
+        opt = TrajectoryOptimiser(model, start, goal, np.zeros((0, 3)), TrajOptSettings(waypoints=24))
+        result = opt.solve(resample(path, 24))
+        check = checker.verify(result.q)
+        rows.append({"detected": bool(flagged.any()), "exact_colliding_samples": int(exact.sum()),
+                     "flagged_samples": int(flagged.sum()), "optimised_free": bool(check.ok),
+                     "solver_status": result.status})
+    return {"trajectories": trajectories, "detected": float(np.mean([r["detected"] for r in rows])),
+            "optimised_free": float(np.mean([r["optimised_free"] for r in rows])), "rows": rows}
