@@ -19,7 +19,7 @@ from . import validate
 from .errors import ModelError
 from .resources import models_dir
 from .robot import Robot
-from .sdf.network import SPHERE_EPS, LinkSDF, value_and_gradient
+from .sdf.network import SPHERE_EPS, LinkSDF, Workspace, fast_value, value_and_gradient
 from .sdf.store import load_sdf
 
 
@@ -43,6 +43,7 @@ class CollisionModel:
         self.dtype = dtype
         self.cutoff = cutoff  # m; None evaluates every body for every point
         self.net = sdf.to(self.device)
+        self._work = Workspace()
         self._prepare()
 
     def _prepare(self) -> None:
@@ -101,7 +102,7 @@ class CollisionModel:
         if self.cutoff is None:
             if grad:
                 return value_and_gradient(net, p_body)
-            return net(p_body), None
+            return self._chunked(p_body), None
         mask = sphere < self.cutoff
         k_idx, n_idx = mask.nonzero(as_tuple=True)  # sorted by body
         out = sphere.clone()
@@ -119,10 +120,19 @@ class CollisionModel:
             val, g = value_and_gradient(self.net, x)
             g_out[k_idx, n_idx] = g[k_idx, slot]
         else:
-            with torch.no_grad():
-                val = self.net(x)
+            val = self._chunked(x)
         out[k_idx, n_idx] = val[k_idx, slot]
         return out, g_out
+
+    CHUNK = 512  # points per body per pass: activations stay in L2
+
+    def _chunked(self, x: torch.Tensor) -> torch.Tensor:
+        """Network values (K, M) for body-frame points (K, M, 3), in L2-sized chunks."""
+        M = x.shape[1]
+        if M <= self.CHUNK:
+            return fast_value(self.net, x, self._work)
+        return torch.cat([fast_value(self.net, x[:, i:i + self.CHUNK].contiguous(), self._work)
+                          for i in range(0, M, self.CHUNK)], dim=1)
 
     # --- public API --------------------------------------------------------------------------
     @torch.no_grad()
@@ -156,8 +166,8 @@ class CollisionModel:
         N = P.shape[0]
         g_body = g_body[k, torch.arange(N, device=self.device)]
         g_world = torch.einsum("nij,nj->ni", T[k, :3, :3], g_body)
-        lever = torch.cross(P[:, None, :] - origins[None], g_world[:, None, :].expand(-1, len(axes), -1), dim=-1)
-        rot = -(lever * axes[None]).sum(-1)
+        # revolute j: dD/dq_j = -w_j . ((p - o_j) x g) = -(p x g) . w_j + g . (w_j x o_j)
+        rot = g_world @ torch.cross(axes, origins, dim=-1).T - torch.cross(P, g_world, dim=-1) @ axes.T
         trans = -(g_world @ axes.T)
         J = torch.where(self._revolute[None], rot, trans) * self._ancestors[k]
         gamma, J = gamma.cpu().numpy().astype(np.float64), J.cpu().numpy().astype(np.float64)

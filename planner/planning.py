@@ -28,6 +28,7 @@ class PlanOptions:
     cloud_density: float = 1500.0  # points per m^2 sampled from a scene when no cloud is given
     verify_resolution: float = 0.01  # m of body motion between exact self-collision checks
     fallback_to_seed: bool = True  # return the exact-verified seed path if optimisation cannot verify
+    time_limit: float = 20.0  # s: no new seed or re-solve starts after this
 
 
 @cache
@@ -98,6 +99,8 @@ def solve(
     info: dict = {"seeds": 0, "solves": 0, "iterations": 0, "exact_checks": 0}
     best_seed: np.ndarray | None = None
     for attempt in range(options.seed_attempts):
+        if time.perf_counter() - t_start > options.time_limit:
+            break
         t0 = time.perf_counter()
         straight = np.vstack([start, goal])
         if attempt == 0 and checker.verify(straight, options.verify_resolution).ok:
@@ -111,7 +114,9 @@ def solve(
             continue
         best_seed = raw if best_seed is None else best_seed
         settings = options.trajopt
-        for _ in range(options.refine_attempts + 1):
+        for refine in range(options.refine_attempts + 1):
+            if refine and time.perf_counter() - t_start > options.time_limit:
+                break
             t0 = time.perf_counter()
             Q0 = resample(raw, settings.waypoints)
             result = TrajectoryOptimiser(model, start, goal, learned_cloud, settings).solve(Q0)

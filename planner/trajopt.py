@@ -38,7 +38,7 @@ class TrajOptSettings:
     ee_step_max: float = 0.15  # m, tool step
     max_iter: int = 200
     tol: float = 1e-4
-    hessian: str = "limited-memory"  # or "exact"
+    hessian: str = "exact"  # or "limited-memory" (measured slower to converge here)
     refresh: int = 4  # active-set refresh rounds
     self_margin: float = 0.0  # added to the SVM's threshold for the self-collision rows
 

@@ -125,3 +125,46 @@ def value_and_gradient(net: LinkSDF, p_body: torch.Tensor) -> tuple[torch.Tensor
         g = torch.bmm(g, net.weights[i].to(dtype).transpose(1, 2)) * slopes[i - 1]
     grad = torch.bmm(g, net.weights[0].to(dtype).transpose(1, 2))  # d mlp / d x; x = rel / scale cancels scale
     return value, grad + rel / norm
+
+
+class Workspace:
+    """Reusable activation buffers: fresh multi-MB tensors per call cost more in page faults than the maths."""
+
+    def __init__(self):
+        self._buffers: dict[tuple, list[torch.Tensor]] = {}
+
+    def get(self, net: LinkSDF, M: int, dtype: torch.dtype, device: torch.device, count: int) -> list[torch.Tensor]:
+        key = (M, dtype, device, count)
+        if key not in self._buffers:
+            if len(self._buffers) > 16:
+                self._buffers.clear()
+            sizes = [net.hidden] * net.layers + [1]
+            self._buffers[key] = [torch.empty(net.K, M, s, dtype=dtype, device=device) for s in sizes * count]
+        return self._buffers[key]
+
+
+@torch.no_grad()
+def fast_value(net: LinkSDF, p_body: torch.Tensor, work: Workspace) -> torch.Tensor:
+    """d_k (K, M) like ``net(p_body)``, with in-place activations into reused buffers."""
+    dtype = p_body.dtype
+    centre, scale = net.centre.to(dtype), net.scale.to(dtype)[:, None]
+    rel = p_body - centre[:, None, :]
+    sphere = torch.sqrt((rel * rel).sum(-1) + SPHERE_EPS**2) - net.radius.to(dtype)[:, None]
+    h = rel.div_(scale[..., None])
+    bufs = work.get(net, p_body.shape[1], dtype, p_body.device, 1)
+    last = len(net.weights) - 1
+    for i, (W, b) in enumerate(zip(net.weights, net.biases)):
+        torch.baddbmm(b.detach().to(dtype), h, W.detach().to(dtype), out=bufs[i])
+        h = bufs[i]
+        if i < last:
+            _activate_(net.act_name, h)
+    return sphere.add_(scale * h.squeeze(-1))
+
+
+def _activate_(name: str, z: torch.Tensor) -> None:
+    if name == "relu":
+        z.clamp_min_(0)
+    elif name == "silu":
+        z.mul_(torch.sigmoid(z))
+    else:
+        z.copy_(torch.nn.functional.softplus(z))
