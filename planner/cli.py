@@ -187,6 +187,12 @@ def cmd_bench(args) -> int:
     return 0
 
 
+def cmd_view(args) -> int:
+    from .viewer import view_cli
+
+    return view_cli(args.plan, args.scene, args.port, args.host, args.png)
+
+
 def cmd_react(args) -> int:
     from .reactive.bench import run_scenario_cli
 
@@ -252,6 +258,14 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--rrtstar-budget", type=float, default=50.0, help="trajopt: RRT* seconds")
     b.add_argument("--trials", type=int, default=50, help="reactive: scenarios")
     b.set_defaults(func=cmd_bench)
+
+    v = sub.add_parser("view", help="show a saved plan in the browser (or --png: render offscreen and exit)")
+    v.add_argument("plan", help="plan .json written by `planner plan`")
+    v.add_argument("--scene", help="problem/scene YAML whose obstacles and point cloud to draw")
+    v.add_argument("--port", type=int, help="default 8080 or the next free port")
+    v.add_argument("--host", default="127.0.0.1", help="address to listen on (default loopback only)")
+    v.add_argument("--png", help="write this PNG instead of serving")
+    v.set_defaults(func=cmd_view)
 
     rc = sub.add_parser("react", help="run one reactive-control scenario and write its trajectory")
     rc.add_argument("scenario", type=int, help="scenario seed")
