@@ -129,6 +129,7 @@ def cmd_train(args) -> int:
 
 def cmd_eval(args) -> int:
     from .model import load_model
+    from .resources import models_dir
 
     model = load_model(args.robot, folder=args.model)
     if args.what == "sdf":
@@ -152,6 +153,14 @@ def cmd_eval(args) -> int:
         out = evaluate_selfcollision(model.robot, model.selfcollision)
     out["robot"] = model.robot.name
     _write_json(out, args.json)
+    if args.record and args.what == "sdf":
+        from .sdf.store import SDF_META
+
+        path = Path(args.model or models_dir() / model.robot.name) / SDF_META
+        meta = json.loads(path.read_text())
+        meta["accuracy"] = {k: v for k, v in out.items() if k != "robot"}
+        path.write_text(json.dumps(meta, indent=2))
+        print(f"recorded the figures in {path}")
     return 0
 
 
@@ -239,6 +248,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--points", type=int, default=200_000, help="sdf: test points per body")
     e.add_argument("--configurations", type=int, default=100, help="sdf: whole-robot configurations")
     e.add_argument("--jobs", type=int, default=2)
+    e.add_argument("--record", action="store_true", help="sdf: also store the figures in the model's metadata")
     e.set_defaults(func=cmd_eval)
 
     r = sub.add_parser("reconstruct", help="zero and 5 cm isosurfaces of the learned SDF (mesh + PNG)")
