@@ -182,9 +182,7 @@ def cmd_bench(args) -> int:
 
         out = bench_distance(repeats=args.repeats)
     elif args.what == "trajopt":
-        from .bench.trajopt import bench_trajopt
-
-        from .bench.trajopt import bench_injected_selfcollision
+        from .bench.trajopt import bench_injected_selfcollision, bench_trajopt
 
         out = bench_trajopt(problems=args.problems, rrtstar_budget=args.rrtstar_budget, families=args.families)
         out["selfcollision_injection"] = bench_injected_selfcollision()

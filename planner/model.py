@@ -19,7 +19,7 @@ from . import validate
 from .errors import ModelError
 from .resources import models_dir
 from .robot import Robot
-from .sdf.network import SPHERE_EPS, LinkSDF, Workspace, fast_value, value_and_gradient
+from .sdf.network import SPHERE_EPS, FrozenSDF, LinkSDF
 from .sdf.store import load_sdf
 
 
@@ -43,7 +43,7 @@ class CollisionModel:
         self.dtype = dtype
         self.cutoff = cutoff  # m; None evaluates every body for every point
         self.net = sdf.to(self.device)
-        self._work = Workspace()
+        self._frozen = FrozenSDF(self.net, dtype, self.device)
         self._prepare()
 
     def _prepare(self) -> None:
@@ -94,45 +94,75 @@ class CollisionModel:
         return torch.matmul(P[None] - T[:, None, :3, 3], T[:, :3, :3])
 
     def _per_body(self, p_body: torch.Tensor, grad: bool):
-        """Distances (K, N) and, if asked, body-frame gradients (K, N, 3), skipping far bodies."""
-        net = self.net
-        rel = p_body - net.centre.to(self.dtype)[:, None, :]
+        """Distances (K, N) of body-frame points (K, N, 3) and, if asked, body-frame gradients (K, N, 3).
+
+        Pairs farther than ``cutoff`` from a body's bounding sphere get the sphere bound instead of the network.
+        """
+        frozen = self._frozen
+        rel = p_body - frozen.centre[:, None, :]
         norm = torch.sqrt((rel * rel).sum(-1) + SPHERE_EPS**2)
-        sphere = norm - net.radius.to(self.dtype)[:, None]
-        if self.cutoff is None:
-            if grad:
-                return value_and_gradient(net, p_body)
-            return self._chunked(p_body), None
-        mask = sphere < self.cutoff
-        k_idx, n_idx = mask.nonzero(as_tuple=True)  # sorted by body
-        out = sphere.clone()
+        out = norm - frozen.radius[:, None]
+        mask = torch.ones_like(out, dtype=torch.bool) if self.cutoff is None else out < self.cutoff
+        k_idx, n_idx = mask.nonzero(as_tuple=True)
         g_out = rel / norm[..., None] if grad else None
-        if k_idx.numel() == 0:
-            return out, g_out
-        counts = torch.bincount(k_idx, minlength=self.robot.K)
-        M = int(counts.max())
-        starts = torch.cumsum(counts, 0) - counts
-        slot = torch.arange(k_idx.numel(), device=self.device) - starts[k_idx]
-        order = torch.zeros(self.robot.K, M, dtype=torch.long, device=self.device)
-        order[k_idx, slot] = n_idx  # padding slots point at point 0 and are discarded below
-        x = p_body.gather(1, order[..., None].expand(-1, -1, 3))
-        if grad:
-            val, g = value_and_gradient(self.net, x)
-            g_out[k_idx, n_idx] = g[k_idx, slot]
-        else:
-            val = self._chunked(x)
-        out[k_idx, n_idx] = val[k_idx, slot]
+        if k_idx.numel():
+            order, slot = self._slots(k_idx, n_idx)
+            x = rel.gather(1, order[..., None].expand(-1, -1, 3))
+            val, g = self._networks(x, grad)
+            out[k_idx, n_idx] = val[k_idx, slot]
+            if grad:
+                g_out[k_idx, n_idx] = g[k_idx, slot]
         return out, g_out
+
+    def _slots(self, k_idx: torch.Tensor, n_idx: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Pack (body, point) pairs sorted by body into a padded (K, M) table of point indices, and each pair's slot."""
+        counts = torch.bincount(k_idx, minlength=self.robot.K)
+        slot = torch.arange(k_idx.numel(), device=self.device) - (torch.cumsum(counts, 0) - counts)[k_idx]
+        order = torch.zeros(self.robot.K, int(counts.max()), dtype=torch.long, device=self.device)
+        order[k_idx, slot] = n_idx  # padding slots point at point 0 and are discarded
+        return order, slot
 
     CHUNK = 512  # points per body per pass: activations stay in L2
 
-    def _chunked(self, x: torch.Tensor) -> torch.Tensor:
-        """Network values (K, M) for body-frame points (K, M, 3), in L2-sized chunks."""
-        M = x.shape[1]
+    def _networks(self, rel: torch.Tensor, grad: bool):
+        """Network distances (K, M) (and body-frame gradients) for points relative to body centres (K, M, 3)."""
+        if grad:
+            return self._frozen.value_and_gradient(rel)
+        M = rel.shape[1]
         if M <= self.CHUNK:
-            return fast_value(self.net, x, self._work)
-        return torch.cat([fast_value(self.net, x[:, i:i + self.CHUNK].contiguous(), self._work)
-                          for i in range(0, M, self.CHUNK)], dim=1)
+            return self._frozen.value(rel), None
+        chunks = [self._frozen.value(rel[:, i : i + self.CHUNK].contiguous()) for i in range(0, M, self.CHUNK)]
+        return torch.cat(chunks, dim=1), None
+
+    def _nearest(self, T: torch.Tensor, P: torch.Tensor, grad: bool):
+        """Gamma (N,), the nearest body (N,) and, if asked, the world-frame gradient (N, 3) of its distance.
+
+        Bodies are screened in the world frame by their bounding spheres (one ``cdist``); only the
+        (body, point) pairs within ``cutoff`` are transformed and go through the networks.
+        """
+        frozen = self._frozen
+        R, t = T[:, :3, :3], T[:, :3, 3]
+        c_world = torch.einsum("kij,kj->ki", R, frozen.centre) + t
+        sphere = torch.sqrt(torch.cdist(P, c_world).square_() + SPHERE_EPS**2) - frozen.radius  # (N, K)
+        out = sphere.T.clone()
+        mask = torch.ones_like(out, dtype=torch.bool) if self.cutoff is None else out < self.cutoff
+        k_idx, n_idx = mask.nonzero(as_tuple=True)  # sorted by body
+        if k_idx.numel():
+            order, slot = self._slots(k_idx, n_idx)
+            bias = -(torch.einsum("kj,kji->ki", t, R) + frozen.centre)[:, None, :]
+            rel = torch.baddbmm(bias, P[order], R)  # R^T (p - t) - c, (K, M, 3)
+            val, g_rel = self._networks(rel, grad)
+            out[k_idx, n_idx] = val[k_idx, slot]
+        gamma, k = out.min(0)
+        if not grad:
+            return gamma, k, None
+        diff = P - c_world[k]
+        g_world = diff / torch.sqrt((diff * diff).sum(-1, keepdim=True) + SPHERE_EPS**2)
+        if k_idx.numel():
+            hit = k[n_idx] == k_idx  # pairs that are the nearest body of their point
+            kk, nn, ss = k_idx[hit], n_idx[hit], slot[hit]
+            g_world[nn] = torch.einsum("nij,nj->ni", R[kk], g_rel[kk, ss])
+        return gamma, k, g_world
 
     # --- public API --------------------------------------------------------------------------
     @torch.no_grad()
@@ -141,8 +171,7 @@ class CollisionModel:
         q = self.robot.check_q(q)
         P = torch.as_tensor(validate.points(points), dtype=self.dtype, device=self.device)
         T, _, _ = self._kinematics(q)
-        d, _ = self._per_body(self._body_points(T, P), grad=False)
-        return d.min(0).values.cpu().numpy().astype(np.float64)
+        return self._nearest(T, P, grad=False)[0].cpu().numpy().astype(np.float64)
 
     def self_penalty(self, q) -> float:
         """P(S(q)) in [-1, 0]: 0 deep in the free region, -1 past the self-collision boundary."""
@@ -161,11 +190,7 @@ class CollisionModel:
         q = self.robot.check_q(q)
         P = torch.as_tensor(validate.points(points), dtype=self.dtype, device=self.device)
         T, axes, origins = self._kinematics(q, with_joints=True)
-        d, g_body = self._per_body(self._body_points(T, P), grad=True)
-        gamma, k = d.min(0)
-        N = P.shape[0]
-        g_body = g_body[k, torch.arange(N, device=self.device)]
-        g_world = torch.einsum("nij,nj->ni", T[k, :3, :3], g_body)
+        gamma, k, g_world = self._nearest(T, P, grad=True)
         # revolute j: dD/dq_j = -w_j . ((p - o_j) x g) = -(p x g) . w_j + g . (w_j x o_j)
         rot = g_world @ torch.cross(axes, origins, dim=-1).T - torch.cross(P, g_world, dim=-1) @ axes.T
         trans = -(g_world @ axes.T)

@@ -101,64 +101,65 @@ def _act_and_grad(name: str, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tenso
     return torch.nn.functional.softplus(z), s
 
 
-def value_and_gradient(net: LinkSDF, p_body: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """d_k (K, M) and its gradient w.r.t. the body-frame point (K, M, 3), by a fused manual backward pass."""
-    dtype = p_body.dtype
-    centre = net.centre.to(dtype)
-    scale = net.scale.to(dtype)[:, None]
-    rel = p_body - centre[:, None, :]
-    norm = torch.sqrt((rel * rel).sum(-1, keepdim=True) + SPHERE_EPS**2)
-    h = rel / scale[..., None]
-    slopes = []
-    last = len(net.weights) - 1
-    for i, (W, b) in enumerate(zip(net.weights, net.biases)):
-        z = torch.baddbmm(b.to(dtype), h, W.to(dtype))
-        if i < last:
-            h, slope = _act_and_grad(net.act_name, z)
-            slopes.append(slope)
-        else:
-            h = z
-    value = norm.squeeze(-1) - net.radius.to(dtype)[:, None] + scale * h.squeeze(-1)
-    g = net.weights[last].to(dtype).transpose(1, 2)  # (K, 1, H)
-    g = g * slopes[-1]
-    for i in range(last - 1, 0, -1):
-        g = torch.bmm(g, net.weights[i].to(dtype).transpose(1, 2)) * slopes[i - 1]
-    grad = torch.bmm(g, net.weights[0].to(dtype).transpose(1, 2))  # d mlp / d x; x = rel / scale cancels scale
-    return value, grad + rel / norm
+class FrozenSDF:
+    """The networks' tensors detached once in the evaluation dtype: the fast path does no per-call conversions."""
 
-
-class Workspace:
-    """Reusable activation buffers: fresh multi-MB tensors per call cost more in page faults than the maths."""
-
-    def __init__(self):
+    def __init__(self, net: LinkSDF, dtype: torch.dtype, device: torch.device):
+        self.K, self.hidden, self.layers, self.act_name = net.K, net.hidden, net.layers, net.act_name
+        self.W = [w.detach().to(device, dtype).contiguous() for w in net.weights]
+        self.b = [b.detach().to(device, dtype).contiguous() for b in net.biases]
+        self.centre = net.centre.to(device, dtype)
+        self.radius = net.radius.to(device, dtype)
+        self.scale = net.scale.to(device, dtype)
+        self.Wt = [w.transpose(1, 2).contiguous() for w in self.W]  # for the backward pass
         self._buffers: dict[tuple, list[torch.Tensor]] = {}
 
-    def get(self, net: LinkSDF, M: int, dtype: torch.dtype, device: torch.device, count: int) -> list[torch.Tensor]:
-        key = (M, dtype, device, count)
-        if key not in self._buffers:
+    def _bufs(self, M: int) -> list[torch.Tensor]:
+        """Activation buffers reused across calls: fresh multi-MB tensors cost more in page faults than the maths."""
+        if M not in self._buffers:
             if len(self._buffers) > 16:
                 self._buffers.clear()
-            sizes = [net.hidden] * net.layers + [1]
-            self._buffers[key] = [torch.empty(net.K, M, s, dtype=dtype, device=device) for s in sizes * count]
-        return self._buffers[key]
+            sizes = [self.hidden] * self.layers + [1]
+            self._buffers[M] = [
+                torch.empty(self.K, M, s, dtype=self.W[0].dtype, device=self.W[0].device) for s in sizes
+            ]
+        return self._buffers[M]
 
+    @torch.no_grad()
+    def value(self, rel: torch.Tensor) -> torch.Tensor:
+        """d_k (K, M) for points relative to each body's centre, rel = p_body - c_k (K, M, 3)."""
+        scale = self.scale[:, None]
+        sphere = torch.sqrt((rel * rel).sum(-1) + SPHERE_EPS**2) - self.radius[:, None]
+        h = rel / scale[..., None]
+        bufs = self._bufs(rel.shape[1])
+        last = len(self.W) - 1
+        for i in range(last + 1):
+            torch.baddbmm(self.b[i], h, self.W[i], out=bufs[i])
+            h = bufs[i]
+            if i < last:
+                _activate_(self.act_name, h)
+        return sphere.add_(scale * h.squeeze(-1))
 
-@torch.no_grad()
-def fast_value(net: LinkSDF, p_body: torch.Tensor, work: Workspace) -> torch.Tensor:
-    """d_k (K, M) like ``net(p_body)``, with in-place activations into reused buffers."""
-    dtype = p_body.dtype
-    centre, scale = net.centre.to(dtype), net.scale.to(dtype)[:, None]
-    rel = p_body - centre[:, None, :]
-    sphere = torch.sqrt((rel * rel).sum(-1) + SPHERE_EPS**2) - net.radius.to(dtype)[:, None]
-    h = rel.div_(scale[..., None])
-    bufs = work.get(net, p_body.shape[1], dtype, p_body.device, 1)
-    last = len(net.weights) - 1
-    for i, (W, b) in enumerate(zip(net.weights, net.biases)):
-        torch.baddbmm(b.detach().to(dtype), h, W.detach().to(dtype), out=bufs[i])
-        h = bufs[i]
-        if i < last:
-            _activate_(net.act_name, h)
-    return sphere.add_(scale * h.squeeze(-1))
+    @torch.no_grad()
+    def value_and_gradient(self, rel: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """d_k (K, M) and its gradient w.r.t. the body-frame point (K, M, 3), by a fused manual backward pass."""
+        scale = self.scale[:, None]
+        norm = torch.sqrt((rel * rel).sum(-1, keepdim=True) + SPHERE_EPS**2)
+        h = rel / scale[..., None]
+        slopes = []
+        last = len(self.W) - 1
+        for i in range(last + 1):
+            z = torch.baddbmm(self.b[i], h, self.W[i])
+            if i < last:
+                h, slope = _act_and_grad(self.act_name, z)
+                slopes.append(slope)
+            else:
+                h = z
+        value = norm.squeeze(-1) - self.radius[:, None] + scale * h.squeeze(-1)
+        g = self.Wt[last] * slopes[-1]
+        for i in range(last - 1, 0, -1):
+            g = torch.bmm(g, self.Wt[i]).mul_(slopes[i - 1])
+        return value, torch.bmm(g, self.Wt[0]).add_(rel / norm)
 
 
 def _activate_(name: str, z: torch.Tensor) -> None:
@@ -168,3 +169,13 @@ def _activate_(name: str, z: torch.Tensor) -> None:
         z.mul_(torch.sigmoid(z))
     else:
         z.copy_(torch.nn.functional.softplus(z))
+
+
+def value_and_gradient(net: LinkSDF, p_body: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """d_k (K, M) and its gradient w.r.t. body-frame points (K, M, 3); frozen weights cached per dtype/device."""
+    key = (p_body.dtype, p_body.device)
+    cache = net.__dict__.setdefault("_frozen_cache", {})
+    if key not in cache:
+        cache[key] = FrozenSDF(net, p_body.dtype, p_body.device)
+    frozen = cache[key]
+    return frozen.value_and_gradient(p_body - frozen.centre[:, None, :])
