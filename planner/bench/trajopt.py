@@ -148,8 +148,18 @@ def bench_injected_selfcollision(trajectories: int = 20, seed: int = 0, samples:
         opt = TrajectoryOptimiser(model, start, goal, np.zeros((0, 3)), TrajOptSettings(waypoints=24))
         result = opt.solve(resample(path, 24))
         check = checker.verify(result.q)
-        rows.append({"detected": bool(flagged.any()), "exact_colliding_samples": int(exact.sum()),
-                     "flagged_samples": int(flagged.sum()), "optimised_free": bool(check.ok),
-                     "solver_status": result.status})
-    return {"trajectories": trajectories, "detected": float(np.mean([r["detected"] for r in rows])),
-            "optimised_free": float(np.mean([r["optimised_free"] for r in rows])), "rows": rows}
+        rows.append(
+            {
+                "detected": bool(flagged.any()),
+                "exact_colliding_samples": int(exact.sum()),
+                "flagged_samples": int(flagged.sum()),
+                "optimised_free": bool(check.ok),
+                "solver_status": result.status,
+            }
+        )
+    return {
+        "trajectories": trajectories,
+        "detected": float(np.mean([r["detected"] for r in rows])),
+        "optimised_free": float(np.mean([r["optimised_free"] for r in rows])),
+        "rows": rows,
+    }
