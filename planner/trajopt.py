@@ -36,9 +36,9 @@ class TrajOptSettings:
     midpoints: bool = True  # also constrain each segment's midpoint
     step_max: float = 0.35  # rad, joint-space step norm
     ee_step_max: float = 0.15  # m, tool step
-    max_iter: int = 200
-    tol: float = 1e-4
-    hessian: str = "exact"  # or "limited-memory" (measured slower to converge here)
+    max_iter: int = 60
+    tol: float = 1e-3
+    hessian: str = "limited-memory"  # or "exact": fewer iterations, but building its Hessian costs 1-2 s per NLP
     refresh: int = 4  # active-set refresh rounds
     self_margin: float = 0.0  # added to the SVM's threshold for the self-collision rows
 
@@ -82,6 +82,29 @@ def _location_configs(Q: np.ndarray, midpoints: bool) -> tuple[np.ndarray, np.nd
     w = (taus - lo)[:, None]
     hi = np.minimum(lo + 1, T - 1)
     return taus, (1 - w) * Q[lo] + w * Q[hi]
+
+
+_SMOOTH: dict[tuple[int, int], ca.Function] = {}
+
+
+def _smooth_terms(robot, T: int) -> ca.Function:
+    """SX Function (X (n(T-2),), start, goal) -> (eq. 10 cost, step rows (2(T-1),)), cached per robot and T.
+
+    Scalar SX keeps the cost's and step rows' exact Hessian cheap; the network rows stay MX matrix products.
+    """
+    key = (id(robot), T)
+    if key not in _SMOOTH:
+        n = robot.n
+        X, a, b = ca.SX.sym("X", n * (T - 2)), ca.SX.sym("start", n), ca.SX.sym("goal", n)
+        cols = [a] + [X[t * n:(t + 1) * n] for t in range(T - 2)] + [b]
+        fk, tool = robot.fk_casadi, robot.tool_fk_casadi
+        origins = [ca.horzcat(*[Tk[:3, 3] for Tk in fk(c)]) for c in cols]
+        ee = [tool(c)[:3, 3] for c in cols]
+        cost = sum(ca.sumsqr(origins[t + 1] - origins[t]) for t in range(T - 1))
+        steps = ca.vertcat(*[ca.vertcat(ca.sumsqr(cols[t + 1] - cols[t]), ca.sumsqr(ee[t + 1] - ee[t]))
+                             for t in range(T - 1)])
+        _SMOOTH[key] = ca.Function("trajopt_smooth", [X, a, b], [cost, steps])
+    return _SMOOTH[key]
 
 
 class TrajectoryOptimiser:
@@ -151,10 +174,10 @@ class TrajectoryOptimiser:
         X = ca.MX.sym("q", n, T - 2)
         Q = ca.horzcat(ca.DM(self.start), X, ca.DM(self.goal))
         cols = [Q[:, t] for t in range(T)]
-        fk, tool = robot.fk_casadi, robot.tool_fk_casadi
-        origins = [ca.horzcat(*[Tk[:3, 3] for Tk in fk(c)]) for c in cols]
-        cost = sum(ca.sumsqr(origins[t + 1] - origins[t]) for t in range(T - 1))
-        g, lbg, ubg, rows = [], [], [], {"collision": 0, "self": 0, "step": 0, "ee_step": 0}
+        fk = robot.fk_casadi
+        cost, steps = _smooth_terms(robot, T)(ca.vec(X), self.start, self.goal)
+        g, lbg, ubg = [steps], [np.tile([-np.inf], 2 * (T - 1))], [np.tile([s.step_max**2, s.ee_step_max**2], T - 1)]
+        rows = {"collision": 0, "self": 0, "step": T - 1, "ee_step": T - 1}
         taus = _location_configs(Q0, s.midpoints)[0]
         eps = self.eps(taus)
         for i, tau in enumerate(taus):
@@ -179,13 +202,6 @@ class TrajectoryOptimiser:
                 lbg.append([self.s_min])
                 ubg.append([np.inf])
                 rows["self"] += 1
-        ee = [tool(c)[:3, 3] for c in cols]
-        for t in range(T - 1):
-            g += [ca.sumsqr(cols[t + 1] - cols[t]), ca.sumsqr(ee[t + 1] - ee[t])]
-            lbg += [[-np.inf], [-np.inf]]
-            ubg += [[s.step_max**2], [s.ee_step_max**2]]
-            rows["step"] += 1
-            rows["ee_step"] += 1
         nlp = {"x": ca.vec(X), "f": cost, "g": ca.vertcat(*g)}
         opts = {
             "ipopt.print_level": 0,
@@ -225,7 +241,7 @@ class TrajectoryOptimiser:
             X = np.array(sol["x"]).reshape(-1, n)
             Q = np.vstack([self.start, X, self.goal])
             grown, worst = self.select(Q, active)
-            if worst <= 1e-4 and sum(v.size for v in grown.values()) == sum(v.size for v in active.values()):
+            if worst <= 1e-4:  # no point outside the active set violates the clearance
                 break
             active = grown
         return TrajOptResult(
