@@ -17,7 +17,7 @@ from .robot import Robot
 class SeedSettings:
     planner: str = "rrtconnect"  # or "rrtstar"
     time_limit: float = 5.0  # s per attempt
-    resolution: float = 0.01  # OMPL motion-check resolution, fraction of the space's extent
+    resolution: float = 0.02  # rad, joint-space step between OMPL's motion checks
     simplify: bool = True  # shortcut and smooth the raw path
     seed: int = 0
 
@@ -39,7 +39,7 @@ def plan_joint_path(
     space.setBounds(bounds)
     si = ob.SpaceInformation(space)
     si.setStateValidityChecker(lambda s: bool(is_valid(np.array([s[i] for i in range(n)]))))
-    si.setStateValidityCheckingResolution(settings.resolution)
+    si.setStateValidityCheckingResolution(min(1.0, settings.resolution / space.getMaximumExtent()))
     si.setup()
     a, b = space.allocState(), space.allocState()
     for i in range(n):

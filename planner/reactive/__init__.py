@@ -1,0 +1,53 @@
+"""Reactive control around moving obstacles: NEO (exact closest points) and NEO-SS (the learned distance D).
+
+Both controllers are one QP (``ReactiveController``) built once and assembled from small terms: the
+pose servo and manipulability objective (``tasks``), joint-limit and obstacle velocity dampers
+(``limits``, ``neo``, ``neoss``). ``sim`` draws and simulates moving-sphere scenarios, judged by the
+exact geometry; ``bench`` compares the controllers.
+"""
+
+from .bench import CONTROLLERS, bench_reactive, plot_distance, run_scenario_cli
+from .configuration import ArmConfiguration
+from .controller import ControllerSettings, QPData, QPSolver, ReactiveController, StepResult, build_servo
+from .limits import Constraint, DamperSettings, JointLimitDamper, Limit, damper_constraint
+from .neo import ClosestPointObstacles, build_neo
+from .neoss import LearnedObstacles, SelfCollisionDamper, SelfPenalty, WorstPoints, build_neoss
+from .sim import MovingSphere, RunResult, Scenario, ScenarioSettings, make_scenario, simulate
+from .tasks import ManipulabilityTask, PoseTask, manipulability_and_gradient
+from .world import Observation
+
+__all__ = [
+    "CONTROLLERS",
+    "ArmConfiguration",
+    "ClosestPointObstacles",
+    "Constraint",
+    "ControllerSettings",
+    "DamperSettings",
+    "JointLimitDamper",
+    "LearnedObstacles",
+    "Limit",
+    "ManipulabilityTask",
+    "MovingSphere",
+    "Observation",
+    "PoseTask",
+    "QPData",
+    "QPSolver",
+    "ReactiveController",
+    "RunResult",
+    "Scenario",
+    "ScenarioSettings",
+    "SelfCollisionDamper",
+    "SelfPenalty",
+    "StepResult",
+    "WorstPoints",
+    "bench_reactive",
+    "build_neo",
+    "build_neoss",
+    "build_servo",
+    "damper_constraint",
+    "make_scenario",
+    "manipulability_and_gradient",
+    "plot_distance",
+    "run_scenario_cli",
+    "simulate",
+]

@@ -1,0 +1,198 @@
+"""The reactive QP (NEO, Haviland & Corke 2021), built once as a CasADi ``conic`` problem and re-solved every step.
+
+Decision x = (qdot, delta) in R^(n+6). Minimise 1/2 x^T Q x + c^T x with Q = diag(lambda_q I_n, 1/e I_6)
+(e the summed pose error, so the slack grows dear as the target nears) and c = (-J_m, 0); subject to
+J_e qdot + delta = nu (the pose servo), the limits' rows G qdot <= h, |qdot| <= the velocity limits
+and |delta| <= the slack bound. The sparsity is fixed when the controller is built (6 equality rows
+plus each limit's ``max_rows``); unused rows get G = 0, h = +inf, so only numbers change per step.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from enum import Enum
+
+import casadi as ca
+import numpy as np
+
+from ..errors import PlannerError
+from ..robot import Robot
+from .configuration import ArmConfiguration
+from .limits import DamperSettings, JointLimitDamper, Limit
+from .tasks import ManipulabilityTask, PoseTask
+from .world import Observation
+
+
+class QPSolver(Enum):
+    """CasADi conic plugins the controller can use."""
+
+    QPOASES = "qpoases"
+    OSQP = "osqp"
+
+
+@dataclass(frozen=True)
+class ControllerSettings:
+    """NEO's settings (the robotics-toolbox example's values unless noted) and the paper's damper values."""
+
+    gain: float = 1.0  # 1/s, pose servo gain (reference: 0.5-1.0)
+    threshold: float = 0.01  # summed |pose error| (m + rad) below which the target is reached
+    joint_weight: float = 0.01  # lambda_q, weight of qdot in Q
+    min_error: float = 1e-3  # floor of e in the slack weight 1/e (keeps Q finite at the target)
+    manipulability_weight: float = 1.0  # c = -weight * J_m
+    slack_bound: float = 10.0  # |delta| bound (m/s, rad/s)
+    joints: DamperSettings = field(default_factory=lambda: DamperSettings(0.9, 0.05, 1.0))  # rad, rad, rad/s
+    obstacles: DamperSettings = field(default_factory=lambda: DamperSettings(0.4, 0.02, 1.0))  # m, m, m/s (paper)
+    self_collision: DamperSettings = field(default_factory=lambda: DamperSettings(-0.01, -0.1, 1.0))  # P units
+    obstacle_rows: int = 64  # fixed maximum number of obstacle rows (NEO: 16 moving Panda collision objects x 3)
+    solver: QPSolver = QPSolver.QPOASES
+
+
+@dataclass(frozen=True)
+class QPData:
+    """One step's QP: minimise 1/2 x^T diag(H) x + g^T x s.t. lba <= A x <= uba, lbx <= x <= ubx."""
+
+    H: np.ndarray  # (n + 6,) diagonal of Q
+    g: np.ndarray  # (n + 6,)
+    A: np.ndarray  # (6 + rows, n + 6): the servo equality, then each limit's rows in order
+    lba: np.ndarray
+    uba: np.ndarray
+    lbx: np.ndarray
+    ubx: np.ndarray
+
+
+@dataclass(frozen=True)
+class StepResult:
+    """What one control step decided."""
+
+    qdot: np.ndarray  # (n,) rad/s; zero when the solver failed
+    slack: np.ndarray  # (6,) delta, tool frame (m/s, rad/s)
+    error: np.ndarray  # (6,) pose error, tool frame (m, rad)
+    arrived: bool
+    ok: bool  # False: the QP solve failed, the arm holds still, and the failure was counted
+    status: str  # the solver's return status
+    active_rows: int  # inequality rows with a finite bound
+
+
+class ReactiveController:
+    """NEO-type QP controller for one robot and a fixed set of limits; ``step`` gives qdot for one period."""
+
+    def __init__(self, robot: Robot, limits: Sequence[Limit], settings: ControllerSettings | None = None):
+        self.robot = robot
+        self.settings = settings or ControllerSettings()
+        self.limits = list(limits)
+        self.conf = ArmConfiguration(robot)
+        s, n = self.settings, robot.n
+        self.pose_task = PoseTask(robot.tool_frame_id, s.gain, s.threshold)
+        self.manipulability = ManipulabilityTask(robot.tool_frame_id, s.manipulability_weight)
+        self.rows = sum(limit.max_rows for limit in self.limits)
+        self._mask = np.zeros((6 + self.rows, n + 6), dtype=bool)
+        self._mask[:, :n] = True
+        self._mask[np.arange(6), n + np.arange(6)] = True
+        rows, cols = np.nonzero(self._mask)
+        self._a_sparsity = ca.Sparsity.triplet(*self._mask.shape, rows.tolist(), cols.tolist())
+        self._h_sparsity = ca.Sparsity.diag(n + 6)
+        self._messages = io.StringIO()
+        self.solver = self._build_solver()
+        self.lbx = -np.concatenate([robot.velocity_limits, np.full(6, s.slack_bound)])
+        self.ubx = -self.lbx
+        self.failures = 0  # solves that failed (the arm held still instead)
+        self.steps = 0  # solves attempted
+
+    def _build_solver(self) -> ca.Function:
+        problem = {"h": self._h_sparsity, "a": self._a_sparsity}
+        if self.settings.solver is QPSolver.QPOASES:
+            # qpOASES' default homotopy start (ramping, bounds initially at their lower value) fails with
+            # "division by zero" on about 1 in 12 of these QPs when started cold; these two settings do not
+            options = {
+                "printLevel": "none",
+                "enableRamping": False,
+                "initialStatusBounds": "inactive",
+                "error_on_fail": False,
+            }
+        else:
+            options = {
+                "osqp": {"verbose": False, "eps_abs": 1e-6, "eps_rel": 1e-6},
+                "error_on_fail": False,
+                "warm_start_primal": True,
+            }
+        # qpOASES prints a licence banner on construction whatever printLevel says; CasADi routes it to sys.stdout
+        with contextlib.redirect_stdout(io.StringIO()):
+            return ca.conic("neo_qp", self.settings.solver.value, problem, options)
+
+    def reset(self) -> None:
+        """A fresh solver. qpOASES warm-starts from its last active set: runs repeat exactly only after a reset,
+        and after a failed solve every later warm start fails too, so ``step`` resets after each failure."""
+        self.solver = self._build_solver()
+
+    def set_target(self, T_world_target: np.ndarray) -> None:
+        """Tool target pose (4, 4), world-from-tool."""
+        self.pose_task.set_target(T_world_target)
+
+    def build_qp(self, q: np.ndarray, world: Observation) -> tuple[QPData, np.ndarray]:
+        """The QP at configuration q (n,) rad for this observation, and the pose error (6,); solving is separate."""
+        self.conf.update(q)
+        s, n = self.settings, self.robot.n
+        error = self.pose_task.compute_error(self.conf)
+        e = max(float(np.abs(error).sum()), s.min_error)
+        H = np.concatenate([np.full(n, s.joint_weight), np.full(6, 1.0 / e)])
+        g = np.concatenate([-s.manipulability_weight * self.manipulability.compute_gradient(self.conf), np.zeros(6)])
+        A = np.zeros((6 + self.rows, n + 6))
+        A[:6, :n] = self.pose_task.compute_jacobian(self.conf)
+        A[:6, n:] = np.eye(6)
+        nu = self.pose_task.gain * error
+        upper = np.full(6 + self.rows, np.inf)
+        upper[:6] = nu
+        row = 6
+        for limit in self.limits:
+            G, h = limit.compute_qp_inequalities(self.conf, world)
+            if len(h) > limit.max_rows:
+                raise PlannerError(f"{type(limit).__name__} gave {len(h)} rows; its max_rows is {limit.max_rows}")
+            finite = np.isfinite(h)
+            A[row : row + len(h), :n] = np.where(finite[:, None], G, 0.0)
+            upper[row : row + len(h)] = h
+            row += limit.max_rows
+        lower = np.full(6 + self.rows, -np.inf)
+        lower[:6] = nu
+        return QPData(H, g, A, lower, upper, self.lbx, self.ubx), error
+
+    def solve(self, qp: QPData) -> tuple[np.ndarray, bool, str]:
+        """x (n + 6,), success, solver status. A failed solve is reported, never hidden."""
+        with contextlib.redirect_stdout(self._messages):  # qpOASES reports failures on stdout; the status says it
+            sol = self.solver(
+                h=ca.DM(self._h_sparsity, qp.H),
+                g=qp.g,
+                a=ca.DM(self._a_sparsity, qp.A.T[self._mask.T]),
+                lba=qp.lba,
+                uba=qp.uba,
+                lbx=qp.lbx,
+                ubx=qp.ubx,
+            )
+        self._messages.seek(0)
+        self._messages.truncate()
+        stats = self.solver.stats()
+        x = np.asarray(sol["x"]).ravel()
+        ok = bool(stats["success"]) and bool(np.all(np.isfinite(x)))
+        return x, ok, str(stats["return_status"])
+
+    def step(self, q: np.ndarray, world: Observation) -> StepResult:
+        """Joint velocities for the next period at q (n,) rad; a failed solve holds still (qdot = 0) and is counted."""
+        q = self.robot.check_q(q)
+        qp, error = self.build_qp(q, world)
+        x, ok, status = self.solve(qp)
+        n = self.robot.n
+        self.steps += 1
+        if not ok:
+            self.failures += 1
+            self.reset()
+            x = np.zeros(n + 6)
+        active = int(np.isfinite(qp.uba[6:]).sum())
+        return StepResult(x[:n], x[n:], error, self.pose_task.arrived(error), ok, status, active)
+
+
+def build_servo(robot: Robot, settings: ControllerSettings | None = None) -> ReactiveController:
+    """NEO without obstacle rows (joint-limit dampers only): the naive straight-to-target motion."""
+    settings = settings or ControllerSettings()
+    return ReactiveController(robot, [JointLimitDamper(robot.lower, robot.upper, settings.joints)], settings)

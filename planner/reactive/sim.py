@@ -1,0 +1,318 @@
+"""Moving-sphere scenarios and their kinematic simulation, judged every step by the exact geometry.
+
+A scenario: the arm servos from a start configuration to a reachable tool pose (the FK of a nearby
+collision-free configuration) while 1-3 spheres fly at it. Each sphere is aimed so that it would hit
+the arm along the naive motion (the same QP without obstacle rows): its centre passes through a
+point on an arm body at the instant the naive motion reaches it. Spheres start 0.5-1.0 m from that
+point and never pass near the shoulder (links 0-2), which cannot dodge. Controllers see the spheres
+as surface point clouds (re-sampled every step) with a known speed bound, or, for NEO, as exact
+primitives with their velocities. The body names in the settings are the Panda's.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+import trimesh
+
+from ..errors import InputError
+from ..geometry import Obstacle
+from ..robot import Robot
+from .controller import ReactiveController
+from .world import Observation
+
+
+@dataclass(frozen=True)
+class ScenarioSettings:
+    """How scenarios are drawn and simulated."""
+
+    duration: float = 10.0  # s, simulated time (the time limit for reaching the target)
+    dt: float = 0.01  # s, control period and integration step
+    max_spheres: int = 3  # 1..max_spheres spheres per scenario
+    radius: tuple[float, float] = (0.05, 0.10)  # m, sphere radius range
+    speed: tuple[float, float] = (0.15, 0.25)  # m/s, sphere speed range (about 0.2 m/s, as in the paper)
+    distance: tuple[float, float] = (0.5, 1.0)  # m, a sphere's start distance from its aim point
+    points_per_sphere: int = 200  # surface samples per sphere per step
+    joint_margin: float = 0.1  # rad, start and goal configurations this far inside the joint limits
+    goal_step: float = 1.0  # rad, goal = start + U(-goal_step, goal_step) per joint
+    travel: tuple[float, float] = (0.3, 0.8)  # m, tool travel between start and target
+    min_height: float = 0.05  # m, tool above the base plane at start and goal
+    self_clearance: float = 0.01  # m, exact self distance at start and goal
+    start_clearance: float = 0.2  # m, every sphere at least this far from the arm at t = 0
+    base_clearance: float = 0.15  # m, sphere paths stay this far from the shoulder bodies (at the start)
+    aim_bodies: tuple[str, ...] = (
+        "panda_link3",
+        "panda_link4",
+        "panda_link5",
+        "panda_link6",
+        "panda_link7",
+        "panda_hand",
+    )  # bodies the spheres are aimed at
+    shoulder_bodies: tuple[str, ...] = ("panda_link0", "panda_link1", "panda_link2")  # cannot move out of the way
+    attempts: int = 1000  # draws allowed for the configurations and for each sphere before giving up
+
+    @property
+    def steps(self) -> int:
+        return round(self.duration / self.dt)
+
+
+@dataclass(frozen=True)
+class MovingSphere:
+    """A sphere moving at constant velocity: centre(t) = centre + velocity t."""
+
+    centre: np.ndarray  # (3,) m at t = 0
+    velocity: np.ndarray  # (3,) m/s
+    radius: float  # m
+
+    def at(self, t: float) -> Obstacle:
+        pose = np.eye(4)
+        pose[:3, 3] = self.centre + self.velocity * t
+        return Obstacle("sphere", (self.radius,), pose, "moving sphere")
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One reproducible reactive-control problem."""
+
+    seed: int
+    q_start: np.ndarray  # (n,) rad
+    q_goal: np.ndarray  # (n,) rad; its tool pose is the target
+    target: np.ndarray  # (4, 4) world-from-tool target
+    spheres: tuple[MovingSphere, ...]
+    aims: tuple[str, ...]  # body each sphere was aimed at
+    naive_collision_time: float | None  # s, when the naive motion first collides (None: never)
+    naive_reach_time: float | None  # s, when the naive motion reaches the target (None: not within the duration)
+
+    def obstacles_at(self, t: float) -> list[Obstacle]:
+        return [s.at(t) for s in self.spheres]
+
+    def observe(self, t: float, count: int, rng: np.random.Generator) -> Observation:
+        """What the controllers see at time t: exact spheres and velocities, and fresh surface samples."""
+        obstacles = self.obstacles_at(t)
+        v = rng.normal(size=(len(obstacles), count, 3))
+        v /= np.linalg.norm(v, axis=2, keepdims=True)
+        points = np.concatenate([o.pose[:3, 3] + o.size[0] * u for o, u in zip(obstacles, v)]).reshape(-1, 3)
+        labels = np.repeat(np.arange(len(obstacles)), count)
+        velocities = np.array([s.velocity for s in self.spheres]).reshape(-1, 3)
+        speed = float(np.linalg.norm(velocities, axis=1).max()) if len(velocities) else 0.0
+        return Observation(tuple(obstacles), velocities, points, labels, speed)
+
+
+@dataclass
+class RunResult:
+    """One simulated run; per-step arrays have one entry per judged step."""
+
+    controller: str
+    seed: int
+    t: np.ndarray  # (S,) s
+    q: np.ndarray  # (S, n) rad
+    clearance: np.ndarray  # (S,) m, exact minimum robot-obstacle distance
+    collided: bool  # an obstacle contact or a self-collision (exact) at some step
+    self_collided: bool
+    collision_time: float | None  # s
+    reached: bool  # the pose error fell below the threshold within the duration
+    reach_time: float | None  # s
+    final_error: float  # summed |pose error| (m + rad) at the last step
+    within_limits: bool  # every configuration inside the joint limits
+    solver_failures: int
+    step_ms: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (S - 1,) controller wall time per step
+    step_cpu_ms: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (S - 1,) its thread CPU time
+
+    @property
+    def success(self) -> bool:
+        return not self.collided
+
+    def to_json(self) -> dict:
+        return {
+            "controller": self.controller,
+            "seed": self.seed,
+            "t": self.t.round(4).tolist(),
+            "q": self.q.round(6).tolist(),
+            "min_distance": self.clearance.round(6).tolist(),
+            "collided": self.collided,
+            "self_collided": self.self_collided,
+            "collision_time": self.collision_time,
+            "reached": self.reached,
+            "reach_time": self.reach_time,
+            "final_error": self.final_error,
+            "within_limits": self.within_limits,
+            "solver_failures": self.solver_failures,
+            "step_ms_median": float(np.median(self.step_ms)) if len(self.step_ms) else None,
+        }
+
+    def save(self, path: str | Path) -> Path:
+        path = Path(path)
+        path.write_text(json.dumps(self.to_json()))
+        return path
+
+
+def self_distance(robot: Robot, q: np.ndarray) -> float:
+    """Exact minimum distance (m) over the SRDF-filtered self-collision pairs (coal; a few ms)."""
+    geometry = robot.geometry
+    data = robot.model.createData()
+    pin.computeDistances(robot.model, data, geometry.self_model, geometry.self_data, q)
+    return float(min(r.min_distance for r in geometry.self_data.distanceResults))
+
+
+def _valid_configuration(robot: Robot, q: np.ndarray, settings: ScenarioSettings) -> bool:
+    return robot.frame_pose(q)[2, 3] > settings.min_height and self_distance(robot, q) > settings.self_clearance
+
+
+def naive_motion(
+    robot: Robot, servo: ReactiveController, q_start: np.ndarray, target: np.ndarray, settings: ScenarioSettings
+) -> tuple[np.ndarray, float | None]:
+    """(S + 1, n) configurations of the obstacle-free servo from q_start towards target, and its reach time (s)."""
+    servo.reset()
+    servo.set_target(target)
+    q, out, world, reach = q_start.copy(), [q_start.copy()], Observation(), None
+    for i in range(settings.steps):
+        result = servo.step(q, world)
+        if result.arrived and reach is None:
+            reach = i * settings.dt
+        q = q + settings.dt * result.qdot
+        out.append(q.copy())
+    return np.array(out), reach
+
+
+def _base_clear(robot: Robot, q: np.ndarray, sphere: MovingSphere, settings: ScenarioSettings) -> bool:
+    """The sphere's whole path keeps ``base_clearance`` from the shoulder bodies at q (exact, on 5 cm steps)."""
+    length = np.linalg.norm(sphere.velocity) * settings.duration
+    t = np.linspace(0.0, settings.duration, max(2, int(length / 0.05) + 1))
+    path = sphere.centre + t[:, None] * sphere.velocity
+    poses = robot.body_poses(q)
+    for name in settings.shoulder_bodies:
+        k = robot.bodies.index(name)
+        T = poses[k]
+        clearance = robot.geometry.body_distance(k, (path - T[:3, 3]) @ T[:3, :3]).min() - sphere.radius
+        if clearance < settings.base_clearance:
+            return False
+    return True
+
+
+def first_collision(robot: Robot, Q: np.ndarray, spheres: tuple[MovingSphere, ...], dt: float) -> float | None:
+    """Time (s) of the first exact contact of configurations Q (S, n) sampled every dt with the spheres."""
+    for i, q in enumerate(Q):
+        if robot.geometry.obstacle_clearance(q, [s.at(i * dt) for s in spheres]) <= 0:
+            return i * dt
+    return None
+
+
+def make_scenario(
+    robot: Robot, seed: int, servo: ReactiveController, settings: ScenarioSettings | None = None
+) -> Scenario:
+    """A deterministic scenario for ``seed``; ``servo`` (``build_servo``) gives the naive motion spheres aim at."""
+    settings = settings or ScenarioSettings()
+    rng = np.random.default_rng([seed, 0])
+    lower, upper = robot.lower + settings.joint_margin, robot.upper - settings.joint_margin
+    for _ in range(settings.attempts):
+        q_start = rng.uniform(lower, upper)
+        if not _valid_configuration(robot, q_start, settings):
+            continue
+        q_goal = np.clip(q_start + rng.uniform(-settings.goal_step, settings.goal_step, robot.n), lower, upper)
+        travel = np.linalg.norm(robot.frame_pose(q_goal)[:3, 3] - robot.frame_pose(q_start)[:3, 3])
+        if settings.travel[0] <= travel <= settings.travel[1] and _valid_configuration(robot, q_goal, settings):
+            break
+    else:
+        raise InputError(f"no start/goal pair met {settings} in {settings.attempts} draws (seed {seed})")
+    target = robot.frame_pose(q_goal)
+    Q, naive_reach = naive_motion(robot, servo, q_start, target, settings)
+    spheres, aims = [], []
+    for _ in range(rng.integers(1, settings.max_spheres + 1)):
+        for _ in range(settings.attempts):
+            radius = rng.uniform(*settings.radius)
+            speed = rng.uniform(*settings.speed)
+            distance = rng.uniform(*settings.distance)
+            step = min(round(distance / speed / settings.dt), settings.steps)
+            body = str(rng.choice(settings.aim_bodies))
+            k = robot.bodies.index(body)
+            point, _ = trimesh.sample.sample_surface(robot.bodies_info[k].mesh, 1, seed=int(rng.integers(2**31)))
+            T = robot.body_poses(Q[step])[k]
+            aim = T[:3, :3] @ point[0] + T[:3, 3]
+            direction = rng.normal(size=3)
+            direction /= np.linalg.norm(direction)
+            sphere = MovingSphere(aim - distance * direction, speed * direction, radius)
+            start = robot.geometry.obstacle_clearance(q_start, [sphere.at(0.0)])
+            if start >= settings.start_clearance and _base_clear(robot, q_start, sphere, settings):
+                break
+        else:
+            raise InputError(f"no sphere path met {settings} in {settings.attempts} draws (seed {seed})")
+        spheres.append(sphere)
+        aims.append(body)
+    spheres = tuple(spheres)
+    return Scenario(
+        seed,
+        q_start,
+        q_goal,
+        target,
+        spheres,
+        tuple(aims),
+        first_collision(robot, Q, spheres, settings.dt),
+        naive_reach,
+    )
+
+
+def simulate(
+    robot: Robot,
+    controller: ReactiveController,
+    scenario: Scenario,
+    name: str,
+    settings: ScenarioSettings | None = None,
+) -> RunResult:
+    """Run ``controller`` on ``scenario``: q += qdot dt, the exact judge at every step, stop at the first collision.
+
+    The step time is the controller's ``step`` alone (kinematics, obstacle rows, QP), not the judge.
+    """
+    settings = settings or ScenarioSettings()
+    rng = np.random.default_rng([scenario.seed, 1])  # the point-cloud stream: the same for every controller
+    controller.reset()
+    controller.set_target(scenario.target)
+    failures0 = controller.failures
+    q = scenario.q_start.copy()
+    ts, qs, clear, wall, cpu = [], [], [], [], []
+    collided = self_hit = False
+    reach_time = None
+    error = np.zeros(6)
+    within = True
+    for i in range(settings.steps + 1):
+        t = i * settings.dt
+        ts.append(t)
+        qs.append(q.copy())
+        clear.append(robot.geometry.obstacle_clearance(q, scenario.obstacles_at(t)))
+        self_hit = robot.geometry.in_self_collision(q)
+        within &= bool(np.all((q >= robot.lower) & (q <= robot.upper)))
+        if clear[-1] <= 0 or self_hit:
+            collided = True
+            break
+        if i == settings.steps:
+            break
+        world = scenario.observe(t, settings.points_per_sphere, rng)
+        w0, c0 = time.perf_counter(), time.thread_time()
+        result = controller.step(q, world)
+        cpu.append(time.thread_time() - c0)
+        wall.append(time.perf_counter() - w0)
+        error = result.error
+        if result.arrived and reach_time is None:
+            reach_time = t
+        q = q + settings.dt * result.qdot
+    return RunResult(
+        name,
+        scenario.seed,
+        np.array(ts),
+        np.array(qs),
+        np.array(clear),
+        collided,
+        self_hit,
+        ts[-1] if collided else None,
+        reach_time is not None,
+        reach_time,
+        float(np.abs(error).sum()),
+        within,
+        controller.failures - failures0,
+        1e3 * np.array(wall),
+        1e3 * np.array(cpu),
+    )

@@ -1,0 +1,51 @@
+"""The UR5 through the same code paths as the Panda: nothing Panda-specific in the pipeline."""
+
+import numpy as np
+import pytest
+import torch
+
+import planner
+from planner.resources import models_dir, problems_dir
+
+
+@pytest.fixture(scope="module")
+def ur5_model():
+    return planner.load_model("ur5")
+
+
+def test_both_robots_load_through_the_same_paths(panda, ur5):
+    for robot, n, K in ((panda, 7, 9), (ur5, 6, 8)):
+        assert robot.n == n and robot.K == K
+        assert robot.fk_casadi.n_out() == K
+        q = 0.5 * (robot.lower + robot.upper)
+        assert robot.body_poses(q).shape == (K, 4, 4)
+        assert robot.exact_distance(q, np.zeros((3, 3))).shape == (3,)
+
+
+def test_ur5_learned_model_matches_twin_and_exact(ur5_model, ur5, rng):
+    exact = ur5_model.to(dtype=torch.float64)
+    exact.cutoff = None
+    P = rng.uniform([-0.6, -0.6, 0.0], [0.6, 0.6, 1.0], size=(40, 3))
+    f = exact.casadi(len(P))
+    for q in ur5.random_configurations(3, rng):
+        d, J = exact.distance_and_jacobian(q, P)
+        assert np.abs(np.array(f(q, P.T)).ravel() - d).max() < 1e-10
+        h = 1e-6
+        fd = np.stack([(exact.distance(q + h * e, P) - exact.distance(q - h * e, P)) / (2 * h) for e in np.eye(6)], 1)
+        assert np.abs(J - fd).max() < 1e-5
+        near = ur5.exact_distance(q, P) < 0.3
+        assert np.sqrt(np.mean((exact.sdf(q, P) - ur5.exact_distance(q, P))[near] ** 2)) < 0.01
+
+
+def test_ur5_plans_its_shelf_scene(ur5_model):
+    problems = planner.load_problems(problems_dir() / "ur5_shelf.yaml")
+    assert len(problems) == 10 and problems[0].robot == "ur5"
+    p = problems[0]
+    r = planner.solve(p.start, p.goal, robot=ur5_model, scene=p.scene)
+    assert r.success, r.message
+    assert r.q.shape[1] == 6 and r.joint_names[0] == "shoulder_pan_joint"
+
+
+def test_models_refuse_the_other_robot(ur5):
+    with pytest.raises(planner.ModelError, match="not for 'ur5'"):
+        planner.load_model(ur5, folder=models_dir() / "panda")
