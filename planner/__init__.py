@@ -8,6 +8,7 @@
 
 from .errors import InputError, ModelError, PlannerError, ProblemError, RobotError
 from .geometry import Obstacle
+from .ik import IKResult, IKSettings, Pose, ik
 from .model import CollisionModel, load_model
 from .planning import PlanOptions, solve
 from .result import PlanResult
@@ -19,6 +20,8 @@ from .verify import PathChecker
 
 __all__ = [
     "CollisionModel",
+    "IKResult",
+    "IKSettings",
     "InputError",
     "ModelError",
     "Obstacle",
@@ -26,6 +29,7 @@ __all__ = [
     "PlanOptions",
     "PlanResult",
     "PlannerError",
+    "Pose",
     "Problem",
     "ProblemError",
     "Robot",
@@ -34,6 +38,7 @@ __all__ = [
     "SeedSettings",
     "TrajOptSettings",
     "TrajectoryOptimiser",
+    "ik",
     "load_mbm_problem",
     "load_model",
     "load_problems",

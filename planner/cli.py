@@ -194,6 +194,17 @@ def cmd_bench(args) -> int:
     return 0
 
 
+def cmd_ik(args) -> int:
+    from .ik import Pose, format_solutions, ik
+    from .scene import load_scene
+
+    pose = Pose(np.array(args.pose[:3]), np.array(args.pose[3:]), frame=args.frame)
+    scene = load_scene(args.scene) if args.scene else None
+    result = ik(args.robot, pose, scene=scene)
+    print(format_solutions(result))
+    return 0 if result.success else 1
+
+
 def cmd_view(args) -> int:
     from .viewer import view_cli
 
@@ -266,6 +277,13 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--rrtstar-budget", type=float, default=50.0, help="trajopt: RRT* seconds")
     b.add_argument("--trials", type=int, default=50, help="reactive: scenarios")
     b.set_defaults(func=cmd_bench)
+
+    k = sub.add_parser("ik", help="collision-aware inverse kinematics for a tool pose")
+    k.add_argument("--robot", default="panda")
+    k.add_argument("--pose", type=float, nargs=7, required=True, metavar=("X", "Y", "Z", "QX", "QY", "QZ", "QW"))
+    k.add_argument("--frame", help="target frame (default the robot's tool frame)")
+    k.add_argument("--scene", help="problem/scene YAML whose obstacles to avoid")
+    k.set_defaults(func=cmd_ik)
 
     v = sub.add_parser("view", help="show a saved plan in the browser (or --png: render offscreen and exit)")
     v.add_argument("plan", help="plan .json written by `planner plan`")

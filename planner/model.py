@@ -93,16 +93,18 @@ class CollisionModel:
         """(K, N, 3) points in each body frame: R^T (p - t)."""
         return torch.matmul(P[None] - T[:, None, :3, 3], T[:, :3, :3])
 
-    def _per_body(self, p_body: torch.Tensor, grad: bool):
+    def _per_body(self, p_body: torch.Tensor, grad: bool, cutoff: float | None = -1.0):
         """Distances (K, N) of body-frame points (K, N, 3) and, if asked, body-frame gradients (K, N, 3).
 
-        Pairs farther than ``cutoff`` from a body's bounding sphere get the sphere bound instead of the network.
+        Pairs farther than ``cutoff`` (default the model's) from a body's bounding sphere get the sphere bound
+        instead of the network.
         """
+        cutoff = self.cutoff if cutoff == -1.0 else cutoff
         frozen = self._frozen
         rel = p_body - frozen.centre[:, None, :]
         norm = torch.sqrt((rel * rel).sum(-1) + SPHERE_EPS**2)
         out = norm - frozen.radius[:, None]
-        mask = torch.ones_like(out, dtype=torch.bool) if self.cutoff is None else out < self.cutoff
+        mask = torch.ones_like(out, dtype=torch.bool) if cutoff is None else out < cutoff
         k_idx, n_idx = mask.nonzero(as_tuple=True)
         g_out = rel / norm[..., None] if grad else None
         if k_idx.numel():

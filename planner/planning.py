@@ -45,13 +45,49 @@ def solve(
     scene: Scene | None = None,
     options: PlanOptions | None = None,
 ) -> PlanResult:
-    """Plan from start (n,) to goal (n,) around ``pointcloud`` (N, 3) and/or the primitives of ``scene``.
+    """Plan from start (n,) to goal around ``pointcloud`` (N, 3) and/or the primitives of ``scene``.
 
+    ``goal``: a joint configuration (n,), a 4x4 world-from-tool transform, or a ``planner.Pose``; pose
+    goals go through collision-aware IK and the solutions are planned to in order until one verifies.
     ``success`` is true only when the exact geometry certified the whole returned path.
     """
-    t_start = time.perf_counter()
     options = options or PlanOptions()
     model = robot if isinstance(robot, CollisionModel) else _cached_model(robot)
+    from .ik import Pose, as_pose, ik
+
+    if not (isinstance(goal, Pose) or np.shape(goal) == (4, 4)):
+        return _solve_joint(model, start, goal, pointcloud, scene, options)
+    t_start = time.perf_counter()
+    start = validate.configuration(start, model.robot.n, "start")
+    found = ik(model, as_pose(goal), pointcloud, scene=scene, start=start)
+    if not found.success:
+        pos, rot = found.best_residual
+        return PlanResult(
+            False,
+            "ik_failed",
+            np.zeros((0, model.robot.n)),
+            np.zeros(0),
+            model.robot.joint_names,
+            np.nan,
+            np.nan,
+            {"ik": found.timings.get("total", 0.0), "total": time.perf_counter() - t_start},
+            f"no verified IK solution: best residual {pos * 1e3:.2f} mm, {rot:.4f} rad",
+            {},
+        )
+    result = None
+    for i, q_goal in enumerate(found.solutions):
+        result = _solve_joint(model, start, q_goal, pointcloud, scene, options)
+        result.info["ik_solution"] = i
+        if result.success:
+            break
+    result.timings["ik"] = found.timings.get("total", 0.0)
+    result.timings["total"] = time.perf_counter() - t_start
+    return result
+
+
+def _solve_joint(model: CollisionModel, start, goal, pointcloud, scene: Scene | None, options: PlanOptions):
+    """``solve`` for a joint-space goal."""
+    t_start = time.perf_counter()
     rob = model.robot
     start = validate.configuration(start, rob.n, "start")
     goal = validate.configuration(goal, rob.n, "goal")

@@ -31,8 +31,8 @@ class TrajOptSettings:
     clearance: float = 0.02  # m, eps required at the interior of the path
     ramp: float = 0.01  # m per waypoint: how fast eps may grow away from the endpoints
     slack: float = 0.001  # m, eps near an endpoint sits this far below the model's distance there
-    margin: float = 0.05  # m beyond eps: pairs closer than this enter the constraints
-    max_points_per_body: int = 32  # per location and body: the closest active points
+    margin: float = 0.03  # m beyond eps: pairs closer than this enter the constraints
+    max_points_per_body: int = 8  # per location and body: the closest active points (refresh adds more)
     midpoints: bool = True  # also constrain each segment's midpoint
     step_max: float = 0.35  # rad, joint-space step norm
     ee_step_max: float = 0.15  # m, tool step
@@ -40,6 +40,7 @@ class TrajOptSettings:
     tol: float = 1e-3
     hessian: str = "limited-memory"  # or "exact": fewer iterations, but building its Hessian costs 1-2 s per NLP
     refresh: int = 4  # active-set refresh rounds
+    max_wall_time: float = 10.0  # s per IPOPT run
     self_margin: float = 0.0  # added to the SVM's threshold for the self-collision rows
 
 
@@ -127,13 +128,18 @@ class TrajectoryOptimiser:
 
     # --- learned distances on the torch fast path -------------------------------------------
     def _per_body(self, q: np.ndarray) -> np.ndarray:
-        """(K, N) per-body learned distances d_k + P(S(q)) of every cloud point at q."""
+        """(K, N) per-body learned distances d_k + P(S(q)) of every cloud point at q.
+
+        Only pairs that can matter go through the networks: a pair whose bounding-sphere bound exceeds
+        eps + margin keeps that bound, which is already above every row's threshold.
+        """
         m = self.model
         if len(self.cloud) == 0:
             return np.zeros((self.robot.K, 0))
+        cutoff = self.settings.clearance * 2 + self.settings.margin + 0.01
         with torch.no_grad():
             T, _, _ = m._kinematics(q)
-            d, _ = m._per_body(m._body_points(T, self._cloud_t), grad=False)
+            d, _ = m._per_body(m._body_points(T, self._cloud_t), grad=False, cutoff=cutoff)
         return d.cpu().numpy().astype(float) + m.self_penalty(q)
 
     def _min_distance(self, q: np.ndarray) -> float:
@@ -214,6 +220,7 @@ class TrajectoryOptimiser:
             "ipopt.hessian_approximation": s.hessian,
             "ipopt.mu_strategy": "adaptive",
             "ipopt.warm_start_init_point": "yes",
+            "ipopt.max_wall_time": s.max_wall_time,
         }
         solver = ca.nlpsol("trajopt", "ipopt", nlp, opts)
         lbx = np.tile(robot.lower, T - 2)

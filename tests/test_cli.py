@@ -21,7 +21,7 @@ def run(*args, timeout=300):
 def test_every_command_has_help():
     parser = build_parser()
     commands = parser._subparsers._group_actions[0].choices
-    assert {"demo", "plan", "train", "eval", "reconstruct", "bench", "react", "view"} <= set(commands)
+    assert {"demo", "plan", "train", "eval", "reconstruct", "bench", "react", "view", "ik"} <= set(commands)
     for name in commands:
         out = run(name, "--help")
         assert out.returncode == 0 and "usage" in out.stdout
