@@ -97,13 +97,14 @@ def _smooth_terms(robot, T: int) -> ca.Function:
     if key not in _SMOOTH:
         n = robot.n
         X, a, b = ca.SX.sym("X", n * (T - 2)), ca.SX.sym("start", n), ca.SX.sym("goal", n)
-        cols = [a] + [X[t * n:(t + 1) * n] for t in range(T - 2)] + [b]
+        cols = [a] + [X[t * n : (t + 1) * n] for t in range(T - 2)] + [b]
         fk, tool = robot.fk_casadi, robot.tool_fk_casadi
         origins = [ca.horzcat(*[Tk[:3, 3] for Tk in fk(c)]) for c in cols]
         ee = [tool(c)[:3, 3] for c in cols]
         cost = sum(ca.sumsqr(origins[t + 1] - origins[t]) for t in range(T - 1))
-        steps = ca.vertcat(*[ca.vertcat(ca.sumsqr(cols[t + 1] - cols[t]), ca.sumsqr(ee[t + 1] - ee[t]))
-                             for t in range(T - 1)])
+        steps = ca.vertcat(
+            *[ca.vertcat(ca.sumsqr(cols[t + 1] - cols[t]), ca.sumsqr(ee[t + 1] - ee[t])) for t in range(T - 1)]
+        )
         _SMOOTH[key] = ca.Function("trajopt_smooth", [X, a, b], [cost, steps])
     return _SMOOTH[key]
 
