@@ -3,9 +3,12 @@
 Decision: interior waypoints q_1..q_{T-2} (q_0 = start, q_{T-1} = goal fixed). Cost: sum over
 steps and bodies of the squared displacement of the body frames' origins. Constraints, for every
 constraint location (each interior waypoint and each segment midpoint):
-  d_k(q, p) + P(S(q)) >= eps(tau)  for the active (body, point) pairs, which is D(q, p) >= eps since
-                                    D = min_k d_k + P(S) (one row per body keeps rows smooth);
-  S(q) >= s_min                     the self-collision verdict says free;
+  d_k(q, p) >= eps(tau)  for the active (body, point) pairs (one row per body keeps rows smooth);
+  S(q) >= s_min          the self-collision verdict says free, at the locations near the boundary.
+Together they are D(q, p) = min_k d_k + P(S(q)) >= eps: where S >= s_min (the verdict threshold, far
+above mu + sigma) P(S) is below 1e-4 m, so leaving P out of the clearance rows keeps the SVM's
+thousands of support vectors out of every row; S rows enter only where S comes within
+``self_band`` of s_min, refreshed like the point rows.
 and |q_{t+1} - q_t| <= step_max, |ee_{t+1} - ee_t| <= ee_step_max, joint limits.
 eps(tau) shrinks linearly towards the endpoints, never below the model's distance at start and goal.
 Points enter a location's constraints when within ``margin`` of a body there (learned distance);
@@ -42,6 +45,7 @@ class TrajOptSettings:
     refresh: int = 4  # active-set refresh rounds
     max_wall_time: float = 10.0  # s per IPOPT run
     self_margin: float = 0.0  # added to the SVM's threshold for the self-collision rows
+    self_band: float = 1.0  # score units: an S row enters where S < s_min + self_band
 
 
 @dataclass
@@ -129,7 +133,7 @@ class TrajectoryOptimiser:
 
     # --- learned distances on the torch fast path -------------------------------------------
     def _per_body(self, q: np.ndarray) -> np.ndarray:
-        """(K, N) per-body learned distances d_k + P(S(q)) of every cloud point at q.
+        """(K, N) per-body learned distances d_k of every cloud point at q.
 
         Only pairs that can matter go through the networks: a pair whose bounding-sphere bound exceeds
         eps + margin keeps that bound, which is already above every row's threshold.
@@ -141,7 +145,7 @@ class TrajectoryOptimiser:
         with torch.no_grad():
             T, _, _ = m._kinematics(q)
             d, _ = m._per_body(m._body_points(T, self._cloud_t), grad=False, cutoff=cutoff)
-        return d.cpu().numpy().astype(float) + m.self_penalty(q)
+        return d.cpu().numpy().astype(float)
 
     def _min_distance(self, q: np.ndarray) -> float:
         return float(self._per_body(q).min()) if len(self.cloud) else np.inf
@@ -160,6 +164,12 @@ class TrajectoryOptimiser:
         eps = self.eps(taus)
         active = {} if active is None else {key: val.copy() for key, val in active.items()}
         worst = 0.0
+        if self.s_min is not None:  # S rows: key (location, -1)
+            scores = self.model.selfcollision.score(configs)
+            for i in np.flatnonzero(scores < self.s_min + s.self_band):
+                if (i, -1) not in active and scores[i] < self.s_min:
+                    worst = max(worst, 1.0)  # a violated verdict outside the rows forces another round
+                active[(i, -1)] = np.zeros(1, dtype=int)
         for i, q in enumerate(configs):
             d = self._per_body(q)
             worst = max(worst, float(np.max(eps[i] - d, initial=0.0)))
@@ -192,20 +202,18 @@ class TrajectoryOptimiser:
             w = tau - lo
             q = cols[lo] if w == 0 else (1 - w) * cols[lo] + w * cols[min(lo + 1, T - 1)]
             poses = None
-            score = sym.score(q) if self.s_min is not None else None
-            penalty = sym.penalty(score) if score is not None else 0
             for k in range(robot.K):
                 idx = active.get((i, k))
                 if idx is None or idx.size == 0:
                     continue
                 poses = fk(q) if poses is None else poses
-                d = sym.body_distance(k, poses[k], ca.DM(self.cloud[idx].T)) + penalty
+                d = sym.body_distance(k, poses[k], ca.DM(self.cloud[idx].T))
                 g.append(d.T)
                 lbg.append(np.full(idx.size, eps[i]))
                 ubg.append(np.full(idx.size, np.inf))
                 rows["collision"] += idx.size
-            if score is not None and w == 0:
-                g.append(score)
+            if (i, -1) in active:
+                g.append(sym.score(q))
                 lbg.append([self.s_min])
                 ubg.append([np.inf])
                 rows["self"] += 1
@@ -258,7 +266,7 @@ class TrajectoryOptimiser:
             status,
             iterations,
             rounds,
-            sum(v.size for v in active.values()),
+            sum(v.size for key, v in active.items() if key[1] >= 0),
             time.perf_counter() - t0,
             worst,
         )

@@ -30,7 +30,7 @@ def bench_distance(repeats: int = 50, seed: int = 0, casadi_max_points: int = 10
     rng = np.random.default_rng(seed)
     model = load_model("panda")
     robot = model.robot
-    q = robot.random_configurations(1, rng)[0]
+    q = next(q for q in robot.random_configurations(100, rng) if not robot.in_self_collision(q))
     clouds = {n: rng.uniform(*BOX, size=(n, 3)) for n in POINTS}
     exact = load_model("panda", cutoff=None)
     rows: dict[str, dict] = {}
@@ -63,10 +63,8 @@ def bench_distance(repeats: int = 50, seed: int = 0, casadi_max_points: int = 10
                 "jacobian_ms": [None] * len(POINTS),
             }
     torch.set_num_threads(1)
-    err = {
-        n: float(
-            np.abs(model.distance(q, P) - exact.distance(q, P))[exact.distance(q, P) < model.cutoff].max(initial=0.0)
-        )
+    err = {  # Gamma with the cutoff equals Gamma without it wherever Gamma < cutoff
+        n: float(np.abs(model.sdf(q, P) - exact.sdf(q, P))[exact.sdf(q, P) < model.cutoff].max(initial=0.0))
         for n, P in clouds.items()
     }
     return {
