@@ -55,17 +55,23 @@ def test_twin_equals_torch_float32(shipped, panda, rng):
 
 def test_jacobian_matches_finite_differences(random_model, panda, rng):
     P = _points(rng, 40)
+    sdf_only = CollisionModel(panda, random_model.net, None, dtype=torch.float64, cutoff=None)
     h = 1e-6
     for q in panda.random_configurations(3, rng):
-        _, J = random_model.distance_and_jacobian(q, P)
+        _, J = sdf_only.distance_and_jacobian(q, P)
         fd = np.stack(
-            [
-                (random_model.distance(q + h * e, P) - random_model.distance(q - h * e, P)) / (2 * h)
-                for e in np.eye(panda.n)
-            ],
+            [(sdf_only.distance(q + h * e, P) - sdf_only.distance(q - h * e, P)) / (2 * h) for e in np.eye(panda.n)],
             axis=1,
         )
         assert np.abs(J - fd).max() < 1e-6
+        # the self-collision term adds P'(S) dS/dq to every row; ~20k SVM kernels need a larger FD step
+        penalty_grad = random_model.distance_and_jacobian(q, P)[1] - J
+        H = 1e-4
+        fd_pen = [
+            (random_model.self_penalty(q + H * e) - random_model.self_penalty(q - H * e)) / (2 * H)
+            for e in np.eye(panda.n)
+        ]
+        assert np.allclose(penalty_grad, np.array(fd_pen)[None], rtol=1e-5, atol=1e-7)
 
 
 def test_batch_equals_loop(shipped, panda, rng):

@@ -88,7 +88,8 @@ def test_checker_fails_on_colliding_path(panda):
     tool = panda.frame_pose(READY)[:3, 3]
     box = Obstacle("box", (0.1, 0.1, 0.1), _translation(tool + [0.0, 0.0, 0.0]))
     check = PathChecker(panda, [box]).verify(np.vstack([a, b]))
-    assert not check.ok and "collision" in check.reason
+    # conservative advancement never steps into the box: it stops where clearance can no longer be certified
+    assert not check.ok and ("collision" in check.reason or "certify" in check.reason)
     far = Obstacle("box", (0.1, 0.1, 0.1), _translation([0.0, 0.0, 2.0]))
     assert PathChecker(panda, [far]).verify(np.vstack([a, b])).ok
     folded = READY.copy()

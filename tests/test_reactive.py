@@ -192,7 +192,8 @@ def test_worst_points_match_a_full_evaluation(panda, rng):
     limit = LearnedObstacles(model, ControllerSettings().obstacles, 64, SelfPenalty(model))
     errors = []
     for _ in range(20):
-        conf.update(_q(panda, rng))
+        q = _q(panda, rng)
+        conf.update(q)
         bodies = rng.integers(3, 9, size=3)
         offsets = rng.normal(size=(3, 3))
         offsets *= rng.uniform(0.2, 0.35, size=(3, 1)) / np.linalg.norm(offsets, axis=1, keepdims=True)
@@ -203,6 +204,7 @@ def test_worst_points_match_a_full_evaluation(panda, rng):
         T = torch.as_tensor(conf.body_poses, dtype=model.dtype)
         with torch.no_grad():
             d = model.net(model._body_points(T, torch.as_tensor(points, dtype=model.dtype))).numpy()
+        d = d + model.self_penalty(q)  # worst.D is the unified D = Gamma + P(S(q))
         found: dict[tuple[int, int], float] = {}
         for k, p, D in zip(worst.bodies, worst.points, worst.D):
             key = (int(k), int(labels[np.flatnonzero((points == p).all(1))[0]]))

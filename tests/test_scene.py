@@ -205,7 +205,7 @@ def test_load_any_accepts_names_paths_and_pairs(robot):
     folder = mbm_root() / "box_panda"
     (p,) = load_any((folder / "scene0002.yaml", folder / "request0002.yaml"), robot)
     assert p.name == "box_panda/0002" and len(load_any(folder, robot)) == 10
-    with pytest.raises(ProblemError, match=r"no problem file.*bundled problems: \['complex', 'simple'\]"):
+    with pytest.raises(ProblemError, match=r"no problem file.*bundled problems: \['complex', 'simple'"):
         load_any("nowhere")
 
 
