@@ -15,9 +15,12 @@ from .errors import PlannerError
 
 
 def _threads(n: int) -> None:
+    """Thread counts for torch and for numpy's BLAS (idle BLAS threads spin and steal the other core)."""
     import torch
+    from threadpoolctl import threadpool_limits
 
     torch.set_num_threads(n)
+    threadpool_limits(n)
     os.environ.setdefault("OMP_NUM_THREADS", str(n))
 
 

@@ -62,7 +62,9 @@ class SelfCollisionSettings:
     Defaults (measured on the Panda): 200 k uniform configurations beat 100 k plus any boundary set at equal
     support-vector count, and 3,000 pairs bisected twice add about 0.007 kept at 0.99 caught; more pairs
     add support vectors (nearly every bisected sample becomes one) without gain. The larger validation
-    set (100 k, about 6,000 colliding) pins the 0.99 quantile that sets the verdict threshold.
+    set (100 k, about 6,000 colliding) pins the quantile that sets the verdict threshold; its sampling
+    error there is about 0.0013, so a target of 0.993 keeps caught >= 0.99 on fresh data with ~99 %
+    confidence (at 0.99 the 50 k test set caught 0.989).
     """
 
     train: int = 200_000
@@ -76,7 +78,7 @@ class SelfCollisionSettings:
     colliding_weights: tuple[float, ...] = (1.0, 2.0)  # class weight of the colliding class (free: 1)
     search_train: tuple[int, ...] = (30_000, 100_000)  # subset size per search stage
     search_keep: int = 4  # kernels kept after each stage
-    target_caught: float | None = 0.99
+    target_caught: float | None = 0.993
     seed: int = 0
 
     def __post_init__(self):
@@ -279,7 +281,12 @@ class SelfCollisionModel:
         return (2.0 if self.norm_mode == "symmetric" else 1.0) / (self.norm_upper - self.norm_lower)
 
     def _scores(self, q, gradient: bool) -> tuple[np.ndarray, np.ndarray | None]:
-        Q = validate.configurations(q, self.n)
+        try:
+            Q = validate.configurations(q, self.n)
+        except InputError:
+            raise
+        except (TypeError, ValueError) as exc:  # not numeric at all
+            raise InputError(f"q must be numeric with shape (B, {self.n}) or ({self.n},); got {q!r:.80}") from exc
         x = normalise(Q, self.norm_lower, self.norm_upper, self.norm_mode)
         s = np.empty(len(x))
         g = np.empty_like(x) if gradient else None

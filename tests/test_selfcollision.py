@@ -142,7 +142,15 @@ def test_verdict_and_evaluate(panda, model, data):
 
 @pytest.mark.parametrize(
     "bad",
-    [np.zeros(6), np.zeros((3, 8)), np.zeros((2, 3, 7)), np.full((2, 7), np.nan), np.array([[np.inf] * 7])],
+    [
+        np.zeros(6),
+        np.zeros((3, 8)),
+        np.zeros((2, 3, 7)),
+        np.full((2, 7), np.nan),
+        np.array([[np.inf] * 7]),
+        "q",
+        [1] * 6,
+    ],
 )
 def test_bad_shapes_raise_input_error(model, bad):
     with pytest.raises(InputError):
