@@ -28,18 +28,16 @@ def configuration(q, n: int, name: str = "q") -> np.ndarray:
 
 def configurations(q, n: int, name: str = "q") -> np.ndarray:
     """One (n,) or several (B, n) configurations, returned as (B, n)."""
-    arr = np.asarray(q, dtype=np.float64) if not isinstance(q, np.ndarray) else q
-    if np.ndim(arr) == 1:
-        return configuration(arr, n, name)[None]
-    return finite_array(arr, name, (None, n))
+    if np.ndim(q) == 1:
+        return configuration(q, n, name)[None]
+    return finite_array(q, name, (None, n))
 
 
 def points(p, name: str = "points") -> np.ndarray:
     """Query points of shape (N, 3); a single (3,) point is accepted and returned as (1, 3)."""
-    arr = np.asarray(p, dtype=np.float64) if not isinstance(p, np.ndarray) else p
-    if np.ndim(arr) == 1 and np.shape(arr) == (3,):
-        arr = arr[None]
-    return finite_array(arr, name, (None, 3))
+    if np.shape(p) == (3,):
+        return finite_array(p, name, (3,))[None]
+    return finite_array(p, name, (None, 3))
 
 
 def within_limits(q: np.ndarray, lower: np.ndarray, upper: np.ndarray, name: str, tol: float = 1e-9) -> None:
