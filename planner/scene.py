@@ -249,14 +249,21 @@ def _joint_vector(value: Any, robot: Robot, where: str, what: str) -> np.ndarray
 # --- our format -----------------------------------------------------------------------------------------------
 
 
-def _parse_scene(data: dict, path: Path) -> Scene:
-    obstacles = _get(data, "obstacles", str(path), list)
-    parsed = []
-    for i, entry in enumerate(obstacles):
-        where = f"{path}: obstacles[{i}]"
+def _mappings(data: dict, key: str, valid: Sequence[str], path: Path) -> list[tuple[int, dict, str]]:
+    """The list ``data[key]`` as (index, mapping, location) triples, each mapping checked for known keys."""
+    out = []
+    for i, entry in enumerate(_get(data, key, str(path), list)):
+        where = f"{path}: {key}[{i}]"
         if not isinstance(entry, dict):
-            raise ProblemError(f"{where}: expected a mapping with keys {list(_OBSTACLE_KEYS)}; got {entry!r}")
-        _check_keys(entry, _OBSTACLE_KEYS, where)
+            raise ProblemError(f"{where}: expected a mapping with keys {list(valid)}; got {entry!r}")
+        _check_keys(entry, valid, where)
+        out.append((i, entry, where))
+    return out
+
+
+def _parse_scene(data: dict, path: Path) -> Scene:
+    parsed = []
+    for i, entry, _ in _mappings(data, "obstacles", _OBSTACLE_KEYS, path):
         name = str(entry.get("name", f"obstacle{i}"))
         where = f"{path}: obstacle '{name}'"
         kind = _get(entry, "type", where)
@@ -306,15 +313,11 @@ def load_problems(path: str | Path, robot: Robot | None = None) -> list[Problem]
     robot = _resolve_robot(robot or robot_name, str(path))
     scene = _parse_scene(data, path)
     density = _density(data, path)
-    entries = _get(data, "problems", str(path), list)
+    entries = _mappings(data, "problems", _PROBLEM_KEYS, path)
     if not entries:
         raise ProblemError(f"{path}: 'problems' is empty; give at least one {{name, start, goal}}")
     problems = []
-    for i, entry in enumerate(entries):
-        where = f"{path}: problems[{i}]"
-        if not isinstance(entry, dict):
-            raise ProblemError(f"{where}: expected a mapping with keys {list(_PROBLEM_KEYS)}; got {entry!r}")
-        _check_keys(entry, _PROBLEM_KEYS, where)
+    for i, entry, where in entries:
         name = f"{scene.name}/{entry.get('name', f'p{i:02d}')}"
         start = _joint_vector(_get(entry, "start", where), robot, where, "start")
         goal = _joint_vector(_get(entry, "goal", where), robot, where, "goal")
