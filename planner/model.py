@@ -1,10 +1,12 @@
 """``CollisionModel``: the learned unified distance D(q, p) = Gamma(q, p) + P(S(q)) and its Jacobian.
 
 Gamma is the minimum over bodies of the link networks evaluated at the points mapped into each
-body frame; S is the self-collision SVM score and P its bounded penalty. The fast path is torch:
-FK once per configuration (Pinocchio), all bodies in one batched pass, a fused analytic gradient,
-and bodies farther than ``cutoff`` from a point (by their bounding sphere) skipped, since their
-distance is then at least ``cutoff`` (the sphere bound is returned for them).
+body frame; S is the self-collision SVM score and P its bounded penalty. FK once per configuration
+(Pinocchio), all bodies in one batched pass, a fused analytic gradient, and bodies farther than
+``cutoff`` from a point (by their bounding sphere) skipped, since their distance is then at least
+``cutoff`` (the sphere bound is returned for them). Two backends do the same arithmetic: NumPy
+(``planner.sdf.kernel``, the CPU default: a NumPy call costs a few microseconds, a torch op ten) and
+torch (CUDA, or any device and activation); the tests hold them equal.
 """
 
 from __future__ import annotations
@@ -19,8 +21,12 @@ from . import validate
 from .errors import ModelError
 from .resources import models_dir
 from .robot import Robot
+from .sdf.kernel import NumpySDF
 from .sdf.network import SPHERE_EPS, FrozenSDF, LinkSDF
 from .sdf.store import load_sdf
+
+_NUMPY_DTYPES = {torch.float32: np.float32, torch.float64: np.float64}
+BACKENDS = ("numpy", "torch")  # numpy: the CPU default (cheaper per call); torch: CUDA, and any activation
 
 
 class CollisionModel:
@@ -35,6 +41,7 @@ class CollisionModel:
         device: str | torch.device | None = None,
         dtype: torch.dtype = torch.float32,
         cutoff: float | None = 0.3,
+        backend: str | None = None,
     ):
         self.robot = robot
         self.selfcollision = selfcollision
@@ -44,6 +51,14 @@ class CollisionModel:
         self.cutoff = cutoff  # m; None evaluates every body for every point
         self.net = sdf.to(self.device)
         self._frozen = FrozenSDF(self.net, dtype, self.device)
+        numpy_capable = self.device.type == "cpu" and self.net.act_name == "relu" and dtype in _NUMPY_DTYPES
+        self.backend = backend or ("numpy" if numpy_capable else "torch")
+        if self.backend not in BACKENDS or (self.backend == "numpy" and not numpy_capable):
+            raise ModelError(
+                f"backend {backend!r} is not available here; valid: 'torch', and 'numpy' on CPU for ReLU"
+                f" networks in float32/float64 (this model: {self.device}, {self.net.act_name}, {dtype})"
+            )
+        self._kernel = NumpySDF(self.net, _NUMPY_DTYPES[dtype]) if self.backend == "numpy" else None
         self._prepare()
 
     def _prepare(self) -> None:
@@ -53,41 +68,60 @@ class CollisionModel:
             while j >= 0:
                 ancestors[k, j] = True
                 j = chain.parents[j]
-        self._ancestors = torch.as_tensor(ancestors, device=self.device)
-        self._revolute = torch.as_tensor(chain.revolute, device=self.device)
+        self._ancestors = ancestors
+        self._revolute = np.asarray(chain.revolute)
         self._axes_local = np.asarray(chain.axes)
         self._joint_ids = list(range(1, self.robot.model.njoints))
 
-    def to(self, device=None, dtype: torch.dtype | None = None) -> CollisionModel:
-        """The same model on another device or in another precision."""
+    def to(self, device=None, dtype: torch.dtype | None = None, backend: str | None = None) -> CollisionModel:
+        """The same model on another device, in another precision or with another backend."""
+        device = torch.device(device) if device is not None else self.device
+        same_place = device == self.device and (dtype or self.dtype) == self.dtype
         return CollisionModel(
             self.robot,
             self.net.cpu(),
             self.selfcollision,
             self.meta,
-            device or self.device,
+            device,
             dtype or self.dtype,
             self.cutoff,
+            backend or (self.backend if same_place else None),
         )
 
     # --- kinematics for one configuration --------------------------------------------------------
-    def _kinematics(self, q: np.ndarray, with_joints: bool = False):
+    def _poses(self, q: np.ndarray, with_joints: bool = False):
+        """World-from-body transforms (K, 4, 4) and, if asked, joint axes and origins (n, 3), float64 (Pinocchio)."""
         robot = self.robot
         pin.forwardKinematics(robot.model, robot.data, q)
         poses = np.empty((robot.K, 4, 4))
         for k, body in enumerate(robot.bodies_info):
             poses[k] = pin.updateFramePlacement(robot.model, robot.data, body.frame_id).homogeneous
-        T = torch.as_tensor(poses, dtype=self.dtype, device=self.device)
         if not with_joints:
-            return T, None, None
+            return poses, None, None
         oMi = [robot.data.oMi[j] for j in self._joint_ids]
         axes = np.array([M.rotation @ a for M, a in zip(oMi, self._axes_local)])
-        origins = np.array([M.translation for M in oMi])
-        return (
-            T,
-            torch.as_tensor(axes, dtype=self.dtype, device=self.device),
-            torch.as_tensor(origins, dtype=self.dtype, device=self.device),
+        return poses, axes, np.array([M.translation for M in oMi])
+
+    def _kinematics(self, q: np.ndarray, with_joints: bool = False):
+        """``_poses`` as tensors in the model's dtype and device."""
+        return tuple(
+            None if a is None else torch.as_tensor(a, dtype=self.dtype, device=self.device)
+            for a in self._poses(q, with_joints)
         )
+
+    def _gamma(self, q: np.ndarray, P: np.ndarray, grad: bool):
+        """Gamma (N,), nearest body (N,) and world gradient (N, 3) or None, as float64 arrays."""
+        T, _, _ = self._poses(q)
+        if self.backend == "numpy":
+            dt = self._kernel.dtype
+            out = self._kernel.nearest(T.astype(dt), P.astype(dt), self.cutoff, grad)
+        else:
+            T = torch.as_tensor(T, dtype=self.dtype, device=self.device)
+            with torch.no_grad():
+                out = self._nearest(T, torch.as_tensor(P, dtype=self.dtype, device=self.device), grad)
+            out = tuple(None if a is None else a.cpu().numpy() for a in out)
+        gamma, k, g = out
+        return gamma.astype(np.float64), k, None if g is None else g.astype(np.float64)
 
     def _body_points(self, T: torch.Tensor, P: torch.Tensor) -> torch.Tensor:
         """(K, N, 3) points in each body frame: R^T (p - t)."""
@@ -139,41 +173,39 @@ class CollisionModel:
     def _nearest(self, T: torch.Tensor, P: torch.Tensor, grad: bool):
         """Gamma (N,), the nearest body (N,) and, if asked, the world-frame gradient (N, 3) of its distance.
 
-        Bodies are screened in the world frame by their bounding spheres (one ``cdist``); only the
-        (body, point) pairs within ``cutoff`` are transformed and go through the networks.
+        Everything stays in the world frame: bodies are screened by their bounding spheres (one matrix
+        product), the body transforms are folded into each network's first layer, and only the (body,
+        point) pairs within ``cutoff`` of a sphere go through the networks.
         """
         frozen = self._frozen
         R, t = T[:, :3, :3], T[:, :3, 3]
-        c_world = torch.einsum("kij,kj->ki", R, frozen.centre) + t
-        sphere = torch.sqrt(torch.cdist(P, c_world).square_() + SPHERE_EPS**2) - frozen.radius  # (N, K)
-        out = sphere.T.clone()
-        mask = torch.ones_like(out, dtype=torch.bool) if self.cutoff is None else out < self.cutoff
-        k_idx, n_idx = mask.nonzero(as_tuple=True)  # sorted by body
+        c_world = torch.baddbmm(t[:, :, None], R, frozen.centre[:, :, None]).squeeze(-1)  # (K, 3)
+        d2 = torch.addmm((P * P).sum(1)[None], c_world, P.T, alpha=-2.0).add_((c_world * c_world).sum(1)[:, None])
+        out = d2.clamp_min_(0.0).add_(SPHERE_EPS**2).sqrt_()  # (K, N) |p - c_k|_eps
+        if grad:
+            norm = out.clone()
+        out.sub_(frozen.radius[:, None])  # sphere distances, a lower bound of each body's distance
+        k_idx, n_idx = (
+            out < self.cutoff if self.cutoff is not None else torch.ones_like(out, dtype=torch.bool)
+        ).nonzero(as_tuple=True)  # sorted by body
         if k_idx.numel():
             order, slot = self._slots(k_idx, n_idx)
-            bias = -(torch.einsum("kj,kji->ki", t, R) + frozen.centre)[:, None, :]
-            rel = torch.baddbmm(bias, P[order], R)  # R^T (p - t) - c, (K, M, 3)
-            val, g_rel = self._networks(rel, grad)
-            out[k_idx, n_idx] = val[k_idx, slot]
+            W0, b0 = frozen.fold(R, c_world)
+            res, g_res = frozen.world_residual(P[order], W0, b0, grad)
+            out[k_idx, n_idx] += res[k_idx, slot]
         gamma, k = out.min(0)
         if not grad:
             return gamma, k, None
-        diff = P - c_world[k]
-        g_world = diff / torch.sqrt((diff * diff).sum(-1, keepdim=True) + SPHERE_EPS**2)
+        g_world = (P - c_world[k]).div_(norm.gather(0, k[None])[0][:, None])
         if k_idx.numel():
             hit = k[n_idx] == k_idx  # pairs that are the nearest body of their point
-            kk, nn, ss = k_idx[hit], n_idx[hit], slot[hit]
-            g_world[nn] = torch.einsum("nij,nj->ni", R[kk], g_rel[kk, ss])
+            g_world[n_idx[hit]] += g_res[k_idx[hit], slot[hit]]
         return gamma, k, g_world
 
     # --- public API --------------------------------------------------------------------------
-    @torch.no_grad()
     def sdf(self, q, points) -> np.ndarray:
         """(N,) learned robot SDF Gamma(q, p): minimum over bodies, no self-collision term."""
-        q = self.robot.check_q(q)
-        P = torch.as_tensor(validate.points(points), dtype=self.dtype, device=self.device)
-        T, _, _ = self._kinematics(q)
-        return self._nearest(T, P, grad=False)[0].cpu().numpy().astype(np.float64)
+        return self._gamma(self.robot.check_q(q), validate.points(points), grad=False)[0]
 
     def self_penalty(self, q) -> float:
         """P(S(q)) in [-1, 0]: 0 deep in the free region, -1 past the self-collision boundary."""
@@ -184,24 +216,23 @@ class CollisionModel:
 
     def distance(self, q, points) -> np.ndarray:
         """(N,) unified distance D = Gamma + P(S(q)), m."""
+        q = self.robot.check_q(q)
         return self.sdf(q, points) + self.self_penalty(q)
 
-    @torch.no_grad()
     def distance_and_jacobian(self, q, points) -> tuple[np.ndarray, np.ndarray]:
         """D (N,) and dD/dq (N, n) at one configuration."""
         q = self.robot.check_q(q)
-        P = torch.as_tensor(validate.points(points), dtype=self.dtype, device=self.device)
-        T, axes, origins = self._kinematics(q, with_joints=True)
-        gamma, k, g_world = self._nearest(T, P, grad=True)
+        P = validate.points(points)
+        gamma, k, g = self._gamma(q, P, grad=True)
+        _, axes, origins = self._poses(q, with_joints=True)
         # revolute j: dD/dq_j = -w_j . ((p - o_j) x g) = -(p x g) . w_j + g . (w_j x o_j)
-        rot = g_world @ torch.cross(axes, origins, dim=-1).T - torch.cross(P, g_world, dim=-1) @ axes.T
-        trans = -(g_world @ axes.T)
-        J = torch.where(self._revolute[None], rot, trans) * self._ancestors[k]
-        gamma, J = gamma.cpu().numpy().astype(np.float64), J.cpu().numpy().astype(np.float64)
+        rot = g @ np.cross(axes, origins).T - np.cross(P, g) @ axes.T
+        J = np.where(self._revolute[None], rot, -(g @ axes.T))
+        J *= self._ancestors[k]
         if self.selfcollision is not None:
             s, ds = self.selfcollision.score_and_gradient(q)
             gamma = gamma + self.selfcollision.penalty(s)[0]
-            J = J + self.selfcollision.penalty_derivative(s)[0] * ds[0][None]
+            J += self.selfcollision.penalty_derivative(s)[0] * ds[0][None]
         return gamma, J
 
     def distance_batch(self, Q, points) -> np.ndarray:
@@ -233,7 +264,10 @@ class CollisionModel:
         return distance_function(self, n_points)
 
     def __repr__(self) -> str:
-        return f"CollisionModel({self.robot.name!r}, device={self.device}, dtype={self.dtype}, cutoff={self.cutoff})"
+        return (
+            f"CollisionModel({self.robot.name!r}, device={self.device}, dtype={self.dtype}, cutoff={self.cutoff},"
+            f" backend={self.backend!r})"
+        )
 
 
 def load_model(robot: str | Robot = "panda", folder: str | Path | None = None, **kwargs) -> CollisionModel:

@@ -248,7 +248,8 @@ class SelfCollisionModel:
     b0: float
     threshold: float
     metadata: dict = field(default_factory=dict)
-    _sv_sq: np.ndarray = field(init=False, repr=False)
+    _sv_scaled_t: np.ndarray = field(init=False, repr=False)
+    _sv_bias: np.ndarray = field(init=False, repr=False)
     _coef_sv: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self):
@@ -268,8 +269,10 @@ class SelfCollisionModel:
             )
         if self.norm_mode not in NORM_MODES:
             raise ModelError(f"norm_mode '{self.norm_mode}' is not one of {NORM_MODES}")
-        self._sv_sq = np.einsum("ij,ij->i", self.support_vectors, self.support_vectors)
-        self._coef_sv = self.dual_coef[:, None] * self.support_vectors
+        self._sv_scaled_t = np.ascontiguousarray(2.0 * self.gamma * self.support_vectors.T)  # (n, M)
+        self._sv_bias = -self.gamma * np.einsum("ij,ij->i", self.support_vectors, self.support_vectors)
+        # [c_i, c_i x_i] (M, 1 + n): one pass over the kernel row gives the score and its gradient sum
+        self._coef_sv = np.column_stack([self.dual_coef, self.dual_coef[:, None] * self.support_vectors])
 
     @property
     def n(self) -> int:
@@ -292,13 +295,18 @@ class SelfCollisionModel:
         g = np.empty_like(x) if gradient else None
         rows = max(1, 2**22 // max(len(self.dual_coef), 1))  # keep each (rows, M) kernel block near 32 MB
         for i in range(0, len(x), rows):
-            xc = x[i : i + rows]
-            d2 = np.einsum("ij,ij->i", xc, xc)[:, None] - 2.0 * (xc @ self.support_vectors.T) + self._sv_sq[None]
-            K = np.exp(-self.gamma * np.maximum(d2, 0.0, out=d2))
-            s_raw = K @ self.dual_coef
-            s[i : i + rows] = s_raw + self.intercept
+            xc = x[i : i + rows]  # K = exp(-gamma |x - x_i|^2) = exp(2 gamma x.x_i - gamma |x_i|^2 - gamma |x|^2)
+            K = xc @ self._sv_scaled_t
+            K += self._sv_bias
+            K -= self.gamma * np.einsum("ij,ij->i", xc, xc)[:, None]
+            np.exp(np.minimum(K, 0.0, out=K), out=K)
             if gradient:  # eq. 8: dS/dx = -2 gamma sum_i c_i K_i (x - x_i)
-                g[i : i + rows] = -2.0 * self.gamma * (xc * s_raw[:, None] - K @ self._coef_sv)
+                sums = K @ self._coef_sv
+                s_raw = sums[:, 0]
+                g[i : i + rows] = -2.0 * self.gamma * (xc * s_raw[:, None] - sums[:, 1:])
+            else:
+                s_raw = K @ self.dual_coef
+            s[i : i + rows] = s_raw + self.intercept
         return s, None if g is None else g * self.dx_dq
 
     def score(self, q) -> np.ndarray:

@@ -11,13 +11,14 @@ from planner.sdf.network import LinkSDF
 from planner.sdf.train import body_frames
 
 
-@pytest.fixture(scope="module", params=["relu", "silu"])
+@pytest.fixture(scope="module", params=[("relu", "numpy"), ("relu", "torch"), ("silu", "torch")], ids=str)
 def random_model(request, panda):
-    """An untrained network: derivative identities hold for any weights."""
+    """An untrained network: derivative identities hold for any weights, on either backend."""
+    act, backend = request.param
     c, r, s = body_frames(panda)
-    net = LinkSDF(c, r, s, act=request.param, seed=7)
+    net = LinkSDF(c, r, s, act=act, seed=7)
     shipped = planner.load_model("panda")
-    return CollisionModel(panda, net, shipped.selfcollision, dtype=torch.float64, cutoff=None)
+    return CollisionModel(panda, net, shipped.selfcollision, dtype=torch.float64, cutoff=None, backend=backend)
 
 
 @pytest.fixture(scope="module")
@@ -55,7 +56,9 @@ def test_twin_equals_torch_float32(shipped, panda, rng):
 
 def test_jacobian_matches_finite_differences(random_model, panda, rng):
     P = _points(rng, 40)
-    sdf_only = CollisionModel(panda, random_model.net, None, dtype=torch.float64, cutoff=None)
+    sdf_only = CollisionModel(
+        panda, random_model.net, None, dtype=torch.float64, cutoff=None, backend=random_model.backend
+    )
     h = 1e-6
     for q in panda.random_configurations(3, rng):
         _, J = sdf_only.distance_and_jacobian(q, P)
@@ -72,6 +75,27 @@ def test_jacobian_matches_finite_differences(random_model, panda, rng):
             for e in np.eye(panda.n)
         ]
         assert np.allclose(penalty_grad, np.array(fd_pen)[None], rtol=1e-5, atol=1e-7)
+
+
+@pytest.mark.parametrize("cutoff", [None, 0.3])
+def test_numpy_backend_equals_torch_backend(shipped, panda, rng, cutoff):
+    """The CPU NumPy kernel and the torch path (the CUDA path) do the same arithmetic, with and without the cutoff."""
+    numpy_m = shipped.to(dtype=torch.float64, backend="numpy")
+    torch_m = shipped.to(dtype=torch.float64, backend="torch")
+    numpy_m.cutoff = torch_m.cutoff = cutoff
+    P = rng.uniform([-0.9, -0.9, -0.1], [0.9, 0.9, 1.3], size=(3000, 3))  # > one chunk per body
+    for q in panda.random_configurations(3, rng):
+        d_np, J_np = numpy_m.distance_and_jacobian(q, P)
+        d_t, J_t = torch_m.distance_and_jacobian(q, P)
+        assert np.abs(d_np - d_t).max() < 1e-10
+        assert np.abs(J_np - J_t).max() < 1e-9
+        assert np.abs(numpy_m.distance(q, P) - d_np).max() < 1e-12
+
+
+def test_backend_choice_is_checked(shipped):
+    assert shipped.backend == "numpy"  # the CPU default
+    with pytest.raises(planner.ModelError, match="backend 'jax' is not available"):
+        shipped.to(backend="jax")
 
 
 def test_batch_equals_loop(shipped, panda, rng):

@@ -1,15 +1,19 @@
 """``planner bench distance``: time of D and of D with dD/dq for 1 ... 10,000 points, side by side.
 
-Rows: our torch path (with the bounding-sphere cutoff, and without), the CasADi twin (no cutoff),
-and the exact geometry (libigl signed distance over the meshes; the paper's "GJK" row; no
-Jacobian). One configuration, points uniform in a box around the arm; one thread and all threads.
+Rows: our NumPy kernel (the CPU default; with the bounding-sphere cutoff, and without), our torch
+path (the CUDA path, here on the CPU), the CasADi twin (no cutoff), and the exact geometry (libigl
+signed distance over the meshes; the paper's "GJK" row; no Jacobian). One configuration, points
+uniform in a box around the arm; one thread and all threads (torch and BLAS pools both).
 """
 
 from __future__ import annotations
 
+import os
+
 import casadi as ca
 import numpy as np
 import torch
+from threadpoolctl import threadpool_limits
 
 from ..model import load_model
 from .common import machine, median_ms
@@ -33,11 +37,17 @@ def bench_distance(repeats: int = 50, seed: int = 0, casadi_max_points: int = 10
     q = next(q for q in robot.random_configurations(100, rng) if not robot.in_self_collision(q))
     clouds = {n: rng.uniform(*BOX, size=(n, 3)) for n in POINTS}
     exact = load_model("panda", cutoff=None)
+    variants = (
+        (f"numpy float32, cutoff {model.cutoff} m", model),
+        ("numpy float32, no cutoff", exact),
+        (f"torch float32, cutoff {model.cutoff} m", model.to(backend="torch")),
+    )
     rows: dict[str, dict] = {}
-    for threads in (1, torch.get_num_threads() if torch.get_num_threads() > 1 else 2):
+    for threads in (1, os.cpu_count() or 2):
         torch.set_num_threads(threads)
+        threadpool_limits(threads)
         suffix = f", {threads} thread{'s' if threads > 1 else ''}"
-        for name, m in ((f"torch float32, cutoff {model.cutoff} m", model), ("torch float32, no cutoff", exact)):
+        for name, m in variants:
             rows[name + suffix] = {
                 "distance_ms": [median_ms(lambda P=P, m=m: m.distance(q, P), repeats) for P in clouds.values()],
                 "jacobian_ms": [
@@ -63,6 +73,7 @@ def bench_distance(repeats: int = 50, seed: int = 0, casadi_max_points: int = 10
                 "jacobian_ms": [None] * len(POINTS),
             }
     torch.set_num_threads(1)
+    threadpool_limits(1)
     err = {  # Gamma with the cutoff equals Gamma without it wherever Gamma < cutoff
         n: float(np.abs(model.sdf(q, P) - exact.sdf(q, P))[exact.sdf(q, P) < model.cutoff].max(initial=0.0))
         for n, P in clouds.items()

@@ -161,6 +161,44 @@ class FrozenSDF:
             g = torch.bmm(g, self.Wt[i]).mul_(slopes[i - 1])
         return value, torch.bmm(g, self.Wt[0]).add_(rel / norm)
 
+    def fold(self, R: torch.Tensor, c_world: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """First layer (K, 3, H), (K, 1, H) acting on world points: the body transforms and input scaling folded in.
+
+        (R^T (p - t) - c) / s @ W0 + b0 = p @ (R W0 / s) + (b0 - c_world @ (R W0 / s)), with c_world = R c + t.
+        """
+        W0 = torch.bmm(R, self.W[0]).div_(self.scale[:, None, None])
+        return W0, torch.baddbmm(self.b[0], c_world[:, None, :], W0, alpha=-1.0)
+
+    @torch.no_grad()
+    def world_residual(self, X: torch.Tensor, W0: torch.Tensor, b0: torch.Tensor, grad: bool):
+        """s_k * mlp_k (K, M) at world points X (K, M, 3) through the folded first layer, and its world gradient."""
+        scale = self.scale[:, None]
+        last = len(self.W) - 1
+        weights = [W0] + self.W[1:]
+        biases = [b0] + self.b[1:]
+        if not grad:
+            bufs = self._bufs(X.shape[1])
+            h = X
+            for i in range(last + 1):
+                torch.baddbmm(biases[i], h, weights[i], out=bufs[i])
+                h = bufs[i]
+                if i < last:
+                    _activate_(self.act_name, h)
+            return h.squeeze(-1).mul_(scale), None
+        h, slopes = X, []
+        for i in range(last + 1):
+            z = torch.baddbmm(biases[i], h, weights[i])
+            if i < last:
+                h, slope = _act_and_grad(self.act_name, z)
+                slopes.append(slope)
+            else:
+                h = z
+        g = self.Wt[last] * slopes[-1]
+        for i in range(last - 1, 0, -1):
+            g = torch.bmm(g, self.Wt[i]).mul_(slopes[i - 1])
+        g = torch.bmm(g, W0.transpose(1, 2)).mul_(scale[..., None])
+        return h.squeeze(-1).mul_(scale), g
+
 
 def _activate_(name: str, z: torch.Tensor) -> None:
     if name == "relu":
