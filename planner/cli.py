@@ -189,6 +189,14 @@ def cmd_bench(args) -> int:
 
         out = bench_trajopt(problems=args.problems, rrtstar_budget=args.rrtstar_budget, families=args.families)
         out["selfcollision_injection"] = bench_injected_selfcollision()
+    elif args.what == "ik":
+        from .bench.ik import bench_ik
+
+        out = bench_ik(poses=args.poses)
+    elif args.what == "posegoal":
+        from .bench.posegoal import bench_pose_goals
+
+        out = bench_pose_goals(problems=args.problems)
     else:
         from .reactive.bench import bench_reactive
 
@@ -272,10 +280,11 @@ def build_parser() -> argparse.ArgumentParser:
     r.set_defaults(func=cmd_reconstruct)
 
     b = sub.add_parser("bench", help="benchmarks, JSON out")
-    b.add_argument("what", choices=["distance", "trajopt", "reactive"])
+    b.add_argument("what", choices=["distance", "trajopt", "reactive", "ik", "posegoal"])
     b.add_argument("--json", help="write the results here")
     b.add_argument("--repeats", type=int, default=50, help="distance: timed repetitions")
-    b.add_argument("--problems", type=int, default=50, help="trajopt: problems per scene")
+    b.add_argument("--problems", type=int, default=50, help="trajopt, posegoal: problems per scene")
+    b.add_argument("--poses", type=int, default=1000, help="ik: reachable poses per scene")
     b.add_argument("--families", type=int, default=10, help="trajopt: MBM problems per family")
     b.add_argument("--rrtstar-budget", type=float, default=50.0, help="trajopt: RRT* seconds")
     b.add_argument("--trials", type=int, default=50, help="reactive: scenarios")

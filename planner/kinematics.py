@@ -106,6 +106,19 @@ def fk_casadi(chain: Chain, name: str = "fk") -> ca.Function:
     return ca.Function(name, [q], outputs, ["q"], names)
 
 
+def joints_casadi(chain: Chain, name: str = "joints") -> ca.Function:
+    """``casadi.Function`` named ``name``: q (n,) -> (world joint axes (3, n), world joint origins (3, n))."""
+    q = ca.SX.sym("q", chain.n)
+    T_world_joint: list[ca.SX] = []
+    for j in range(chain.n):
+        T_parent = ca.SX.eye(4) if chain.parents[j] < 0 else T_world_joint[chain.parents[j]]
+        motion = _motion_casadi(chain.axes[j], chain.revolute[j], q[chain.q_index[j]])
+        T_world_joint.append(T_parent @ ca.DM(chain.T_parent_joint[j]) @ motion)
+    axes = ca.horzcat(*[T[:3, :3] @ ca.DM(chain.axes[j]) for j, T in enumerate(T_world_joint)])
+    origins = ca.horzcat(*[T[:3, 3] for T in T_world_joint])
+    return ca.Function(name, [q], [ca.simplify(axes), ca.simplify(origins)], ["q"], ["axes", "origins"])
+
+
 class TorchFK(torch.nn.Module):
     """Batched FK: q (B, n) -> (B, K, 4, 4) world-from-body transforms, in q's dtype and device."""
 

@@ -126,11 +126,11 @@ def _solve_joint(model: CollisionModel, start, goal, pointcloud, scene: Scene | 
             return fail(f"invalid_{name}", f"{name} touches an obstacle (exact clearance {c * 1e3:.2f} mm)")
 
     def valid(q: np.ndarray) -> bool:
-        if rob.in_self_collision(q):
-            return False
         if options.seed_validity == "learned":
+            if rob.in_self_collision(q):
+                return False
             return len(learned_cloud) == 0 or float(model.distance(q, learned_cloud).min()) > options.seed_clearance
-        return checker.clearance(q) > 0
+        return checker.valid(q)
 
     info: dict = {"seeds": 0, "solves": 0, "iterations": 0, "exact_checks": 0}
     best_seed: np.ndarray | None = None

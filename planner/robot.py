@@ -13,7 +13,7 @@ import trimesh
 
 from . import validate
 from .errors import RobotError
-from .kinematics import Chain, TorchFK, chain_from_pinocchio, fk_casadi
+from .kinematics import Chain, TorchFK, chain_from_pinocchio, fk_casadi, joints_casadi
 from .resources import example_robot_data_share
 
 
@@ -187,6 +187,11 @@ class Robot:
     def fk_casadi(self):
         """``casadi.Function`` "fk": q (n,) -> K outputs, each a 4x4 world-from-body transform."""
         return fk_casadi(self.chain)
+
+    @cached_property
+    def joints_casadi(self):
+        """``casadi.Function`` "joints": q (n,) -> world joint axes (3, n) and origins (3, n)."""
+        return joints_casadi(self.chain)
 
     @cached_property
     def tool_fk_casadi(self):

@@ -17,8 +17,10 @@ from .robot import Robot
 class SeedSettings:
     planner: str = "rrtconnect"  # or "rrtstar"
     time_limit: float = 5.0  # s per attempt
-    resolution: float = 0.02  # rad, joint-space step between OMPL's motion checks
+    resolution: float = 0.05  # rad, joint-space step between OMPL's motion checks (the optimiser and the
+    # exact verification take care of what passes between them; 0.02 costs 2.5x the checks, measured)
     simplify: bool = True  # shortcut and smooth the raw path
+    simplify_time: float = 0.1  # s: OMPL's simplifier runs at least once, then until this budget is spent
     seed: int = 0
 
 
@@ -58,7 +60,7 @@ def plan_joint_path(
         return None
     path = pdef.getSolutionPath()
     if settings.simplify:
-        og.PathSimplifier(si).simplifyMax(path)
+        og.PathSimplifier(si).simplify(path, settings.simplify_time)
     return np.array([[path.getState(k)[i] for i in range(n)] for k in range(path.getStateCount())])
 
 

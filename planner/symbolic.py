@@ -23,6 +23,14 @@ def _act(name: str, z: ca.MX) -> ca.MX:
     return ca.log1p(ca.exp(z))
 
 
+def _act_slope(name: str, z: ca.MX) -> ca.MX:
+    """Elementwise derivative of the activation (ReLU: 1 where z > 0)."""
+    if name == "relu":
+        return z > 0
+    sig = 1 / (1 + ca.exp(-z))
+    return sig * (1 + z * (1 - sig)) if name == "silu" else sig
+
+
 class SymbolicModel:
     """CasADi building blocks of one ``CollisionModel``: per-body distance, Gamma, S(q), P(s), D."""
 
@@ -53,6 +61,76 @@ class SymbolicModel:
             if i < len(self.layers) - 1:
                 h = _act(self.act, h)
         return sphere + self.scale[k] * h
+
+    def body_distance_and_gradient(self, k: int, T: ca.MX, P: ca.MX) -> tuple[ca.MX, ca.MX]:
+        """``body_distance`` (1, m) and its world-frame gradient w.r.t. the points (3, m), by a manual backward pass."""
+        R, t = T[:3, :3], T[:3, 3]
+        m = P.shape[1]
+        rel = ca.mtimes(R.T, P - ca.repmat(t, 1, m)) - ca.repmat(ca.DM(self.centre[k]), 1, m)
+        norm = ca.sqrt(ca.sum1(rel * rel) + SPHERE_EPS**2)
+        h, pre, last = rel / self.scale[k], [], len(self.layers) - 1
+        for i, (W, b) in enumerate(self.layers):
+            z = ca.mtimes(ca.DM(W[k].T), h) + ca.repmat(ca.DM(b[k].T), 1, m)
+            if i < last:
+                pre.append(z)
+                h = _act(self.act, z)
+            else:
+                h = z
+        delta = ca.repmat(ca.DM(self.layers[last][0][k]), 1, m)  # d out / d a_last, (H, m)
+        for i in range(last - 1, -1, -1):
+            delta = ca.mtimes(ca.DM(self.layers[i][0][k]), delta * _act_slope(self.act, pre[i]))
+        g_body = delta + rel / ca.repmat(norm, 3, 1)  # the network's input scaling cancels its output scaling
+        return norm - self.radius[k] + self.scale[k] * h, ca.mtimes(R, g_body)
+
+    def body_rows(self, q: ca.MX, bodies: list[tuple[int, np.ndarray]]) -> tuple[ca.MX, ca.MX]:
+        """Distances (R,) of each (body, points (m, 3)) pair at q, and their analytic Jacobian (R, n) in q.
+
+        Joint j moves body points with velocity w_j x (y - o_j), so a fixed point p sees
+        dd/dq_j = -g . (w_j x (p - o_j)) = -w_j . (p x g) + (w_j x o_j) . g (revolute) or -w_j . g (prismatic).
+        """
+        poses = self.robot.fk_casadi(q)
+        axes, origins = self.robot.joints_casadi(q)
+        w_x_o = ca.cross(axes, origins)
+        chain = self.robot.chain
+        revolute = np.asarray(chain.revolute, float)
+        d_rows, j_rows = [], []
+        for k, points in bodies:
+            P = ca.DM(np.asarray(points, float).T)
+            d, g = self.body_distance_and_gradient(k, poses[k], P)
+            anc = self._ancestors[k]
+            rot = ca.mtimes(w_x_o.T, g) - ca.mtimes(axes.T, ca.cross(P, g))  # (n, m)
+            trans = -ca.mtimes(axes.T, g)
+            J_t = ca.mtimes(ca.DM(np.diag(revolute * anc)), rot) + ca.mtimes(
+                ca.DM(np.diag((1 - revolute) * anc)), trans
+            )
+            d_rows.append(d.T)
+            j_rows.append(J_t.T)
+        return ca.vertcat(*d_rows), ca.vertcat(*j_rows)
+
+    @property
+    def _ancestors(self) -> np.ndarray:
+        """(K, n) 1 where joint j moves body k."""
+        chain = self.robot.chain
+        out = np.zeros((self.robot.K, chain.n))
+        for k, j in enumerate(chain.body_joint):
+            while j >= 0:
+                out[k, j] = 1.0
+                j = chain.parents[j]
+        return out
+
+    def score_and_gradient(self, q: ca.MX) -> tuple[ca.MX, ca.MX]:
+        """S(q) and its analytic gradient (1, n) (the paper's eq. 8), as matrix expressions."""
+        sc = self.sc
+        x = _normalise(sc, q)
+        sv = ca.DM(sc.support_vectors)
+        kernel = ca.exp(
+            -sc.gamma * (ca.DM(np.sum(sc.support_vectors**2, axis=1)) - 2 * ca.mtimes(sv, x) + ca.sumsqr(x))
+        )
+        c = ca.DM(sc.dual_coef)
+        s_raw = ca.dot(c, kernel)
+        coef_sv = ca.DM(sc.dual_coef[:, None] * sc.support_vectors)
+        grad_x = -2 * sc.gamma * (x * s_raw - ca.mtimes(coef_sv.T, kernel))
+        return s_raw + float(sc.intercept), (grad_x * ca.DM(sc.dx_dq)).T
 
     def gamma(self, q: ca.MX, P: ca.MX) -> ca.MX:
         """(1, m) Gamma(q, P): minimum over bodies."""
@@ -109,3 +187,79 @@ def distance_function(model, n_points: int | None = None) -> ca.Function:
 def symbolic_model(model) -> SymbolicModel:
     """The cached CasADi building blocks of ``model`` (used by trajectory optimisation and IK)."""
     return _symbolic(model)
+
+
+class _Cached(ca.Callback):
+    """A numeric evaluation of ``f`` that remembers its last input: IPOPT's Jacobian request reaches
+    the rows' Jacobian once per batch of AD directions, all at the same point."""
+
+    def __init__(self, name: str, f: ca.Function, n_extra: int = 0):
+        ca.Callback.__init__(self)
+        self._f, self._n_extra = f, n_extra
+        self._x: np.ndarray | None = None
+        self._out = None
+        self.construct(name, {})
+
+    def get_n_in(self) -> int:
+        return 1 + (1 if self._n_extra else 0)
+
+    def get_n_out(self) -> int:
+        return 1
+
+    def get_sparsity_in(self, i: int) -> ca.Sparsity:
+        return self._f.sparsity_in(0) if i == 0 else ca.Sparsity.dense(self._n_extra, 1)
+
+    def get_sparsity_out(self, i: int) -> ca.Sparsity:
+        return self._f.sparsity_out(0)
+
+    def eval(self, arg):
+        x = np.asarray(arg[0]).ravel()
+        if self._x is None or not np.array_equal(x, self._x):
+            self._x, self._out = x.copy(), self._f(arg[0])
+        return [self._out]
+
+
+class RowsWithJacobian(ca.Callback):
+    """Constraint rows g(x) whose Jacobian is an explicit CasADi expression, not CasADi's AD.
+
+    Through a network, forward AD needs one sweep per colour of the Jacobian (14 for a trajectory with
+    midpoints) and reverse AD one per row; the analytic Jacobian (``body_rows``) costs about one
+    forward and one backward pass, evaluated once per point (cached). ``g`` and ``J`` stay CasADi
+    expressions of the twin.
+    """
+
+    def __init__(self, name: str, x: ca.MX, g: ca.MX, J: ca.MX):
+        ca.Callback.__init__(self)
+        self._g = _Cached(f"{name}_g", ca.Function(f"{name}_g", [x], [g]))
+        self._J = _Cached(f"{name}_J", ca.Function(f"{name}_J", [x], [J]), g.numel())
+        self._nx, self._ng = x.numel(), g.numel()
+        self._sparsity = J.sparsity()
+        self.construct(name, {"enable_fd": False})
+
+    def get_n_in(self) -> int:
+        return 1
+
+    def get_n_out(self) -> int:
+        return 1
+
+    def get_sparsity_in(self, i: int) -> ca.Sparsity:
+        return ca.Sparsity.dense(self._nx, 1)
+
+    def get_sparsity_out(self, i: int) -> ca.Sparsity:
+        return ca.Sparsity.dense(self._ng, 1)
+
+    def eval(self, arg):
+        return self._g.call([arg[0]])
+
+    def has_jacobian(self) -> bool:
+        return True
+
+    def has_jac_sparsity(self, oind: int, iind: int) -> bool:
+        return True
+
+    def get_jac_sparsity(self, oind: int, iind: int, symmetric: bool) -> ca.Sparsity:
+        return self._sparsity
+
+    def get_jacobian(self, name, inames, onames, opts):
+        x, out = ca.MX.sym("x", self._nx), ca.MX.sym("out", self._ng)
+        return ca.Function(name, [x, out], [self._J(x, out)], inames, onames, opts)

@@ -25,7 +25,7 @@ import casadi as ca
 import numpy as np
 import torch
 
-from .symbolic import symbolic_model
+from .symbolic import RowsWithJacobian, symbolic_model
 
 
 @dataclass(frozen=True)
@@ -89,13 +89,15 @@ def _location_configs(Q: np.ndarray, midpoints: bool) -> tuple[np.ndarray, np.nd
     return taus, (1 - w) * Q[lo] + w * Q[hi]
 
 
-_SMOOTH: dict[tuple[int, int], ca.Function] = {}
+_SMOOTH: dict[tuple[int, int], tuple[ca.Function, ca.Function]] = {}
 
 
-def _smooth_terms(robot, T: int) -> ca.Function:
-    """SX Function (X (n(T-2),), start, goal) -> (eq. 10 cost, step rows (2(T-1),)), cached per robot and T.
+def _smooth_terms(robot, T: int) -> tuple[ca.Function, ca.Function]:
+    """SX Functions, cached per robot and T: the eq. 10 cost (X (n(T-2),), start, goal) -> f, and the
+    step rows with their Jacobian (X, start, goal) -> (rows (2(T-1),), d rows / dX).
 
-    Scalar SX keeps the cost's and step rows' exact Hessian cheap; the network rows stay MX matrix products.
+    Scalar SX keeps the cost's derivatives cheap; the step rows' Jacobian is formed once symbolically,
+    so IPOPT's Jacobian needs one evaluation instead of one AD sweep per colour.
     """
     key = (id(robot), T)
     if key not in _SMOOTH:
@@ -109,7 +111,10 @@ def _smooth_terms(robot, T: int) -> ca.Function:
         steps = ca.vertcat(
             *[ca.vertcat(ca.sumsqr(cols[t + 1] - cols[t]), ca.sumsqr(ee[t + 1] - ee[t])) for t in range(T - 1)]
         )
-        _SMOOTH[key] = ca.Function("trajopt_smooth", [X, a, b], [cost, steps])
+        _SMOOTH[key] = (
+            ca.Function("trajopt_cost", [X, a, b], [cost]),
+            ca.Function("trajopt_steps", [X, a, b], [steps, ca.jacobian(steps, X)]),
+        )
     return _SMOOTH[key]
 
 
@@ -188,36 +193,45 @@ class TrajectoryOptimiser:
         t0 = time.perf_counter()
         s, robot, sym = self.settings, self.robot, self.sym
         T, n = Q0.shape
-        X = ca.MX.sym("q", n, T - 2)
-        Q = ca.horzcat(ca.DM(self.start), X, ca.DM(self.goal))
-        cols = [Q[:, t] for t in range(T)]
-        fk = robot.fk_casadi
-        cost, steps = _smooth_terms(robot, T)(ca.vec(X), self.start, self.goal)
-        g, lbg, ubg = [steps], [np.tile([-np.inf], 2 * (T - 1))], [np.tile([s.step_max**2, s.ee_step_max**2], T - 1)]
+        x = ca.MX.sym("q", n * (T - 2))
+        cols = [ca.DM(self.start)] + [x[t * n : (t + 1) * n] for t in range(T - 2)] + [ca.DM(self.goal)]
+        cost_fn, steps_fn = _smooth_terms(robot, T)
+        cost = cost_fn(x, self.start, self.goal)
+        steps, steps_jac = steps_fn(x, self.start, self.goal)
+        lbg, ubg = [np.tile([-np.inf], 2 * (T - 1))], [np.tile([s.step_max**2, s.ee_step_max**2], T - 1)]
         rows = {"collision": 0, "self": 0, "step": T - 1, "ee_step": T - 1}
         taus = _location_configs(Q0, s.midpoints)[0]
         eps = self.eps(taus)
+        d_blocks, j_blocks = [steps], [steps_jac]
         for i, tau in enumerate(taus):
             lo = int(np.floor(tau))
             w = tau - lo
-            q = cols[lo] if w == 0 else (1 - w) * cols[lo] + w * cols[min(lo + 1, T - 1)]
-            poses = None
-            for k in range(robot.K):
-                idx = active.get((i, k))
-                if idx is None or idx.size == 0:
-                    continue
-                poses = fk(q) if poses is None else poses
-                d = sym.body_distance(k, poses[k], ca.DM(self.cloud[idx].T))
-                g.append(d.T)
-                lbg.append(np.full(idx.size, eps[i]))
-                ubg.append(np.full(idx.size, np.inf))
-                rows["collision"] += idx.size
+            hi = min(lo + 1, T - 1)
+            q = cols[lo] if w == 0 else (1 - w) * cols[lo] + w * cols[hi]
+            bodies = [
+                (k, self.cloud[active[(i, k)]]) for k in range(robot.K) if (i, k) in active and active[(i, k)].size
+            ]
+            d, J = sym.body_rows(q, bodies) if bodies else (ca.MX(0, 1), ca.MX(0, n))
+            count = sum(len(p) for _, p in bodies)
+            lbg.append(np.full(count, eps[i]))
+            rows["collision"] += count
             if (i, -1) in active:
-                g.append(sym.score(q))
+                score, grad = sym.score_and_gradient(q)
+                d, J = ca.vertcat(d, score), ca.vertcat(J, grad)
                 lbg.append([self.s_min])
-                ubg.append([np.inf])
                 rows["self"] += 1
-        nlp = {"x": ca.vec(X), "f": cost, "g": ca.vertcat(*g)}
+            if d.numel() == 0:
+                continue
+            d_blocks.append(d)
+            weights = {lo: 1.0 - w, hi: w} if w else {lo: 1.0}
+            j_blocks.append(
+                ca.horzcat(*[weights[t] * J if weights.get(t) else ca.MX(J.shape[0], n) for t in range(1, T - 1)])
+            )
+        ubg.append(np.full(sum(len(v) for v in lbg[1:]), np.inf))
+        self._rows = RowsWithJacobian("trajopt_rows", x, ca.vertcat(*d_blocks), ca.vertcat(*j_blocks))
+        g = [self._rows(x)]
+        X = x
+        nlp = {"x": X, "f": cost, "g": ca.vertcat(*g)}
         opts = {
             "ipopt.print_level": 0,
             "print_time": False,
@@ -254,7 +268,9 @@ class TrajectoryOptimiser:
             iterations += int(stats.get("iter_count", 0))
             status = stats.get("return_status", "unknown")
             converged = bool(stats.get("success", False))
-            X = np.array(sol["x"]).reshape(-1, n)
+            X = np.clip(
+                np.array(sol["x"]).reshape(-1, n), self.robot.lower, self.robot.upper
+            )  # IPOPT relaxes bounds by 1e-8
             Q = np.vstack([self.start, X, self.goal])
             grown, worst = self.select(Q, active)
             if worst <= 1e-4:  # no point outside the active set violates the clearance

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .collision import SceneCollision
 from .geometry import Obstacle
 from .robot import Robot
 
@@ -20,7 +21,7 @@ from .robot import Robot
 @dataclass
 class Verification:
     ok: bool
-    min_clearance: float  # m, smallest exact clearance met (inf without obstacles)
+    min_clearance: float  # m, smallest certified clearance met (exact below 2 cm; inf without obstacles)
     checks: int  # exact clearance evaluations
     self_checks: int  # exact self-collision evaluations
     reason: str = ""
@@ -56,15 +57,21 @@ class PathChecker:
         self.obstacles = list(obstacles or [])
         self.cloud = None if cloud is None or len(cloud) == 0 else np.asarray(cloud, dtype=float)
         self.lever = lever_arms(robot)
+        self.scene = SceneCollision(robot, self.obstacles)
 
     def clearance(self, q: np.ndarray) -> float:
-        """Exact signed clearance (m) at q; inf when there is nothing to hit."""
-        c = np.inf
-        if self.obstacles:
-            c = min(c, self.robot.geometry.obstacle_clearance(q, self.obstacles))
+        """Certified signed clearance (m) at q: exact within 2 cm of contact, a lower bound beyond; inf when
+        there is nothing to hit."""
+        c = self.scene.clearance(q)
         if self.cloud is not None:
             c = min(c, float(self.robot.geometry.distance(q, self.cloud).min()))
         return c
+
+    def valid(self, q: np.ndarray) -> bool:
+        """q is free of self-collision and of contact with the obstacles and the cloud (exact)."""
+        if self.scene.collides(q):
+            return False
+        return self.cloud is None or float(self.robot.geometry.distance(q, self.cloud).min()) > 0
 
     def motion_bound(self, dq: np.ndarray) -> float:
         """Upper bound (m) on how far any body point moves along the straight joint step dq."""

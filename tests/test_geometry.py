@@ -103,3 +103,26 @@ def test_robot_errors(tmp_path):
         planner.Robot.load(bad)
     with pytest.raises(planner.RobotError, match="not found"):
         planner.Robot.load(tmp_path / "missing.urdf")
+
+
+def test_scene_collision_matches_the_python_reference(panda, rng):
+    """The C++ scene model: clearance is a lower bound of the pairwise mesh clearance and exact near
+    contact; the boolean check agrees with self-collision plus clearance <= 0."""
+    from planner.collision import SceneCollision
+    from planner.scene import load_mbm_family, mbm_root
+
+    scene = load_mbm_family(mbm_root() / "bookshelf_small_panda")[0].scene
+    fast = SceneCollision(panda, scene.obstacles)
+    near = hits = 0
+    for q in panda.random_configurations(300, rng):
+        exact = panda.geometry.obstacle_clearance(q, scene.obstacles)
+        c = fast.clearance(q)
+        assert c <= exact + 1e-6  # qhull places hull vertices to ~1e-7 m; certification needs 1e-4 m
+        if exact < fast.refine_below:
+            near += 1
+            assert abs(c - exact) < 1e-9
+        truth = panda.in_self_collision(q) or exact <= 0
+        hits += truth
+        assert fast.collides(q) == truth or abs(exact) < 1e-6
+    assert near > 5 and 10 < hits < 290  # both regimes and both verdicts were exercised
+    assert SceneCollision(panda, []).clearance(READY) == np.inf

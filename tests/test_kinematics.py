@@ -52,3 +52,16 @@ def test_torch_fk_float32_and_batch(panda, rng):
     p64 = panda.fk_torch(torch.as_tensor(Q))
     assert p32.dtype == torch.float32
     assert torch.allclose(p32.double(), p64, atol=1e-5)
+
+
+@pytest.mark.parametrize("name", ["panda", "ur5"])
+def test_joint_axes_and_origins_match_pinocchio(name, rng, request):
+    robot = request.getfixturevalue(name)
+    f = robot.joints_casadi
+    for q in robot.random_configurations(5, rng):
+        axes, origins = (np.array(a) for a in f(q))
+        pin.forwardKinematics(robot.model, robot.data, q)
+        for j in range(robot.n):
+            M = robot.data.oMi[j + 1]
+            assert np.allclose(origins[:, j], M.translation, atol=1e-10)
+            assert np.allclose(axes[:, j], M.rotation @ robot.chain.axes[j], atol=1e-10)

@@ -162,3 +162,25 @@ def test_model_files_are_plain_arrays():
     for path in folder.glob("*.npz"):
         with np.load(path, allow_pickle=False) as f:
             assert all(f[k].dtype != object for k in f.files)
+
+
+def test_analytic_rows_jacobian_matches_casadi_ad(random_model, panda, rng):
+    """The trajectory optimiser's analytic row Jacobian (body_rows) equals CasADi's AD of the twin."""
+    from planner.symbolic import symbolic_model
+
+    sym = symbolic_model(random_model)
+    q = ca.MX.sym("q", panda.n)
+    bodies = [(k, _points(rng, 5)) for k in (2, 5, panda.K - 1)]
+    d, J = sym.body_rows(q, bodies)
+    poses = panda.fk_casadi(q)
+    ref = ca.vertcat(*[sym.body_distance(k, poses[k], ca.DM(P.T)).T for k, P in bodies])
+    f = ca.Function("f", [q], [d, J, ref, ca.jacobian(ref, q)])
+    s, gs = sym.score_and_gradient(q)
+    fs = ca.Function("fs", [q], [s, gs, ca.jacobian(sym.score(q), q)])
+    for q0 in panda.random_configurations(3, rng):
+        d0, J0, r0, Jr = (np.array(v) for v in f(q0))
+        assert np.abs(d0 - r0).max() < 1e-12
+        assert np.abs(J0 - Jr).max() < 1e-9
+        s0, g0, gr = (np.array(v) for v in fs(q0))
+        assert np.abs(g0 - gr).max() < 1e-9 * max(1.0, np.abs(gr).max())
+        assert abs(s0.item() - float(random_model.selfcollision.score(q0)[0])) < 1e-9
