@@ -169,11 +169,15 @@ def _solve_joint(model: CollisionModel, start, goal, pointcloud, scene: Scene | 
                 info["source"] = "optimised"
                 return _success(rob, result.q, check.min_clearance, timings, t_start, info)
             info["last_failure"] = check.reason
+            self_hit = check.reason.startswith("self-collision")
             settings = replace(
                 settings,
                 waypoints=int(settings.waypoints * 1.5),
                 clearance=settings.clearance * 1.5,
                 margin=settings.margin * 1.25,
+                # a self-collision the verdict let through: demand a score margin, watch more locations
+                self_margin=settings.self_margin + (0.5 if self_hit else 0.0),
+                self_band=settings.self_band * (2.0 if self_hit else 1.0),
             )
             raw = result.q if result.converged else raw
     if best_seed is None:
