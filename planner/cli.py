@@ -84,14 +84,16 @@ def cmd_plan(args) -> int:
         problems = [problems[args.index]]
     out = Path(args.out)
     bar = tqdm(problems, desc="planning", disable=len(problems) == 1)
-    ok = 0
+    ok, times = 0, []
     for p in bar:
         r = solve(p.start, p.goal, robot=p.robot, scene=p.scene)
         ok += r.success
+        times.append(r.timings["total"])
         _print_result(p.name, r)
         path = out if len(problems) == 1 else out.with_name(f"{out.stem}_{p.name.replace('/', '_')}{out.suffix}")
         r.save(path)
-    print(f"{ok}/{len(problems)} exact-verified")
+    median, p95 = np.median(times), np.percentile(times, 95)
+    print(f"{ok}/{len(problems)} exact-verified; planning time median {median:.2f} s, p95 {p95:.2f} s")
     return 0 if ok == len(problems) else 1
 
 
