@@ -383,7 +383,7 @@ class IKSolver:
             idx = np.unique(np.concatenate([np.asarray(i, dtype=int) for i in near]))
             if idx.size:
                 P = torch.as_tensor(query.cloud[idx], dtype=m.dtype, device=m.device)
-                d, _ = self._fast._per_body(self._fast._body_points(T, P), grad=False)
+                d = self._fast._per_body(self._fast._body_points(T, P))
                 out[:, idx] = d[list(self.movable)].cpu().numpy().astype(float)
         return out
 

@@ -90,14 +90,20 @@ def _motion_casadi(axis: np.ndarray, revolute: bool, qj: ca.SX) -> ca.SX:
     return T
 
 
-def fk_casadi(chain: Chain, name: str = "fk") -> ca.Function:
-    """``casadi.Function`` named ``name``: q (n,) -> one 4x4 world-from-body transform per body."""
-    q = ca.SX.sym("q", chain.n)
+def _world_joint_transforms(chain: Chain, q: ca.SX) -> list[ca.SX]:
+    """4x4 world-from-joint transform of every joint at q, parents before children."""
     T_world_joint: list[ca.SX] = []
     for j in range(chain.n):
         T_parent = ca.SX.eye(4) if chain.parents[j] < 0 else T_world_joint[chain.parents[j]]
         motion = _motion_casadi(chain.axes[j], chain.revolute[j], q[chain.q_index[j]])
         T_world_joint.append(T_parent @ ca.DM(chain.T_parent_joint[j]) @ motion)
+    return T_world_joint
+
+
+def fk_casadi(chain: Chain, name: str = "fk") -> ca.Function:
+    """``casadi.Function`` named ``name``: q (n,) -> one 4x4 world-from-body transform per body."""
+    q = ca.SX.sym("q", chain.n)
+    T_world_joint = _world_joint_transforms(chain, q)
     outputs = []
     for k, j in enumerate(chain.body_joint):
         T_joint = ca.SX.eye(4) if j < 0 else T_world_joint[j]
@@ -109,11 +115,7 @@ def fk_casadi(chain: Chain, name: str = "fk") -> ca.Function:
 def joints_casadi(chain: Chain, name: str = "joints") -> ca.Function:
     """``casadi.Function`` named ``name``: q (n,) -> (world joint axes (3, n), world joint origins (3, n))."""
     q = ca.SX.sym("q", chain.n)
-    T_world_joint: list[ca.SX] = []
-    for j in range(chain.n):
-        T_parent = ca.SX.eye(4) if chain.parents[j] < 0 else T_world_joint[chain.parents[j]]
-        motion = _motion_casadi(chain.axes[j], chain.revolute[j], q[chain.q_index[j]])
-        T_world_joint.append(T_parent @ ca.DM(chain.T_parent_joint[j]) @ motion)
+    T_world_joint = _world_joint_transforms(chain, q)
     axes = ca.horzcat(*[T[:3, :3] @ ca.DM(chain.axes[j]) for j, T in enumerate(T_world_joint)])
     origins = ca.horzcat(*[T[:3, 3] for T in T_world_joint])
     return ca.Function(name, [q], [ca.simplify(axes), ca.simplify(origins)], ["q"], ["axes", "origins"])

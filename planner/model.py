@@ -127,8 +127,8 @@ class CollisionModel:
         """(K, N, 3) points in each body frame: R^T (p - t)."""
         return torch.matmul(P[None] - T[:, None, :3, 3], T[:, :3, :3])
 
-    def _per_body(self, p_body: torch.Tensor, grad: bool, cutoff: float | None = -1.0):
-        """Distances (K, N) of body-frame points (K, N, 3) and, if asked, body-frame gradients (K, N, 3).
+    def _per_body(self, p_body: torch.Tensor, cutoff: float | None = -1.0) -> torch.Tensor:
+        """Distances (K, N) of body-frame points (K, N, 3).
 
         Pairs farther than ``cutoff`` (default the model's) from a body's bounding sphere get the sphere bound
         instead of the network.
@@ -136,19 +136,14 @@ class CollisionModel:
         cutoff = self.cutoff if cutoff == -1.0 else cutoff
         frozen = self._frozen
         rel = p_body - frozen.centre[:, None, :]
-        norm = torch.sqrt((rel * rel).sum(-1) + SPHERE_EPS**2)
-        out = norm - frozen.radius[:, None]
+        out = torch.sqrt((rel * rel).sum(-1) + SPHERE_EPS**2) - frozen.radius[:, None]
         mask = torch.ones_like(out, dtype=torch.bool) if cutoff is None else out < cutoff
         k_idx, n_idx = mask.nonzero(as_tuple=True)
-        g_out = rel / norm[..., None] if grad else None
         if k_idx.numel():
             order, slot = self._slots(k_idx, n_idx)
             x = rel.gather(1, order[..., None].expand(-1, -1, 3))
-            val, g = self._networks(x, grad)
-            out[k_idx, n_idx] = val[k_idx, slot]
-            if grad:
-                g_out[k_idx, n_idx] = g[k_idx, slot]
-        return out, g_out
+            out[k_idx, n_idx] = self._networks(x)[k_idx, slot]
+        return out
 
     def _slots(self, k_idx: torch.Tensor, n_idx: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Pack (body, point) pairs sorted by body into a padded (K, M) table of point indices, and each pair's slot."""
@@ -160,15 +155,14 @@ class CollisionModel:
 
     CHUNK = 512  # points per body per pass: activations stay in L2
 
-    def _networks(self, rel: torch.Tensor, grad: bool):
-        """Network distances (K, M) (and body-frame gradients) for points relative to body centres (K, M, 3)."""
-        if grad:
-            return self._frozen.value_and_gradient(rel)
+    def _networks(self, rel: torch.Tensor) -> torch.Tensor:
+        """Network distances (K, M) for points relative to body centres (K, M, 3), in L2-sized chunks."""
         M = rel.shape[1]
         if M <= self.CHUNK:
-            return self._frozen.value(rel), None
-        chunks = [self._frozen.value(rel[:, i : i + self.CHUNK].contiguous()) for i in range(0, M, self.CHUNK)]
-        return torch.cat(chunks, dim=1), None
+            return self._frozen.value(rel)
+        return torch.cat(
+            [self._frozen.value(rel[:, i : i + self.CHUNK].contiguous()) for i in range(0, M, self.CHUNK)], 1
+        )
 
     def _nearest(self, T: torch.Tensor, P: torch.Tensor, grad: bool):
         """Gamma (N,), the nearest body (N,) and, if asked, the world-frame gradient (N, 3) of its distance.
@@ -244,7 +238,7 @@ class CollisionModel:
             T = T.to(self.dtype)
             out = []
             for b in range(len(Q)):
-                d, _ = self._per_body(self._body_points(T[b], P), grad=False)
+                d = self._per_body(self._body_points(T[b], P))
                 out.append(d.min(0).values)
             gamma = torch.stack(out).cpu().numpy().astype(np.float64)
         if self.selfcollision is not None:

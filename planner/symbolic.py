@@ -97,7 +97,7 @@ class SymbolicModel:
         for k, points in bodies:
             P = ca.DM(np.asarray(points, float).T)
             d, g = self.body_distance_and_gradient(k, poses[k], P)
-            anc = self._ancestors[k]
+            anc = self.model._ancestors[k]  # (n,) joints that move body k
             rot = ca.mtimes(w_x_o.T, g) - ca.mtimes(axes.T, ca.cross(P, g))  # (n, m)
             trans = -ca.mtimes(axes.T, g)
             J_t = ca.mtimes(ca.DM(np.diag(revolute * anc)), rot) + ca.mtimes(
@@ -107,27 +107,18 @@ class SymbolicModel:
             j_rows.append(J_t.T)
         return ca.vertcat(*d_rows), ca.vertcat(*j_rows)
 
-    @property
-    def _ancestors(self) -> np.ndarray:
-        """(K, n) 1 where joint j moves body k."""
-        chain = self.robot.chain
-        out = np.zeros((self.robot.K, chain.n))
-        for k, j in enumerate(chain.body_joint):
-            while j >= 0:
-                out[k, j] = 1.0
-                j = chain.parents[j]
-        return out
+    def _kernel(self, q: ca.MX) -> tuple[ca.MX, ca.MX]:
+        """Normalised q (n,) and the RBF kernel row exp(-gamma |x - x_i|^2) (M,) as matrix expressions."""
+        sc = self.sc
+        x = _normalise(sc, q)
+        sq = ca.DM(np.sum(sc.support_vectors**2, axis=1))
+        return x, ca.exp(-sc.gamma * (sq - 2 * ca.mtimes(ca.DM(sc.support_vectors), x) + ca.sumsqr(x)))
 
     def score_and_gradient(self, q: ca.MX) -> tuple[ca.MX, ca.MX]:
         """S(q) and its analytic gradient (1, n) (the paper's eq. 8), as matrix expressions."""
         sc = self.sc
-        x = _normalise(sc, q)
-        sv = ca.DM(sc.support_vectors)
-        kernel = ca.exp(
-            -sc.gamma * (ca.DM(np.sum(sc.support_vectors**2, axis=1)) - 2 * ca.mtimes(sv, x) + ca.sumsqr(x))
-        )
-        c = ca.DM(sc.dual_coef)
-        s_raw = ca.dot(c, kernel)
+        x, kernel = self._kernel(q)
+        s_raw = ca.dot(ca.DM(sc.dual_coef), kernel)
         coef_sv = ca.DM(sc.dual_coef[:, None] * sc.support_vectors)
         grad_x = -2 * sc.gamma * (x * s_raw - ca.mtimes(coef_sv.T, kernel))
         return s_raw + float(sc.intercept), (grad_x * ca.DM(sc.dx_dq)).T
@@ -146,11 +137,7 @@ class SymbolicModel:
         sc = self.sc
         if sc is None:
             return ca.MX(0)
-        x = _normalise(sc, q)
-        sv = ca.DM(sc.support_vectors)
-        sq = ca.DM(np.sum(sc.support_vectors**2, axis=1))
-        dist2 = sq - 2 * ca.mtimes(sv, x) + ca.sumsqr(x)
-        return ca.dot(ca.DM(sc.dual_coef), ca.exp(-sc.gamma * dist2)) + float(sc.intercept)
+        return ca.dot(ca.DM(sc.dual_coef), self._kernel(q)[1]) + float(sc.intercept)
 
     def penalty(self, s: ca.MX) -> ca.MX:
         """P(s) = -1 / (1 + exp(k s + b0)); 0 without an SVM."""

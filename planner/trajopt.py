@@ -62,6 +62,7 @@ class TrajOptProblem:
     active: dict[tuple[int, int], np.ndarray]  # (location, body) -> point indices
     n_rows: dict[str, int] = field(default_factory=dict)
     build_time: float = 0.0
+    rows: object = None  # the constraint-row Callback; CasADi needs it alive as long as the solver
 
 
 @dataclass
@@ -149,7 +150,7 @@ class TrajectoryOptimiser:
         cutoff = self.settings.clearance * 2 + self.settings.margin + 0.01
         with torch.no_grad():
             T, _, _ = m._kinematics(q)
-            d, _ = m._per_body(m._body_points(T, self._cloud_t), grad=False, cutoff=cutoff)
+            d = m._per_body(m._body_points(T, self._cloud_t), cutoff=cutoff)
         return d.cpu().numpy().astype(float)
 
     def _min_distance(self, q: np.ndarray) -> float:
@@ -228,10 +229,8 @@ class TrajectoryOptimiser:
                 ca.horzcat(*[weights[t] * J if weights.get(t) else ca.MX(J.shape[0], n) for t in range(1, T - 1)])
             )
         ubg.append(np.full(sum(len(v) for v in lbg[1:]), np.inf))
-        self._rows = RowsWithJacobian("trajopt_rows", x, ca.vertcat(*d_blocks), ca.vertcat(*j_blocks))
-        g = [self._rows(x)]
-        X = x
-        nlp = {"x": X, "f": cost, "g": ca.vertcat(*g)}
+        rows_fn = RowsWithJacobian("trajopt_rows", x, ca.vertcat(*d_blocks), ca.vertcat(*j_blocks))
+        nlp = {"x": x, "f": cost, "g": rows_fn(x)}
         opts = {
             "ipopt.print_level": 0,
             "print_time": False,
@@ -250,7 +249,17 @@ class TrajectoryOptimiser:
         ubx = np.tile(robot.upper, T - 2)
         x0 = np.clip(Q0[1:-1].reshape(-1), lbx, ubx)
         return TrajOptProblem(
-            solver, x0, lbx, ubx, np.concatenate(lbg), np.concatenate(ubg), taus, active, rows, time.perf_counter() - t0
+            solver,
+            x0,
+            lbx,
+            ubx,
+            np.concatenate(lbg),
+            np.concatenate(ubg),
+            taus,
+            active,
+            rows,
+            time.perf_counter() - t0,
+            rows_fn,
         )
 
     def solve(self, Q0: np.ndarray) -> TrajOptResult:

@@ -46,7 +46,7 @@ def sdf_grid(model, q: np.ndarray, resolution: float = 0.01, pad: float = 0.1):
     values, bodies = [], []
     for i in range(0, len(grid), 50_000):
         P = torch.as_tensor(grid[i : i + 50_000], dtype=model.dtype, device=model.device)
-        d, _ = model._per_body(model._body_points(T, P), grad=False)
+        d = model._per_body(model._body_points(T, P))
         v, k = d.min(0)
         values.append(v.cpu().numpy())
         bodies.append(k.cpu().numpy())
