@@ -123,6 +123,19 @@ class CollisionModel:
         gamma, k, g = out
         return gamma.astype(np.float64), k, None if g is None else g.astype(np.float64)
 
+    def body_distances(self, q: np.ndarray, P: np.ndarray, cutoff: float | None = -1.0) -> np.ndarray:
+        """Learned distances (K, N) of every body at q to points P (N, 3), float64; pairs farther than
+        ``cutoff`` (default the model's) from a body's bounding sphere keep the sphere bound."""
+        cutoff = self.cutoff if cutoff == -1.0 else cutoff
+        T, _, _ = self._poses(q)
+        if self.backend == "numpy":
+            dt = self._kernel.dtype
+            return self._kernel.per_body(T.astype(dt), np.asarray(P, dt), cutoff).astype(np.float64)
+        T = torch.as_tensor(T, dtype=self.dtype, device=self.device)
+        with torch.no_grad():
+            d = self._per_body(self._body_points(T, torch.as_tensor(P, dtype=self.dtype, device=self.device)), cutoff)
+        return d.cpu().numpy().astype(np.float64)
+
     def _body_points(self, T: torch.Tensor, P: torch.Tensor) -> torch.Tensor:
         """(K, N, 3) points in each body frame: R^T (p - t)."""
         return torch.matmul(P[None] - T[:, None, :3, 3], T[:, :3, :3])

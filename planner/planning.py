@@ -134,6 +134,18 @@ def _solve_joint(model: CollisionModel, start, goal, pointcloud, scene: Scene | 
 
     info: dict = {"seeds": 0, "solves": 0, "iterations": 0, "exact_checks": 0}
     best_seed: np.ndarray | None = None
+    checks: dict = {}
+
+    def verify(Q: np.ndarray):
+        """The exact check of Q, timed and counted; a solution is checked once."""
+        key = Q.tobytes()
+        if key not in checks:
+            t_check = time.perf_counter()
+            checks[key] = checker.verify(Q, options.verify_resolution)
+            timings["verify"] += time.perf_counter() - t_check
+            info["exact_checks"] += checks[key].checks + checks[key].self_checks
+        return checks[key]
+
     for attempt in range(options.seed_attempts):
         if time.perf_counter() - t_start > options.time_limit:
             break
@@ -155,16 +167,15 @@ def _solve_joint(model: CollisionModel, start, goal, pointcloud, scene: Scene | 
                 break
             t0 = time.perf_counter()
             Q0 = resample(raw, settings.waypoints)
-            result = TrajectoryOptimiser(model, start, goal, learned_cloud, settings).solve(Q0)
-            timings["optimise"] += time.perf_counter() - t0
+            verify_before = timings["verify"]
+            optimiser = TrajectoryOptimiser(model, start, goal, learned_cloud, settings)
+            result = optimiser.solve(Q0, accept=lambda Q: verify(Q).ok)
+            timings["optimise"] += time.perf_counter() - t0 - (timings["verify"] - verify_before)
             info["solves"] += 1
             info["iterations"] += result.iterations
             info["active_pairs"] = result.active_pairs
             info["solver_status"] = result.status
-            t0 = time.perf_counter()
-            check = checker.verify(result.q, options.verify_resolution)
-            timings["verify"] += time.perf_counter() - t0
-            info["exact_checks"] += check.checks + check.self_checks
+            check = verify(result.q)
             if check.ok:
                 info["source"] = "optimised"
                 return _success(rob, result.q, check.min_clearance, timings, t_start, info)

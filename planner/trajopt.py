@@ -18,13 +18,15 @@ outside it violates the clearance (DESIGN §1). The exact geometry judges the re
 
 from __future__ import annotations
 
+import os
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import casadi as ca
 import numpy as np
-import torch
 
+from .rows import NumericRows, TrajectoryRows
 from .symbolic import RowsWithJacobian, symbolic_model
 
 
@@ -39,13 +41,15 @@ class TrajOptSettings:
     midpoints: bool = True  # also constrain each segment's midpoint
     step_max: float = 0.35  # rad, joint-space step norm
     ee_step_max: float = 0.15  # m, tool step
-    max_iter: int = 60
+    max_iter: int = 30  # per round; a round that stops here still moves the trajectory if it is accepted
     tol: float = 1e-3
-    hessian: str = "limited-memory"  # or "exact": fewer iterations, but building its Hessian costs 1-2 s per NLP
-    refresh: int = 4  # active-set refresh rounds
+    hessian: str = "gauss-newton"  # "gauss-newton" (cost and steps; see _smooth_terms) or "limited-memory"
+    refresh: int = 6  # rounds: NLPs solved in the trust region, each with a refreshed active set
     max_wall_time: float = 10.0  # s per IPOPT run
     self_margin: float = 0.0  # added to the SVM's threshold for the self-collision rows
     self_band: float = 1.0  # score units: an S row enters where S < s_min + self_band
+    trust_region: float = 0.5  # rad per joint and waypoint, the first round's region (see ``solve``)
+    rows: str = "numpy"  # "numpy" (``TrajectoryRows``) or "casadi" (the twin's expressions): same values
 
 
 @dataclass
@@ -90,15 +94,36 @@ def _location_configs(Q: np.ndarray, midpoints: bool) -> tuple[np.ndarray, np.nd
     return taus, (1 - w) * Q[lo] + w * Q[hi]
 
 
-_SMOOTH: dict[tuple[int, int], tuple[ca.Function, ca.Function]] = {}
+_DEBUG = bool(os.environ.get("PLANNER_DEBUG"))
+_SMOOTH: dict[tuple[int, int], tuple[ca.Function, ca.Function, ca.Function]] = {}
 
 
-def _smooth_terms(robot, T: int) -> tuple[ca.Function, ca.Function]:
-    """SX Functions, cached per robot and T: the eq. 10 cost (X (n(T-2),), start, goal) -> f, and the
-    step rows with their Jacobian (X, start, goal) -> (rows (2(T-1),), d rows / dX).
+def _segment_hessian(robot) -> ca.Function:
+    """SX Function (q_a, q_b, lam_f, lam_step, lam_ee) -> (2n, 2n) Gauss-Newton Hessian of one step's
+    Lagrangian terms: lam_f |o(q_b) - o(q_a)|^2 (body origins o), lam_step |q_b - q_a|^2 (exact) and
+    lam_ee |ee(q_b) - ee(q_a)|^2."""
+    n = robot.n
+    qa, qb = ca.SX.sym("qa", n), ca.SX.sym("qb", n)
+    lf, ls, le = ca.SX.sym("lam_f"), ca.SX.sym("lam_step"), ca.SX.sym("lam_ee")
+    q = ca.vertcat(qa, qb)
+    origins = [ca.vertcat(*[Tk[:3, 3] for Tk in robot.fk_casadi(c)]) for c in (qa, qb)]
+    ee = [robot.tool_fk_casadi(c)[:3, 3] for c in (qa, qb)]
+    Jr, Je = ca.jacobian(origins[1] - origins[0], q), ca.jacobian(ee[1] - ee[0], q)
+    step = ca.DM(np.block([[np.eye(n), -np.eye(n)], [-np.eye(n), np.eye(n)]]))
+    H = 2 * lf * ca.mtimes(Jr.T, Jr) + 2 * ls * step + 2 * le * ca.mtimes(Je.T, Je)
+    return ca.Function("segment_hessian", [qa, qb, lf, ls, le], [H])
+
+
+def _smooth_terms(robot, T: int) -> tuple[ca.Function, ca.Function, ca.Function]:
+    """SX Functions, cached per robot and T: the eq. 10 cost (X (n(T-2),), start, goal) -> f; the
+    step rows with their Jacobian (X, start, goal) -> (rows (2(T-1),), d rows / dX); and the
+    Hessian of the Lagrangian's smooth part (X, start, goal, lam_f, lam_steps) -> triu H.
 
     Scalar SX keeps the cost's derivatives cheap; the step rows' Jacobian is formed once symbolically,
-    so IPOPT's Jacobian needs one evaluation instead of one AD sweep per colour.
+    so IPOPT's Jacobian needs one evaluation instead of one AD sweep per colour. The Hessian is
+    Gauss-Newton for the cost and the tool steps (positive semi-definite, exact where residuals
+    vanish) and leaves out the collision rows' curvature: IPOPT then takes SQP-like steps on the
+    linearised distances, where L-BFGS needed its full iteration budget (measured: 60 of 60).
     """
     key = (id(robot), T)
     if key not in _SMOOTH:
@@ -112,9 +137,23 @@ def _smooth_terms(robot, T: int) -> tuple[ca.Function, ca.Function]:
         steps = ca.vertcat(
             *[ca.vertcat(ca.sumsqr(cols[t + 1] - cols[t]), ca.sumsqr(ee[t + 1] - ee[t])) for t in range(T - 1)]
         )
+        lam_f, lam = ca.SX.sym("lam_f"), ca.SX.sym("lam_steps", 2 * (T - 1))
+        blocks = _segment_hessian(robot).map(T - 1)(
+            ca.horzcat(*cols[:-1]), ca.horzcat(*cols[1:]), lam_f, lam[0::2].T, lam[1::2].T
+        )
+        N = n * (T - 2)
+        H = ca.SX(N, N)
+        for t in range(T - 1):  # segment t couples waypoints t and t + 1; columns 0 and T-1 are fixed
+            B = blocks[:, t * 2 * n : (t + 1) * 2 * n]
+            for i, wi in ((0, t), (1, t + 1)):
+                for j, wj in ((0, t), (1, t + 1)):
+                    if 0 < wi < T - 1 and 0 < wj < T - 1:
+                        ri, rj = (wi - 1) * n, (wj - 1) * n
+                        H[ri : ri + n, rj : rj + n] += B[i * n : (i + 1) * n, j * n : (j + 1) * n]
         _SMOOTH[key] = (
             ca.Function("trajopt_cost", [X, a, b], [cost]),
             ca.Function("trajopt_steps", [X, a, b], [steps, ca.jacobian(steps, X)]),
+            ca.Function("trajopt_hessian", [X, a, b, lam_f, lam], [ca.triu(H)]),
         )
     return _SMOOTH[key]
 
@@ -127,7 +166,6 @@ class TrajectoryOptimiser:
         self.sym = symbolic_model(model)
         self.start, self.goal = np.asarray(start, float), np.asarray(goal, float)
         self.cloud = np.asarray(cloud, float).reshape(-1, 3)
-        self._cloud_t = torch.as_tensor(self.cloud, dtype=model.dtype, device=model.device)
         sc = model.selfcollision
         self.d_start = self._min_distance(self.start)
         self.d_goal = self._min_distance(self.goal)
@@ -137,21 +175,17 @@ class TrajectoryOptimiser:
         else:
             self.s_min = None
 
-    # --- learned distances on the torch fast path -------------------------------------------
+    # --- learned distances -----------------------------------------------------------------------
     def _per_body(self, q: np.ndarray) -> np.ndarray:
         """(K, N) per-body learned distances d_k of every cloud point at q.
 
         Only pairs that can matter go through the networks: a pair whose bounding-sphere bound exceeds
         eps + margin keeps that bound, which is already above every row's threshold.
         """
-        m = self.model
         if len(self.cloud) == 0:
             return np.zeros((self.robot.K, 0))
         cutoff = self.settings.clearance * 2 + self.settings.margin + 0.01
-        with torch.no_grad():
-            T, _, _ = m._kinematics(q)
-            d = m._per_body(m._body_points(T, self._cloud_t), cutoff=cutoff)
-        return d.cpu().numpy().astype(float)
+        return self.model.body_distances(q, self.cloud, cutoff)
 
     def _min_distance(self, q: np.ndarray) -> float:
         return float(self._per_body(q).min()) if len(self.cloud) else np.inf
@@ -192,18 +226,71 @@ class TrajectoryOptimiser:
     def build(self, Q0: np.ndarray, active: dict) -> TrajOptProblem:
         """The NLP around initial trajectory Q0 (T, n) with the given active set."""
         t0 = time.perf_counter()
-        s, robot, sym = self.settings, self.robot, self.sym
+        s, robot = self.settings, self.robot
         T, n = Q0.shape
         x = ca.MX.sym("q", n * (T - 2))
         cols = [ca.DM(self.start)] + [x[t * n : (t + 1) * n] for t in range(T - 2)] + [ca.DM(self.goal)]
-        cost_fn, steps_fn = _smooth_terms(robot, T)
+        cost_fn, steps_fn, hess_fn = _smooth_terms(robot, T)
         cost = cost_fn(x, self.start, self.goal)
         steps, steps_jac = steps_fn(x, self.start, self.goal)
-        lbg, ubg = [np.tile([-np.inf], 2 * (T - 1))], [np.tile([s.step_max**2, s.ee_step_max**2], T - 1)]
+        lbg, ubg = [np.full(2 * (T - 1), -np.inf)], [np.tile([s.step_max**2, s.ee_step_max**2], T - 1)]
         rows = {"collision": 0, "self": 0, "step": T - 1, "ee_step": T - 1}
         taus = _location_configs(Q0, s.midpoints)[0]
         eps = self.eps(taus)
-        d_blocks, j_blocks = [steps], [steps_jac]
+        if s.rows == "numpy":
+            rows_fn, lb_rows = self._numpy_rows(T, taus, eps, active, steps_fn, rows)
+        else:
+            rows_fn, lb_rows = self._twin_rows(x, cols, T, taus, eps, active, steps, steps_jac, rows)
+        lbg.append(lb_rows)
+        ubg.append(np.full(len(lb_rows), np.inf))
+        nlp = {"x": x, "f": cost, "g": rows_fn(x)}
+        n_g = len(np.concatenate(lbg))
+        opts = {
+            "ipopt.print_level": 0,
+            "print_time": False,
+            "ipopt.sb": "yes",
+            "ipopt.max_iter": s.max_iter,
+            "ipopt.tol": s.tol,
+            "ipopt.acceptable_tol": 10 * s.tol,
+            "ipopt.constr_viol_tol": 1e-5,
+            "ipopt.hessian_approximation": s.hessian,
+            "ipopt.mu_strategy": "adaptive",
+            "ipopt.warm_start_init_point": "yes",
+            "ipopt.max_wall_time": s.max_wall_time,
+        }
+        if s.hessian == "gauss-newton":
+            lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", n_g)
+            H = hess_fn(x, self.start, self.goal, lam_f, lam_g[: 2 * (T - 1)])
+            opts["hess_lag"] = ca.Function(
+                "trajopt_hess_lag",
+                [x, ca.MX.sym("p", 0), lam_f, lam_g],
+                [H],
+                ["x", "p", "lam_f", "lam_g"],
+                ["triu_hess_gamma_x_x"],
+            )
+            opts["ipopt.hessian_approximation"] = "exact"
+        solver = ca.nlpsol("trajopt", "ipopt", nlp, opts)
+        lbx = np.tile(robot.lower, T - 2)
+        ubx = np.tile(robot.upper, T - 2)
+        x0 = np.clip(Q0[1:-1].reshape(-1), lbx, ubx)
+        return TrajOptProblem(
+            solver,
+            x0,
+            lbx,
+            ubx,
+            np.concatenate(lbg),
+            np.concatenate(ubg),
+            taus,
+            active,
+            rows,
+            time.perf_counter() - t0,
+            rows_fn,
+        )
+
+    def _twin_rows(self, x, cols, T, taus, eps, active, steps, steps_jac, rows):
+        """The rows as CasADi expressions of the twin (``SymbolicModel.body_rows``), one callback."""
+        robot, sym, n = self.robot, self.sym, self.robot.n
+        lbg, d_blocks, j_blocks = [], [steps], [steps_jac]
         for i, tau in enumerate(taus):
             lo = int(np.floor(tau))
             w = tau - lo
@@ -228,66 +315,85 @@ class TrajectoryOptimiser:
             j_blocks.append(
                 ca.horzcat(*[weights[t] * J if weights.get(t) else ca.MX(J.shape[0], n) for t in range(1, T - 1)])
             )
-        ubg.append(np.full(sum(len(v) for v in lbg[1:]), np.inf))
-        rows_fn = RowsWithJacobian("trajopt_rows", x, ca.vertcat(*d_blocks), ca.vertcat(*j_blocks))
-        nlp = {"x": x, "f": cost, "g": rows_fn(x)}
-        opts = {
-            "ipopt.print_level": 0,
-            "print_time": False,
-            "ipopt.sb": "yes",
-            "ipopt.max_iter": s.max_iter,
-            "ipopt.tol": s.tol,
-            "ipopt.acceptable_tol": 10 * s.tol,
-            "ipopt.constr_viol_tol": 1e-5,
-            "ipopt.hessian_approximation": s.hessian,
-            "ipopt.mu_strategy": "adaptive",
-            "ipopt.warm_start_init_point": "yes",
-            "ipopt.max_wall_time": s.max_wall_time,
-        }
-        solver = ca.nlpsol("trajopt", "ipopt", nlp, opts)
-        lbx = np.tile(robot.lower, T - 2)
-        ubx = np.tile(robot.upper, T - 2)
-        x0 = np.clip(Q0[1:-1].reshape(-1), lbx, ubx)
-        return TrajOptProblem(
-            solver,
-            x0,
-            lbx,
-            ubx,
-            np.concatenate(lbg),
-            np.concatenate(ubg),
-            taus,
-            active,
-            rows,
-            time.perf_counter() - t0,
-            rows_fn,
-        )
+        fn = RowsWithJacobian("trajopt_rows", x, ca.vertcat(*d_blocks), ca.vertcat(*j_blocks))
+        return fn, np.concatenate(lbg) if lbg else np.zeros(0)
 
-    def solve(self, Q0: np.ndarray) -> TrajOptResult:
-        """Solve from the initial trajectory Q0 (T, n), refreshing the active set between solves."""
+    def _numpy_rows(self, T, taus, eps, active, steps_fn, rows):
+        """The step rows (SX) and the collision and S rows (``TrajectoryRows``, NumPy) as one callback."""
+        entries = [(i, k, idx) for (i, k), idx in active.items() if idx.size]
+        body_rows = TrajectoryRows(self.model, self.start, self.goal, T, taus, entries, self.cloud)
+        rows["collision"], rows["self"] = body_rows.n_collision, body_rows.n_self
+        lb = np.where(body_rows.body < 0, self.s_min if self.s_min is not None else 0.0, eps[body_rows.loc])
+        sparsity = ca.vertcat(steps_fn.sparsity_out(1), body_rows.sparsity)
+        start, goal = self.start, self.goal
+
+        def evaluate(X: np.ndarray):
+            steps, steps_jac = steps_fn(X, start, goal)
+            g, values = body_rows.evaluate(X)
+            J = ca.vertcat(steps_jac, ca.DM(body_rows.sparsity, values))
+            return np.concatenate([np.asarray(steps).ravel(), g]), J
+
+        fn = NumericRows("trajopt_rows", self.robot.n * (T - 2), sparsity, evaluate)
+        return fn, lb
+
+    def solve(self, Q0: np.ndarray, accept: Callable[[np.ndarray], bool] | None = None) -> TrajOptResult:
+        """Solve from the initial trajectory Q0 (T, n): sequential NLPs in a joint-space trust region.
+
+        Each round solves around the current trajectory with every waypoint kept within ``trust_region``
+        (rad, per joint) of it, then checks the solution against all points at all locations. A
+        solution that violates the clearance at points outside the active set (it reached an obstacle
+        none of whose points were active, or passed through one) is rejected: those points, and the
+        points near the way there, join the set and the region halves. An accepted solution becomes
+        the current trajectory and the region doubles; the rounds end when a solution is accepted
+        with the region not binding. Restarting from an infeasible solution instead cost IPOPT its
+        whole iteration budget (measured). ``accept(Q)`` (the exact check) ends the rounds early when
+        a rejected solution already passes it.
+        """
         t0 = time.perf_counter()
         s, n = self.settings, self.robot.n
-        Q, active, iterations, status, converged = Q0.copy(), None, 0, "not_run", False
-        rounds = 0
-        active, worst = self.select(Q, active)
+        current, iterations, status, converged, accepted = Q0.copy(), 0, "not_run", False, False
+        Q, rounds, delta = Q0.copy(), 0, s.trust_region
+        active, worst = self.select(Q0)
+        current_worst = worst
+        feasible = worst <= 1e-4  # the current trajectory keeps the clearance at all points
         for _ in range(s.refresh):
             rounds += 1
-            problem = self.build(Q, active)
-            sol = problem.solver(x0=problem.x0, lbx=problem.lbx, ubx=problem.ubx, lbg=problem.lbg, ubg=problem.ubg)
+            problem = self.build(current, active)
+            lbx = np.maximum(problem.lbx, problem.x0 - delta)
+            ubx = np.minimum(problem.ubx, problem.x0 + delta)
+            sol = problem.solver(x0=problem.x0, lbx=lbx, ubx=ubx, lbg=problem.lbg, ubg=problem.ubg)
             stats = problem.solver.stats()
             iterations += int(stats.get("iter_count", 0))
             status = stats.get("return_status", "unknown")
             converged = bool(stats.get("success", False))
-            X = np.clip(
-                np.array(sol["x"]).reshape(-1, n), self.robot.lower, self.robot.upper
-            )  # IPOPT relaxes bounds by 1e-8
+            X = np.clip(np.array(sol["x"]).reshape(-1, n), self.robot.lower, self.robot.upper)  # IPOPT relaxes bounds
             Q = np.vstack([self.start, X, self.goal])
             grown, worst = self.select(Q, active)
-            if worst <= 1e-4:  # no point outside the active set violates the clearance
+            binding = float(np.max(np.abs(X.ravel() - problem.x0), initial=0.0)) > 0.9 * delta
+            if _DEBUG:
+                g = np.array(sol["g"]).ravel()
+                print(
+                    f"  round {rounds} it {stats.get('iter_count')} {status[:14]} worst {worst:.4f} "
+                    f"viol {np.maximum(problem.lbg - g, 0).max():.1e} rows {problem.n_rows} delta {delta:.3f} "
+                    f"binding {binding} f {float(sol['f']):.3f} t {time.perf_counter() - t0:.2f}",
+                    flush=True,
+                )
+            if worst <= 1e-4 or (not feasible and worst < current_worst - 1e-4):
+                # no point outside the active set violates the clearance (or, from an infeasible seed,
+                # fewer do): accept
+                current, active, current_worst, feasible = Q, grown, worst, worst <= 1e-4
+                if feasible and converged and not binding:
+                    break
+                delta *= 2.0 if feasible else 1.0
+                continue
+            if converged and accept is not None and accept(Q):
+                accepted = True
                 break
-            active = grown
+            active, _ = self.select(0.5 * (current + Q), grown)
+            delta *= 0.5
         return TrajOptResult(
-            Q,
-            converged and worst <= 1e-3,
+            Q if accepted else current,
+            accepted or (feasible and converged),
             status,
             iterations,
             rounds,

@@ -31,12 +31,31 @@ class NumpySDF:
         self.scale = net.scale.cpu().numpy().astype(dtype)
         self.K = len(self.centre)
 
+    def per_body(self, T: np.ndarray, P: np.ndarray, cutoff: float | None) -> np.ndarray:
+        """Distances (K, N) of every body to every point; pairs beyond ``cutoff`` keep the sphere bound."""
+        return self._distances(T, P, cutoff, grad=False)[0]
+
     def nearest(self, T: np.ndarray, P: np.ndarray, cutoff: float | None, grad: bool):
         """Gamma (N,), nearest body (N,) and, if ``grad``, the world gradient (N, 3) of its distance.
 
         ``T`` (K, 4, 4) world-from-body, ``P`` (N, 3) world points, both in this kernel's dtype. Pairs
         farther than ``cutoff`` from a body's sphere get the sphere distance, a lower bound.
         """
+        out, c, norm, pairs = self._distances(T, P, cutoff, grad)
+        k = out.argmin(0)
+        gamma = out[k, np.arange(out.shape[1])]
+        if not grad:
+            return gamma, k, None
+        g_world = (P - c[k]) / norm[k, np.arange(len(k))][:, None]
+        if pairs is not None:
+            k_idx, n_idx, slot, g_res = pairs
+            hit = k[n_idx] == k_idx  # pairs that are the nearest body of their point
+            g_world[n_idx[hit]] += g_res[k_idx[hit], slot[hit]]
+        return gamma, k, g_world
+
+    def _distances(self, T: np.ndarray, P: np.ndarray, cutoff: float | None, grad: bool):
+        """(K, N) distances, world sphere centres (K, 3), sphere norms (K, N) if ``grad``, and the
+        evaluated pairs (body, point, slot, residual gradient) or None."""
         R, t = T[:, :3, :3], T[:, :3, 3]
         c = np.einsum("kij,kj->ki", R, self.centre) + t  # sphere centres, world (K, 3)
         out = (c @ P.T).__imul__(-2.0)
@@ -49,24 +68,17 @@ class NumpySDF:
         out -= self.radius[:, None]
         mask = out < cutoff if cutoff is not None else np.ones(out.shape, dtype=bool)
         k_idx, n_idx = np.nonzero(mask)  # sorted by body
-        if len(k_idx):
-            counts = np.count_nonzero(mask, axis=1)
-            slot = np.arange(len(k_idx)) - (np.cumsum(counts) - counts)[k_idx]
-            order = np.zeros((self.K, counts.max()), dtype=np.intp)
-            order[k_idx, slot] = n_idx  # padding slots point at point 0 and are discarded
-            W0 = np.matmul(R, self.W[0]) / self.scale[:, None, None]  # (K, 3, H)
-            b0 = self.b[0] - np.matmul(c[:, None, :], W0)  # (K, 1, H)
-            res, g_res = self._residual(P[order], W0, b0, grad)
-            out[k_idx, n_idx] += res[k_idx, slot]
-        k = out.argmin(0)
-        gamma = out[k, np.arange(out.shape[1])]
-        if not grad:
-            return gamma, k, None
-        g_world = (P - c[k]) / norm[k, np.arange(len(k))][:, None]
-        if len(k_idx):
-            hit = k[n_idx] == k_idx  # pairs that are the nearest body of their point
-            g_world[n_idx[hit]] += g_res[k_idx[hit], slot[hit]]
-        return gamma, k, g_world
+        if not len(k_idx):
+            return out, c, norm, None
+        counts = np.count_nonzero(mask, axis=1)
+        slot = np.arange(len(k_idx)) - (np.cumsum(counts) - counts)[k_idx]
+        order = np.zeros((self.K, counts.max()), dtype=np.intp)
+        order[k_idx, slot] = n_idx  # padding slots point at point 0 and are discarded
+        W0 = np.matmul(R, self.W[0]) / self.scale[:, None, None]  # (K, 3, H)
+        b0 = self.b[0] - np.matmul(c[:, None, :], W0)  # (K, 1, H)
+        res, g_res = self._residual(P[order], W0, b0, grad)
+        out[k_idx, n_idx] += res[k_idx, slot]
+        return out, c, norm, (k_idx, n_idx, slot, g_res)
 
     def _residual(self, X: np.ndarray, W0: np.ndarray, b0: np.ndarray, grad: bool):
         """s_k * mlp_k (K, M) at world points X (K, M, 3) and, if asked, its world gradient (K, M, 3)."""

@@ -1,0 +1,219 @@
+"""The trajectory optimiser's constraint rows and their Jacobian in NumPy, handed to IPOPT as one callback.
+
+The same arithmetic as the CasADi twin's ``SymbolicModel.body_rows`` and ``score_and_gradient``
+(tests hold them equal), evaluated in a few batched array operations per body instead of a CasADi
+graph of one small node group per (location, body): on the shelf problems with ~1,000 rows the graph
+cost 5 ms per evaluation and 16 ms per Jacobian, and 0.2-0.7 s to build per NLP (measured).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import casadi as ca
+import numpy as np
+
+from .sdf.network import SPHERE_EPS
+
+
+class BodyNetworks:
+    """A ``LinkSDF``'s per-body networks in float64 NumPy, for points in each body's own frame."""
+
+    def __init__(self, model):
+        arrays = model.net.to_arrays()
+        if model.net.act_name != "relu":
+            raise ValueError(f"the NumPy rows evaluate ReLU networks; this one uses {model.net.act_name}")
+        count = model.net.layers + 1
+        self.W = [arrays[f"W{i}"].astype(np.float64) for i in range(count)]  # (K, a, b)
+        self.b = [arrays[f"b{i}"].astype(np.float64).reshape(len(self.W[i]), -1) for i in range(count)]
+        self.centre = arrays["centre"].astype(np.float64)
+        self.radius = arrays["radius"].astype(np.float64)
+        self.scale = arrays["scale"].astype(np.float64)
+
+    def distance_and_gradient(self, k: int, p_body: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Distance (m,) of body k to body-frame points (m, 3) and its gradient w.r.t. the points (m, 3)."""
+        rel = p_body - self.centre[k]
+        norm = np.sqrt(np.einsum("ij,ij->i", rel, rel) + SPHERE_EPS**2)
+        h, masks, last = rel / self.scale[k], [], len(self.W) - 1
+        for i in range(last + 1):
+            h = h @ self.W[i][k] + self.b[i][k]
+            if i < last:
+                masks.append(h > 0)
+                h = np.maximum(h, 0.0)
+        g = np.broadcast_to(self.W[last][k][:, 0], masks[-1].shape) * masks[-1]
+        for i in range(last - 1, 0, -1):
+            g = (g @ self.W[i][k].T) * masks[i - 1]
+        g = g @ self.W[0][k].T  # the input scaling cancels the output scaling
+        return norm - self.radius[k] + self.scale[k] * h[:, 0], g + rel / norm[:, None]
+
+
+class TrajectoryRows:
+    """Rows d_k(q(tau), p) >= eps for active (location, body, point) triples and S(q(tau)) >= s_min rows.
+
+    ``entries``: (location, body, point indices) with body -1 for a location's S row. Rows come in the
+    twin's order (``TrajectoryOptimiser._twin_rows``): by location, bodies ascending, the S row last.
+    A location tau sits between waypoints floor(tau) and floor(tau) + 1 with weight tau - floor(tau);
+    the Jacobian is taken in X, the interior waypoints (T - 2, n) flattened, with its sparsity fixed
+    at construction (each row touches the n joints of at most two waypoints).
+    """
+
+    def __init__(self, model, start, goal, T: int, taus: np.ndarray, entries, cloud: np.ndarray):
+        self.model, self.robot = model, model.robot
+        self.start, self.goal, self.T = np.asarray(start, float), np.asarray(goal, float), T
+        self.nets = _networks(model)
+        n, K = self.robot.n, self.robot.K
+        taus = np.asarray(taus, float)
+        rows = []
+        for i, k, idx in sorted(entries, key=lambda e: (e[0], e[1] if e[1] >= 0 else K)):
+            rows += [(i, -1, 0)] if k < 0 else [(i, k, p) for p in np.asarray(idx, int)]
+        self.loc = np.array([r[0] for r in rows], dtype=int)
+        self.body = np.array([r[1] for r in rows], dtype=int)
+        self.points = cloud[[r[2] for r in rows]] if len(cloud) else np.zeros((len(rows), 3))
+        self.self_rows = np.flatnonzero(self.body < 0)
+        self.n_self = len(self.self_rows)
+        self.n_collision = len(rows) - self.n_self
+        self.used = np.unique(self.loc)  # the locations any row needs, and each row's index into them
+        self.slot = np.searchsorted(self.used, self.loc)
+        lo = np.floor(taus[self.used]).astype(int)
+        self.lo, self.w = lo, taus[self.used] - lo
+        self.hi = np.minimum(lo + 1, T - 1)
+        self.by_body = {k: np.flatnonzero(self.body == k) for k in np.unique(self.body) if k >= 0}
+        # sparsity in triplet order: every row's lo block, then every row's hi block
+        r_lo, r_hi = self.lo[self.slot], self.hi[self.slot]
+        w_row = self.w[self.slot]
+        self._lo_rows = np.flatnonzero((r_lo >= 1) & (r_lo <= T - 2))
+        self._hi_rows = np.flatnonzero((w_row > 0) & (r_hi >= 1) & (r_hi <= T - 2))
+        rr, cc = [], []
+        for sel, wp in ((self._lo_rows, r_lo), (self._hi_rows, r_hi)):
+            rr.append(np.repeat(sel, n))
+            cc.append(((wp[sel] - 1)[:, None] * n + np.arange(n)).ravel())
+        rr, cc = np.concatenate(rr).astype(int), np.concatenate(cc).astype(int)
+        self.sparsity, mapping = ca.Sparsity.triplet(len(self.loc), n * (T - 2), rr.tolist(), cc.tolist(), True)
+        self._order = np.argsort(np.asarray(mapping))  # triplet position of each nonzero (CCS order)
+
+    @property
+    def size(self) -> int:
+        return len(self.loc)
+
+    def configurations(self, X: np.ndarray) -> np.ndarray:
+        """(U, n) configurations at the used locations for interior waypoints X (n (T - 2),)."""
+        Q = np.vstack([self.start, np.asarray(X, float).reshape(self.T - 2, -1), self.goal])
+        return (1 - self.w)[:, None] * Q[self.lo] + self.w[:, None] * Q[self.hi]
+
+    def evaluate(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Rows (R,) and the Jacobian's nonzeros in ``sparsity`` order (nnz,) at X."""
+        model, n = self.model, self.robot.n
+        configs = self.configurations(X)
+        U = len(configs)
+        poses, axes, origins = np.empty((U, self.robot.K, 4, 4)), np.empty((U, n, 3)), np.empty((U, n, 3))
+        for u, q in enumerate(configs):
+            poses[u], axes[u], origins[u] = model._poses(q, with_joints=True)
+        w_x_o = np.cross(axes, origins)
+        revolute = np.asarray(self.robot.chain.revolute, float)
+        g_rows, J_q = np.empty(self.size), np.empty((self.size, n))
+        for k, rows in self.by_body.items():
+            u, P = self.slot[rows], self.points[rows]
+            R, t = poses[u, k, :3, :3], poses[u, k, :3, 3]
+            d, g_body = self.nets.distance_and_gradient(k, np.einsum("mji,mj->mi", R, P - t))
+            g = np.einsum("mij,mj->mi", R, g_body)  # world gradient of d in the point
+            rot = np.einsum("mnj,mj->mn", w_x_o[u], g) - np.einsum("mnj,mj->mn", axes[u], np.cross(P, g))
+            trans = -np.einsum("mnj,mj->mn", axes[u], g)
+            g_rows[rows] = d
+            J_q[rows] = model._ancestors[k] * (revolute * rot + (1 - revolute) * trans)
+        if self.n_self:
+            rows = self.self_rows
+            g_rows[rows], J_q[rows] = model.selfcollision.score_and_gradient(configs[self.slot[rows]])
+        w_row = self.w[self.slot]
+        values = np.concatenate(
+            [
+                ((1 - w_row[self._lo_rows])[:, None] * J_q[self._lo_rows]).ravel(),
+                (w_row[self._hi_rows][:, None] * J_q[self._hi_rows]).ravel(),
+            ]
+        )
+        return g_rows, values[self._order]
+
+
+_NETWORKS: dict[int, tuple[object, BodyNetworks]] = {}
+
+
+def _networks(model) -> BodyNetworks:
+    """The model's ``BodyNetworks``, converted once per model."""
+    key = id(model)
+    if key not in _NETWORKS or _NETWORKS[key][0] is not model:
+        _NETWORKS[key] = (model, BodyNetworks(model))
+    return _NETWORKS[key][1]
+
+
+class NumericRows(ca.Callback):
+    """Constraint rows g(x) with an explicit Jacobian of fixed sparsity, both from one Python evaluation.
+
+    ``evaluate(x) -> (g (m,), J as a DM of ``sparsity``)``; the last point is remembered, since IPOPT
+    asks for the rows and their Jacobian at the same x.
+    """
+
+    def __init__(self, name: str, nx: int, sparsity: ca.Sparsity, evaluate: Callable):
+        ca.Callback.__init__(self)
+        self._nx, self._sparsity, self._evaluate = nx, sparsity, evaluate
+        self._x: np.ndarray | None = None
+        self._g = self._J = None
+        self._jac = _Jacobian(f"{name}_jac", self)
+        self.construct(name, {"enable_fd": False})
+
+    def at(self, x) -> tuple[ca.DM, ca.DM]:
+        x = np.asarray(x, float).ravel()
+        if self._x is None or not np.array_equal(x, self._x):
+            g, J = self._evaluate(x)
+            self._x, self._g, self._J = x.copy(), ca.DM(g), J
+        return self._g, self._J
+
+    def get_n_in(self) -> int:
+        return 1
+
+    def get_n_out(self) -> int:
+        return 1
+
+    def get_sparsity_in(self, i: int) -> ca.Sparsity:
+        return ca.Sparsity.dense(self._nx, 1)
+
+    def get_sparsity_out(self, i: int) -> ca.Sparsity:
+        return ca.Sparsity.dense(self._sparsity.size1(), 1)
+
+    def eval(self, arg):
+        return [self.at(arg[0])[0]]
+
+    def has_jacobian(self) -> bool:
+        return True
+
+    def has_jac_sparsity(self, oind: int, iind: int) -> bool:
+        return True
+
+    def get_jac_sparsity(self, oind: int, iind: int, symmetric: bool) -> ca.Sparsity:
+        return self._sparsity
+
+    def get_jacobian(self, name, inames, onames, opts):
+        x, out = ca.MX.sym("x", self._nx), ca.MX.sym("out", self._sparsity.size1())
+        return ca.Function(name, [x, out], [self._jac(x)], inames, onames, opts)
+
+
+class _Jacobian(ca.Callback):
+    """The Jacobian output of a ``NumericRows``."""
+
+    def __init__(self, name: str, rows: NumericRows):
+        ca.Callback.__init__(self)
+        self._rows = rows
+        self.construct(name, {})
+
+    def get_n_in(self) -> int:
+        return 1
+
+    def get_n_out(self) -> int:
+        return 1
+
+    def get_sparsity_in(self, i: int) -> ca.Sparsity:
+        return ca.Sparsity.dense(self._rows._nx, 1)
+
+    def get_sparsity_out(self, i: int) -> ca.Sparsity:
+        return self._rows._sparsity
+
+    def eval(self, arg):
+        return [self._rows.at(arg[0])[1]]

@@ -1,0 +1,93 @@
+"""The trajectory NLP: NumPy rows against the CasADi twin, the Hessian against CasADi AD, the trust region."""
+
+import casadi as ca
+import numpy as np
+import pytest
+
+import planner
+from planner.trajopt import TrajectoryOptimiser, TrajOptSettings, _smooth_terms
+
+
+@pytest.fixture(scope="module")
+def problem():
+    p = planner.load_problems(planner.resources.problems_dir() / "simple.yaml")[1]
+    model = planner.load_model("panda")
+    cloud = p.scene.pointcloud(800.0, seed=0)
+    return p, model, cloud
+
+
+def _trajectory(p, T, rng):
+    Q = np.linspace(p.start, p.goal, T)
+    Q[1:-1] += rng.normal(scale=0.05, size=Q[1:-1].shape)
+    return Q
+
+
+def _rows_and_jacobian(prob, x):
+    sym = ca.MX.sym("x", len(x))
+    J = ca.Function("J", [sym], [ca.jacobian(prob.rows(sym), sym)])
+    return np.array(prob.rows(x)).ravel(), np.array(J(x))
+
+
+def test_numpy_rows_equal_twin_rows(problem, rng):
+    """Same active set, same rows and Jacobian from ``TrajectoryRows`` (NumPy) and the twin's expressions."""
+    p, model, cloud = problem
+    settings = TrajOptSettings(waypoints=8, margin=0.15, self_band=20.0)
+    Q = _trajectory(p, settings.waypoints, rng)
+    opt = TrajectoryOptimiser(model, p.start, p.goal, cloud, settings)
+    active, _ = opt.select(Q)
+    assert any(k < 0 for _, k in active) and any(k >= 0 for _, k in active)  # both kinds of row take part
+    fast = opt.build(Q, active)
+    twin = TrajectoryOptimiser(
+        model, p.start, p.goal, cloud, TrajOptSettings(**{**settings.__dict__, "rows": "casadi"})
+    )
+    slow = twin.build(Q, active)
+    assert fast.n_rows == slow.n_rows and np.array_equal(fast.lbg, slow.lbg)
+    for x in (fast.x0, fast.x0 + rng.normal(scale=0.02, size=fast.x0.shape)):
+        g_fast, J_fast = _rows_and_jacobian(fast, x)
+        g_slow, J_slow = _rows_and_jacobian(slow, x)
+        assert np.abs(g_fast - g_slow).max() < 1e-6 * max(1.0, np.abs(g_slow).max())
+        assert np.abs(J_fast - J_slow).max() < 1e-6 * max(1.0, np.abs(J_slow).max())
+
+
+def test_numpy_rows_jacobian_matches_finite_differences(problem, rng):
+    p, model, cloud = problem
+    settings = TrajOptSettings(waypoints=6, margin=0.1)
+    Q = _trajectory(p, settings.waypoints, rng)
+    opt = TrajectoryOptimiser(model, p.start, p.goal, cloud, settings)
+    prob = opt.build(Q, opt.select(Q)[0])
+    _, J = _rows_and_jacobian(prob, prob.x0)
+    h = 1e-6
+    for j in rng.choice(len(prob.x0), 6, replace=False):
+        e = np.zeros_like(prob.x0)
+        e[j] = h
+        fd = (np.array(prob.rows(prob.x0 + e)).ravel() - np.array(prob.rows(prob.x0 - e)).ravel()) / (2 * h)
+        assert np.abs(fd - J[:, j]).max() < 1e-4 * max(1.0, np.abs(fd).max())
+
+
+def test_gauss_newton_hessian_is_exact_for_linear_residuals(panda, rng):
+    """The Gauss-Newton Hessian drops only the residuals' curvature: at zero joint-step weight it is PSD, and
+    its joint-step part equals CasADi's exact Hessian of the joint-step rows."""
+    T = 5
+    _, steps, hess = _smooth_terms(panda, T)
+    X = ca.SX.sym("X", panda.n * (T - 2))
+    a, b = panda.random_configurations(2, rng)
+    lam = np.zeros(2 * (T - 1))
+    lam[0::2] = rng.uniform(0.5, 2.0, T - 1)
+    exact = ca.Function("H", [X], [ca.hessian(ca.dot(lam, steps(X, a, b)[0]), X)[0]])
+    x0 = panda.random_configurations(T - 2, rng).ravel()
+    H = np.array(hess(x0, a, b, 0.0, lam))
+    assert np.abs(np.triu(np.array(exact(x0))) - H).max() < 1e-9
+    lam[1::2] = 1.0
+    H = np.array(hess(x0, a, b, 1.0, lam))
+    full = np.triu(H) + np.triu(H, 1).T
+    assert np.linalg.eigvalsh(full).min() > -1e-9
+
+
+def test_trust_region_keeps_each_round_near_the_current_trajectory(problem):
+    """One round with a tiny region moves no joint of any waypoint further than the region allows."""
+    p, model, cloud = problem
+    settings = TrajOptSettings(waypoints=10, refresh=1, trust_region=0.01)
+    Q0 = np.linspace(p.start, p.goal, settings.waypoints)
+    result = TrajectoryOptimiser(model, p.start, p.goal, cloud, settings).solve(Q0)
+    assert result.rounds == 1
+    assert np.abs(result.q - Q0).max() <= 0.01 + 1e-6  # IPOPT may relax a bound by 1e-8 relative
