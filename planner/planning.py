@@ -166,6 +166,7 @@ def _solve_joint(model: CollisionModel, start, goal, pointcloud, scene: Scene | 
             if refine and time.perf_counter() - t_start > options.time_limit:
                 break
             t0 = time.perf_counter()
+            settings = replace(settings, waypoints=waypoints_for(rob, raw, settings))
             Q0 = resample(raw, settings.waypoints)
             verify_before = timings["verify"]
             optimiser = TrajectoryOptimiser(model, start, goal, learned_cloud, settings)
@@ -179,6 +180,11 @@ def _solve_joint(model: CollisionModel, start, goal, pointcloud, scene: Scene | 
             if check.ok:
                 info["source"] = "optimised"
                 return _success(rob, result.q, check.min_clearance, timings, t_start, info)
+            for Q in reversed(result.history[-3:]):  # the last accepted rounds' trajectories, newest first
+                earlier = verify(Q)
+                if earlier.ok:
+                    info["source"] = "optimised (an earlier round)"
+                    return _success(rob, Q, earlier.min_clearance, timings, t_start, info)
             info["last_failure"] = check.reason
             self_hit = check.reason.startswith("self-collision")
             settings = replace(
@@ -201,6 +207,17 @@ def _solve_joint(model: CollisionModel, start, goal, pointcloud, scene: Scene | 
             info["source"] = "seed"
             return _success(rob, best_seed, check.min_clearance, timings, t_start, info)
     return fail("verification_failed", info.get("last_failure", "no optimised path passed the exact check"), info)
+
+
+def waypoints_for(robot, path: np.ndarray, settings: TrajOptSettings, most: int = 80) -> int:
+    """Waypoints T for ``path``: at least ``settings.waypoints``, and enough that the resampled path's steps
+    keep within 80 % of the joint and tool step bounds (a seed that breaks them starts the NLP infeasible)."""
+    dense = resample(path, 64)
+    joint = float(np.linalg.norm(np.diff(dense, axis=0), axis=1).sum())
+    tool = np.array([robot.frame_pose(q)[:3, 3] for q in dense])
+    tool_length = float(np.linalg.norm(np.diff(tool, axis=0), axis=1).sum())
+    steps = max(joint / (0.8 * settings.step_max), tool_length / (0.8 * settings.ee_step_max))
+    return int(min(most, max(settings.waypoints, np.ceil(steps) + 1)))
 
 
 def _success(robot, q: np.ndarray, clearance: float, timings: dict, t_start: float, info: dict) -> PlanResult:

@@ -48,36 +48,50 @@ class BodyNetworks:
 
 
 class TrajectoryRows:
-    """Rows d_k(q(tau), p) >= eps for active (location, body, point) triples and S(q(tau)) >= s_min rows.
+    """Rows d(q(tau)) >= eps for active (location, body, points) groups and S(q(tau)) >= s_min rows.
 
-    ``entries``: (location, body, point indices) with body -1 for a location's S row. Rows come in the
-    twin's order (``TrajectoryOptimiser._twin_rows``): by location, bodies ascending, the S row last.
+    ``entries``: (location, body, point indices) with body -1 for a location's S row. A group's row
+    is the soft minimum of its points' distances, -t log sum exp(-d_i / t) with t = ``temperature``:
+    smooth, never above the smallest d_i (so the row is conservative), and within t log(m) of it. One
+    row per group keeps IPOPT's systems small (the per-point rows it replaces were 8x as many).
+    ``temperature=None``: one row per point instead. Rows come in the twin's order
+    (``TrajectoryOptimiser._twin_rows``): by location, bodies ascending, the S row last.
     A location tau sits between waypoints floor(tau) and floor(tau) + 1 with weight tau - floor(tau);
     the Jacobian is taken in X, the interior waypoints (T - 2, n) flattened, with its sparsity fixed
     at construction (each row touches the n joints of at most two waypoints).
     """
 
-    def __init__(self, model, start, goal, T: int, taus: np.ndarray, entries, cloud: np.ndarray):
+    def __init__(self, model, start, goal, T: int, taus, entries, cloud: np.ndarray, temperature: float | None = None):
         self.model, self.robot = model, model.robot
         self.start, self.goal, self.T = np.asarray(start, float), np.asarray(goal, float), T
         self.nets = _networks(model)
+        self.temperature = temperature
         n, K = self.robot.n, self.robot.K
         taus = np.asarray(taus, float)
-        rows = []
+        terms, row_loc, row_body = [], [], []  # terms: (row, location, body, point)
         for i, k, idx in sorted(entries, key=lambda e: (e[0], e[1] if e[1] >= 0 else K)):
-            rows += [(i, -1, 0)] if k < 0 else [(i, k, p) for p in np.asarray(idx, int)]
-        self.loc = np.array([r[0] for r in rows], dtype=int)
-        self.body = np.array([r[1] for r in rows], dtype=int)
-        self.points = cloud[[r[2] for r in rows]] if len(cloud) else np.zeros((len(rows), 3))
+            points = [0] if k < 0 else list(np.asarray(idx, int))
+            groups = [points] if k < 0 or temperature is not None else [[p] for p in points]
+            for group in groups:
+                terms += [(len(row_loc), i, k, p) for p in group]
+                row_loc.append(i)
+                row_body.append(k)
+        self.row_of = np.array([t[0] for t in terms], dtype=int)
+        self.loc = np.array(row_loc, dtype=int)  # per row
+        self.body = np.array(row_body, dtype=int)
+        self.term_body = np.array([t[2] for t in terms], dtype=int)
+        self.points = cloud[[t[3] for t in terms]] if len(cloud) and terms else np.zeros((len(terms), 3))
+        self.starts = np.flatnonzero(np.r_[True, np.diff(self.row_of) != 0]) if terms else np.zeros(0, int)
         self.self_rows = np.flatnonzero(self.body < 0)
+        self.self_terms = self.starts[self.self_rows]
         self.n_self = len(self.self_rows)
-        self.n_collision = len(rows) - self.n_self
+        self.n_collision = len(row_loc) - self.n_self
         self.used = np.unique(self.loc)  # the locations any row needs, and each row's index into them
         self.slot = np.searchsorted(self.used, self.loc)
         lo = np.floor(taus[self.used]).astype(int)
         self.lo, self.w = lo, taus[self.used] - lo
         self.hi = np.minimum(lo + 1, T - 1)
-        self.by_body = {k: np.flatnonzero(self.body == k) for k in np.unique(self.body) if k >= 0}
+        self.by_body = {k: np.flatnonzero(self.term_body == k) for k in np.unique(self.term_body) if k >= 0}
         # sparsity in triplet order: every row's lo block, then every row's hi block
         r_lo, r_hi = self.lo[self.slot], self.hi[self.slot]
         w_row = self.w[self.slot]
@@ -88,7 +102,7 @@ class TrajectoryRows:
             rr.append(np.repeat(sel, n))
             cc.append(((wp[sel] - 1)[:, None] * n + np.arange(n)).ravel())
         rr, cc = np.concatenate(rr).astype(int), np.concatenate(cc).astype(int)
-        self.sparsity, mapping = ca.Sparsity.triplet(len(self.loc), n * (T - 2), rr.tolist(), cc.tolist(), True)
+        self.sparsity, mapping = ca.Sparsity.triplet(self.size, n * (T - 2), rr.tolist(), cc.tolist(), True)
         self._order = np.argsort(np.asarray(mapping))  # triplet position of each nonzero (CCS order)
 
     @property
@@ -110,19 +124,22 @@ class TrajectoryRows:
             poses[u], axes[u], origins[u] = model._poses(q, with_joints=True)
         w_x_o = np.cross(axes, origins)
         revolute = np.asarray(self.robot.chain.revolute, float)
-        g_rows, J_q = np.empty(self.size), np.empty((self.size, n))
-        for k, rows in self.by_body.items():
-            u, P = self.slot[rows], self.points[rows]
+        term_slot = self.slot[self.row_of]
+        d, J = np.empty(len(self.row_of)), np.empty((len(self.row_of), n))
+        for k, terms in self.by_body.items():
+            u, P = term_slot[terms], self.points[terms]
             R, t = poses[u, k, :3, :3], poses[u, k, :3, 3]
-            d, g_body = self.nets.distance_and_gradient(k, np.einsum("mji,mj->mi", R, P - t))
+            dk, g_body = self.nets.distance_and_gradient(k, np.einsum("mji,mj->mi", R, P - t))
             g = np.einsum("mij,mj->mi", R, g_body)  # world gradient of d in the point
             rot = np.einsum("mnj,mj->mn", w_x_o[u], g) - np.einsum("mnj,mj->mn", axes[u], np.cross(P, g))
             trans = -np.einsum("mnj,mj->mn", axes[u], g)
-            g_rows[rows] = d
-            J_q[rows] = model._ancestors[k] * (revolute * rot + (1 - revolute) * trans)
+            d[terms] = dk
+            J[terms] = model._ancestors[k] * (revolute * rot + (1 - revolute) * trans)
         if self.n_self:
-            rows = self.self_rows
-            g_rows[rows], J_q[rows] = model.selfcollision.score_and_gradient(configs[self.slot[rows]])
+            d[self.self_terms], J[self.self_terms] = model.selfcollision.score_and_gradient(
+                configs[self.slot[self.self_rows]]
+            )
+        g_rows, J_q = self._reduce(d, J)
         w_row = self.w[self.slot]
         values = np.concatenate(
             [
@@ -131,6 +148,17 @@ class TrajectoryRows:
             ]
         )
         return g_rows, values[self._order]
+
+    def _reduce(self, d: np.ndarray, J: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per-row soft minimum of the terms and its Jacobian (softmax-weighted term Jacobians)."""
+        if self.temperature is None or len(d) == self.size:
+            return d, J
+        t, starts = self.temperature, self.starts
+        low = np.minimum.reduceat(d, starts)
+        e = np.exp(-(d - low[self.row_of]) / t)
+        total = np.add.reduceat(e, starts)
+        weight = e / total[self.row_of]
+        return low - t * np.log(total), np.add.reduceat(weight[:, None] * J, starts, axis=0)
 
 
 _NETWORKS: dict[int, tuple[object, BodyNetworks]] = {}

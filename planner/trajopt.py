@@ -37,7 +37,7 @@ class TrajOptSettings:
     ramp: float = 0.01  # m per waypoint: how fast eps may grow away from the endpoints
     slack: float = 0.001  # m, eps near an endpoint sits this far below the model's distance there
     margin: float = 0.03  # m beyond eps: pairs closer than this enter the constraints
-    max_points_per_body: int = 8  # per location and body: the closest active points (refresh adds more)
+    max_points_per_body: int = 16  # per location and body: the closest active points (refresh adds more)
     midpoints: bool = True  # also constrain each segment's midpoint
     step_max: float = 0.35  # rad, joint-space step norm
     ee_step_max: float = 0.15  # m, tool step
@@ -48,7 +48,12 @@ class TrajOptSettings:
     max_wall_time: float = 10.0  # s per IPOPT run
     self_margin: float = 0.0  # added to the SVM's threshold for the self-collision rows
     self_band: float = 1.0  # score units: an S row enters where S < s_min + self_band
+    floor: float | None = 0.005  # m: eps at a location never exceeds the initial trajectory's distance there
+    # (less ``slack``) or this, whichever is larger; None: always the full eps (tight scenes start infeasible)
+    min_gain: float = 0.03  # stop when an accepted round lowers the cost by less than this fraction
+    max_time: float = 4.0  # s: no new round starts after this
     trust_region: float = 0.5  # rad per joint and waypoint, the first round's region (see ``solve``)
+    temperature: float | None = 0.001  # m: soft-minimum rows per (location, body); None: a row per point
     rows: str = "numpy"  # "numpy" (``TrajectoryRows``) or "casadi" (the twin's expressions): same values
 
 
@@ -79,6 +84,7 @@ class TrajOptResult:
     active_pairs: int
     time: float
     violation: float  # m, worst learned-clearance shortfall over all points and locations
+    history: list = field(default_factory=list)  # accepted trajectories, oldest first: fallbacks for the exact check
 
 
 def _location_configs(Q: np.ndarray, midpoints: bool) -> tuple[np.ndarray, np.ndarray]:
@@ -158,6 +164,20 @@ def _smooth_terms(robot, T: int) -> tuple[ca.Function, ca.Function, ca.Function]
     return _SMOOTH[key]
 
 
+def _twin_softmin(d: ca.MX, J: ca.MX, sizes: list[int], t: float) -> tuple[ca.MX, ca.MX]:
+    """Soft minimum rows (as ``TrajectoryRows``) of consecutive groups of ``sizes`` rows of (d, J)."""
+    rows, jac, start = [], [], 0
+    for m in sizes:
+        dg, Jg = d[start : start + m], J[start : start + m, :]
+        low = ca.mmin(dg)
+        e = ca.exp(-(dg - low) / t)
+        total = ca.sum1(e)
+        rows.append(low - t * ca.log(total))
+        jac.append(ca.mtimes((e / total).T, Jg))
+        start += m
+    return ca.vertcat(*rows), ca.vertcat(*jac)
+
+
 class TrajectoryOptimiser:
     """Builds and solves the NLP for one model, start, goal and point cloud."""
 
@@ -174,6 +194,8 @@ class TrajectoryOptimiser:
             self.s_min = min(sc.threshold + settings.self_margin, s0, s1)
         else:
             self.s_min = None
+        self.cap: np.ndarray | None = None  # (L,) per-location ceiling on eps, set from the initial trajectory
+        self.last_min = np.zeros(0)
 
     # --- learned distances -----------------------------------------------------------------------
     def _per_body(self, q: np.ndarray) -> np.ndarray:
@@ -195,7 +217,8 @@ class TrajectoryOptimiser:
         s, T = self.settings, self.settings.waypoints
         near_start = self.d_start - s.slack + s.ramp * taus
         near_goal = self.d_goal - s.slack + s.ramp * (T - 1 - taus)
-        return np.minimum.reduce([np.full_like(taus, s.clearance), near_start, near_goal])
+        eps = np.minimum.reduce([np.full_like(taus, s.clearance), near_start, near_goal])
+        return eps if self.cap is None else np.minimum(eps, self.cap)
 
     def select(self, Q: np.ndarray, active: dict | None = None) -> tuple[dict, float]:
         """Grow the active set at trajectory Q (T, n); returns it and the worst shortfall outside it."""
@@ -210,8 +233,10 @@ class TrajectoryOptimiser:
                 if (i, -1) not in active and scores[i] < self.s_min:
                     worst = max(worst, 1.0)  # a violated verdict outside the rows forces another round
                 active[(i, -1)] = np.zeros(1, dtype=int)
+        self.last_min = np.full(len(configs), np.inf)  # learned clearance at each location
         for i, q in enumerate(configs):
             d = self._per_body(q)
+            self.last_min[i] = float(d.min(initial=np.inf))
             worst = max(worst, float(np.max(eps[i] - d, initial=0.0)))
             for k in range(self.robot.K):
                 near = np.flatnonzero(d[k] < eps[i] + s.margin)
@@ -246,7 +271,7 @@ class TrajectoryOptimiser:
         nlp = {"x": x, "f": cost, "g": rows_fn(x)}
         n_g = len(np.concatenate(lbg))
         opts = {
-            "ipopt.print_level": 0,
+            "ipopt.print_level": 5 if os.environ.get("PLANNER_DEBUG") == "2" else 0,
             "print_time": False,
             "ipopt.sb": "yes",
             "ipopt.max_iter": s.max_iter,
@@ -301,6 +326,9 @@ class TrajectoryOptimiser:
             ]
             d, J = sym.body_rows(q, bodies) if bodies else (ca.MX(0, 1), ca.MX(0, n))
             count = sum(len(p) for _, p in bodies)
+            if self.settings.temperature is not None and bodies:  # one soft-minimum row per body
+                d, J = _twin_softmin(d, J, [len(p) for _, p in bodies], self.settings.temperature)
+                count = len(bodies)
             lbg.append(np.full(count, eps[i]))
             rows["collision"] += count
             if (i, -1) in active:
@@ -321,7 +349,9 @@ class TrajectoryOptimiser:
     def _numpy_rows(self, T, taus, eps, active, steps_fn, rows):
         """The step rows (SX) and the collision and S rows (``TrajectoryRows``, NumPy) as one callback."""
         entries = [(i, k, idx) for (i, k), idx in active.items() if idx.size]
-        body_rows = TrajectoryRows(self.model, self.start, self.goal, T, taus, entries, self.cloud)
+        body_rows = TrajectoryRows(
+            self.model, self.start, self.goal, T, taus, entries, self.cloud, self.settings.temperature
+        )
         rows["collision"], rows["self"] = body_rows.n_collision, body_rows.n_self
         lb = np.where(body_rows.body < 0, self.s_min if self.s_min is not None else 0.0, eps[body_rows.loc])
         sparsity = ca.vertcat(steps_fn.sparsity_out(1), body_rows.sparsity)
@@ -354,8 +384,14 @@ class TrajectoryOptimiser:
         current, iterations, status, converged, accepted = Q0.copy(), 0, "not_run", False, False
         Q, rounds, delta = Q0.copy(), 0, s.trust_region
         active, worst = self.select(Q0)
+        if s.floor is not None:  # where Q0 runs closer than eps, ask only that it keep its distance (or floor)
+            self.cap = np.maximum(self.last_min - s.slack, s.floor)
+            verdict = 1.0 if worst >= 1.0 else 0.0  # a violated S verdict outside the rows
+            eps = self.eps(_location_configs(Q0, s.midpoints)[0])
+            worst = max(verdict, float(np.max(eps - self.last_min, initial=0.0)))
         current_worst = worst
         feasible = worst <= 1e-4  # the current trajectory keeps the clearance at all points
+        history, best_cost = [Q0] if feasible else [], np.inf  # accepted, learned-feasible trajectories
         for _ in range(s.refresh):
             rounds += 1
             problem = self.build(current, active)
@@ -382,12 +418,20 @@ class TrajectoryOptimiser:
                 # no point outside the active set violates the clearance (or, from an infeasible seed,
                 # fewer do): accept
                 current, active, current_worst, feasible = Q, grown, worst, worst <= 1e-4
-                if feasible and converged and not binding:
+                f = float(sol["f"])
+                if feasible:
+                    history.append(Q)
+                small_gain = f > (1.0 - s.min_gain) * best_cost
+                best_cost = min(best_cost, f)
+                if feasible and ((converged and not binding) or small_gain):
                     break
                 delta *= 2.0 if feasible else 1.0
                 continue
             if converged and accept is not None and accept(Q):
                 accepted = True
+                history.append(Q)
+                break
+            if time.perf_counter() - t0 > s.max_time:
                 break
             active, _ = self.select(0.5 * (current + Q), grown)
             delta *= 0.5
@@ -400,4 +444,5 @@ class TrajectoryOptimiser:
             sum(v.size for key, v in active.items() if key[1] >= 0),
             time.perf_counter() - t0,
             worst,
+            history,
         )

@@ -28,10 +28,11 @@ def _rows_and_jacobian(prob, x):
     return np.array(prob.rows(x)).ravel(), np.array(J(x))
 
 
-def test_numpy_rows_equal_twin_rows(problem, rng):
+@pytest.mark.parametrize("temperature", [None, 0.001], ids=["row-per-point", "soft-minimum"])
+def test_numpy_rows_equal_twin_rows(problem, rng, temperature):
     """Same active set, same rows and Jacobian from ``TrajectoryRows`` (NumPy) and the twin's expressions."""
     p, model, cloud = problem
-    settings = TrajOptSettings(waypoints=8, margin=0.15, self_band=20.0)
+    settings = TrajOptSettings(waypoints=8, margin=0.15, self_band=20.0, temperature=temperature)
     Q = _trajectory(p, settings.waypoints, rng)
     opt = TrajectoryOptimiser(model, p.start, p.goal, cloud, settings)
     active, _ = opt.select(Q)
@@ -47,6 +48,12 @@ def test_numpy_rows_equal_twin_rows(problem, rng):
         g_slow, J_slow = _rows_and_jacobian(slow, x)
         assert np.abs(g_fast - g_slow).max() < 1e-6 * max(1.0, np.abs(g_slow).max())
         assert np.abs(J_fast - J_slow).max() < 1e-6 * max(1.0, np.abs(J_slow).max())
+    if temperature is not None:  # a soft-minimum row never exceeds its group's closest point
+        per_point = TrajOptSettings(**{**settings.__dict__, "temperature": None})
+        exact = TrajectoryOptimiser(model, p.start, p.goal, cloud, per_point).build(Q, active)
+        g_soft, g_points = (np.array(b.rows(fast.x0)).ravel() for b in (fast, exact))
+        assert g_soft.size < g_points.size
+        assert g_soft.min() <= g_points.min() + 1e-12
 
 
 def test_numpy_rows_jacobian_matches_finite_differences(problem, rng):
