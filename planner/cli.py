@@ -189,8 +189,12 @@ def cmd_bench(args) -> int:
     elif args.what == "trajopt":
         from .bench.trajopt import bench_injected_selfcollision, bench_trajopt
 
-        out = bench_trajopt(problems=args.problems, rrtstar_budget=args.rrtstar_budget, families=args.families)
-        out["selfcollision_injection"] = bench_injected_selfcollision()
+        planners = tuple(name.strip() for name in args.planners.split(",") if name.strip())
+        out = bench_trajopt(
+            problems=args.problems, rrtstar_budget=args.rrtstar_budget, families=args.families, planners=planners
+        )
+        if not args.no_injection:
+            out["selfcollision_injection"] = bench_injected_selfcollision()
     elif args.what == "ik":
         from .bench.ik import bench_ik
 
@@ -289,6 +293,12 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--poses", type=int, default=1000, help="ik: reachable poses per scene")
     b.add_argument("--families", type=int, default=10, help="trajopt: MBM problems per family")
     b.add_argument("--rrtstar-budget", type=float, default=50.0, help="trajopt: RRT* seconds")
+    b.add_argument(
+        "--planners",
+        default="ours,paper_route,rrtconnect,rrtstar",
+        help="trajopt: comma-separated, from ours, paper_route, rrtconnect, rrtstar (ours always runs)",
+    )
+    b.add_argument("--no-injection", action="store_true", help="trajopt: skip the self-collision injection run")
     b.add_argument("--trials", type=int, default=50, help="reactive: scenarios")
     b.set_defaults(func=cmd_bench)
 

@@ -24,7 +24,7 @@ class PlanOptions:
     seed_validity: str = "exact"  # "exact" (coal / libigl) or "learned" (D > seed_clearance)
     seed_clearance: float = 0.0  # m, extra clearance the seed's states must keep (learned validity)
     seed_attempts: int = 3  # new OMPL seeds after a failed seed or a failed optimisation
-    refine_attempts: int = 2  # re-solves with more waypoints and clearance after a failed verification
+    refine_attempts: int = 4  # repairs after a failed verification: re-solves constrained where it failed
     cloud_density: float = 1500.0  # points per m^2 sampled from a scene when no cloud is given
     verify_resolution: float = 0.01  # m of body motion between exact self-collision checks
     fallback_to_seed: bool = True  # return the exact-verified seed path if optimisation cannot verify
@@ -161,13 +161,12 @@ def _solve_joint(model: CollisionModel, start, goal, pointcloud, scene: Scene | 
         if raw is None:
             continue
         best_seed = raw if best_seed is None else best_seed
-        settings = options.trajopt
+        settings = replace(options.trajopt, waypoints=waypoints_for(rob, raw, options.trajopt))
+        Q0 = resample(raw, settings.waypoints)
         for refine in range(options.refine_attempts + 1):
             if refine and time.perf_counter() - t_start > options.time_limit:
                 break
             t0 = time.perf_counter()
-            settings = replace(settings, waypoints=waypoints_for(rob, raw, settings))
-            Q0 = resample(raw, settings.waypoints)
             verify_before = timings["verify"]
             optimiser = TrajectoryOptimiser(model, start, goal, learned_cloud, settings)
             result = optimiser.solve(Q0, accept=lambda Q: verify(Q).ok)
@@ -178,7 +177,7 @@ def _solve_joint(model: CollisionModel, start, goal, pointcloud, scene: Scene | 
             info["solver_status"] = result.status
             check = verify(result.q)
             if check.ok:
-                info["source"] = "optimised"
+                info["source"] = "optimised" if not refine else f"optimised (repaired {refine}x)"
                 return _success(rob, result.q, check.min_clearance, timings, t_start, info)
             for Q in reversed(result.history[-3:]):  # the last accepted rounds' trajectories, newest first
                 earlier = verify(Q)
@@ -186,17 +185,17 @@ def _solve_joint(model: CollisionModel, start, goal, pointcloud, scene: Scene | 
                     info["source"] = "optimised (an earlier round)"
                     return _success(rob, Q, earlier.min_clearance, timings, t_start, info)
             info["last_failure"] = check.reason
+            # repair: constrain where the exact check failed (and a quarter waypoint either side), from the
+            # failed trajectory; a self-collision the verdict let through also asks for a score margin
             self_hit = check.reason.startswith("self-collision")
+            at = check.position if check.position is not None else settings.waypoints / 2
             settings = replace(
                 settings,
-                waypoints=int(settings.waypoints * 1.5),
-                clearance=settings.clearance * 1.5,
-                margin=settings.margin * 1.25,
-                # a self-collision the verdict let through: demand a score margin, watch more locations
+                extra_locations=settings.extra_locations + (at - 0.25, at, at + 0.25),
                 self_margin=settings.self_margin + (0.5 if self_hit else 0.0),
                 self_band=settings.self_band * (2.0 if self_hit else 1.0),
             )
-            raw = result.q if result.converged else raw
+            Q0 = result.q
     if best_seed is None:
         return fail("seed_failed", f"OMPL found no path in {options.seed_attempts} attempts", info)
     if options.fallback_to_seed:
@@ -211,12 +210,20 @@ def _solve_joint(model: CollisionModel, start, goal, pointcloud, scene: Scene | 
 
 def waypoints_for(robot, path: np.ndarray, settings: TrajOptSettings, most: int = 80) -> int:
     """Waypoints T for ``path``: at least ``settings.waypoints``, and enough that the resampled path's steps
-    keep within 80 % of the joint and tool step bounds (a seed that breaks them starts the NLP infeasible)."""
+    keep within 80 % of the joint and tool step bounds (a seed that breaks them starts the NLP infeasible).
+
+    Resampling spaces waypoints evenly in joint arc length, so the tool bound uses the largest tool
+    speed per radian along the path, not its average.
+    """
     dense = resample(path, 64)
-    joint = float(np.linalg.norm(np.diff(dense, axis=0), axis=1).sum())
+    seg = np.linalg.norm(np.diff(dense, axis=0), axis=1)
+    joint = float(seg.sum())
+    if joint == 0.0:
+        return settings.waypoints
     tool = np.array([robot.frame_pose(q)[:3, 3] for q in dense])
-    tool_length = float(np.linalg.norm(np.diff(tool, axis=0), axis=1).sum())
-    steps = max(joint / (0.8 * settings.step_max), tool_length / (0.8 * settings.ee_step_max))
+    tool_seg = np.linalg.norm(np.diff(tool, axis=0), axis=1)
+    speed = float(np.max(tool_seg[seg > 0] / seg[seg > 0]))  # m of tool motion per rad
+    steps = joint * max(1.0 / settings.step_max, speed / settings.ee_step_max) / 0.8
     return int(min(most, max(settings.waypoints, np.ceil(steps) + 1)))
 
 

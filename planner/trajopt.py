@@ -2,18 +2,22 @@
 
 Decision: interior waypoints q_1..q_{T-2} (q_0 = start, q_{T-1} = goal fixed). Cost: sum over
 steps and bodies of the squared displacement of the body frames' origins. Constraints, for every
-constraint location (each interior waypoint and each segment midpoint):
-  d_k(q, p) >= eps(tau)  for the active (body, point) pairs (one row per body keeps rows smooth);
-  S(q) >= s_min          the self-collision verdict says free, at the locations near the boundary.
+constraint location (each interior waypoint, each segment midpoint, and where a repair asks):
+  softmin_p d_k(q, p) >= eps(tau)  one row per (location, body) over its active points;
+  S(q) >= s_min                    the self-collision verdict says free, at locations near the boundary;
+  |q_{t+1} - q_t| <= step_max, |ee_{t+1} - ee_t| <= ee_step_max, joint limits.
 Together they are D(q, p) = min_k d_k + P(S(q)) >= eps: where S >= s_min (the verdict threshold, far
 above mu + sigma) P(S) is below 1e-4 m, so leaving P out of the clearance rows keeps the SVM's
 thousands of support vectors out of every row; S rows enter only where S comes within
 ``self_band`` of s_min, refreshed like the point rows.
-and |q_{t+1} - q_t| <= step_max, |ee_{t+1} - ee_t| <= ee_step_max, joint limits.
-eps(tau) shrinks linearly towards the endpoints, never below the model's distance at start and goal.
-Points enter a location's constraints when within ``margin`` of a body there (learned distance);
-after each solve all points are checked at all locations and the active set grows until no point
-outside it violates the clearance (DESIGN §1). The exact geometry judges the result afterwards.
+eps(tau) shrinks linearly towards the endpoints, never below the model's distance at start and goal,
+and never above the initial trajectory's own distance at tau (less ``slack``, at least ``floor``).
+Points enter a location's rows when within ``margin`` of a body there (learned distance). The NLPs
+are solved in a trust region (``solve``): after each one all points are checked at all locations, a
+solution that falls short at points outside the active set is rejected and the set grows (DESIGN §1).
+IPOPT gets the Gauss-Newton Hessian of the cost and step rows (``_smooth_terms``) and the rows'
+Jacobian from ``planner.rows`` (NumPy, equal to the twin's expressions: ``rows="casadi"``).
+The exact geometry judges the result afterwards.
 """
 
 from __future__ import annotations
@@ -50,9 +54,11 @@ class TrajOptSettings:
     self_band: float = 1.0  # score units: an S row enters where S < s_min + self_band
     floor: float | None = 0.005  # m: eps at a location never exceeds the initial trajectory's distance there
     # (less ``slack``) or this, whichever is larger; None: always the full eps (tight scenes start infeasible)
+    shortfall: float = 1e-3  # m: a round is accepted when no point falls further than this below eps
     min_gain: float = 0.03  # stop when an accepted round lowers the cost by less than this fraction
     max_time: float = 4.0  # s: no new round starts after this
     trust_region: float = 0.5  # rad per joint and waypoint, the first round's region (see ``solve``)
+    extra_locations: tuple[float, ...] = ()  # taus (waypoint units) constrained besides waypoints and midpoints
     temperature: float | None = 0.001  # m: soft-minimum rows per (location, body); None: a row per point
     rows: str = "numpy"  # "numpy" (``TrajectoryRows``) or "casadi" (the twin's expressions): same values
 
@@ -87,13 +93,14 @@ class TrajOptResult:
     history: list = field(default_factory=list)  # accepted trajectories, oldest first: fallbacks for the exact check
 
 
-def _location_configs(Q: np.ndarray, midpoints: bool) -> tuple[np.ndarray, np.ndarray]:
-    """(L,) taus and (L, n) configurations: interior waypoints, plus every segment midpoint."""
+def _location_configs(Q: np.ndarray, midpoints: bool, extra=()) -> tuple[np.ndarray, np.ndarray]:
+    """(L,) taus and (L, n) configurations: interior waypoints, every segment midpoint, and ``extra`` taus."""
     T = len(Q)
     taus = [float(t) for t in range(1, T - 1)]
     if midpoints:
         taus += [t + 0.5 for t in range(T - 1)]
-    taus = np.array(sorted(taus))
+    taus += [float(t) for t in extra if 0.0 < t < T - 1]
+    taus = np.unique(np.round(taus, 6))
     lo = np.floor(taus).astype(int)
     w = (taus - lo)[:, None]
     hi = np.minimum(lo + 1, T - 1)
@@ -223,7 +230,7 @@ class TrajectoryOptimiser:
     def select(self, Q: np.ndarray, active: dict | None = None) -> tuple[dict, float]:
         """Grow the active set at trajectory Q (T, n); returns it and the worst shortfall outside it."""
         s = self.settings
-        taus, configs = _location_configs(Q, s.midpoints)
+        taus, configs = _location_configs(Q, s.midpoints, s.extra_locations)
         eps = self.eps(taus)
         active = {} if active is None else {key: val.copy() for key, val in active.items()}
         worst = 0.0
@@ -260,7 +267,7 @@ class TrajectoryOptimiser:
         steps, steps_jac = steps_fn(x, self.start, self.goal)
         lbg, ubg = [np.full(2 * (T - 1), -np.inf)], [np.tile([s.step_max**2, s.ee_step_max**2], T - 1)]
         rows = {"collision": 0, "self": 0, "step": T - 1, "ee_step": T - 1}
-        taus = _location_configs(Q0, s.midpoints)[0]
+        taus = _location_configs(Q0, s.midpoints, s.extra_locations)[0]
         eps = self.eps(taus)
         if s.rows == "numpy":
             rows_fn, lb_rows = self._numpy_rows(T, taus, eps, active, steps_fn, rows)
@@ -386,11 +393,15 @@ class TrajectoryOptimiser:
         active, worst = self.select(Q0)
         if s.floor is not None:  # where Q0 runs closer than eps, ask only that it keep its distance (or floor)
             self.cap = np.maximum(self.last_min - s.slack, s.floor)
+            taus = _location_configs(Q0, s.midpoints, s.extra_locations)[0]
+            extra = np.isin(taus, np.round(s.extra_locations, 6))  # where the exact check failed: push away
+            self.cap[extra] = np.maximum(self.last_min[extra] + s.floor, s.floor)
             verdict = 1.0 if worst >= 1.0 else 0.0  # a violated S verdict outside the rows
-            eps = self.eps(_location_configs(Q0, s.midpoints)[0])
+            eps = self.eps(_location_configs(Q0, s.midpoints, s.extra_locations)[0])
             worst = max(verdict, float(np.max(eps - self.last_min, initial=0.0)))
         current_worst = worst
-        feasible = worst <= 1e-4  # the current trajectory keeps the clearance at all points
+        tol = s.shortfall  # m
+        feasible = worst <= tol  # the current trajectory keeps the clearance at all points
         history, best_cost = [Q0] if feasible else [], np.inf  # accepted, learned-feasible trajectories
         for _ in range(s.refresh):
             rounds += 1
@@ -414,10 +425,10 @@ class TrajectoryOptimiser:
                     f"binding {binding} f {float(sol['f']):.3f} t {time.perf_counter() - t0:.2f}",
                     flush=True,
                 )
-            if worst <= 1e-4 or (not feasible and worst < current_worst - 1e-4):
+            if worst <= tol or (not feasible and worst < current_worst - tol):
                 # no point outside the active set violates the clearance (or, from an infeasible seed,
                 # fewer do): accept
-                current, active, current_worst, feasible = Q, grown, worst, worst <= 1e-4
+                current, active, current_worst, feasible = Q, grown, worst, worst <= tol
                 f = float(sol["f"])
                 if feasible:
                     history.append(Q)

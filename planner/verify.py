@@ -26,6 +26,7 @@ class Verification:
     self_checks: int  # exact self-collision evaluations
     reason: str = ""
     segment: int | None = None  # first failing segment
+    position: float | None = None  # where it fails, in waypoint units (segment + fraction)
 
 
 def lever_arms(robot: Robot) -> np.ndarray:
@@ -93,7 +94,7 @@ class PathChecker:
             for s in np.linspace(0.0, 1.0, steps + 1)[(1 if seg else 0) :]:
                 out.self_checks += 1
                 if robot.geometry.in_self_collision(qa + s * dq):
-                    return _fail(out, f"self-collision on segment {seg} at s={s:.3f}", seg)
+                    return _fail(out, f"self-collision on segment {seg} at s={s:.3f}", seg, seg + s)
             if not (self.obstacles or self.cloud is not None):
                 continue
             s = 0.0
@@ -103,13 +104,13 @@ class PathChecker:
                 out.min_clearance = min(out.min_clearance, c)
                 if c < certify_below:
                     why = "collision" if c <= 0 else f"clearance {c * 1e3:.3f} mm too small to certify"
-                    return _fail(out, f"{why} on segment {seg} at s={s:.3f}", seg)
+                    return _fail(out, f"{why} on segment {seg} at s={s:.3f}", seg, seg + s)
                 if s >= 1.0 or L == 0.0:
                     break
                 s = min(1.0, s + c / L)
         return out
 
 
-def _fail(out: Verification, reason: str, segment: int) -> Verification:
-    out.ok, out.reason, out.segment = False, reason, segment
+def _fail(out: Verification, reason: str, segment: int, position: float | None = None) -> Verification:
+    out.ok, out.reason, out.segment, out.position = False, reason, segment, position
     return out

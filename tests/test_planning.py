@@ -120,3 +120,34 @@ def test_solve_bad_input():
         planner.solve(np.zeros(6), READY)
     with pytest.raises(planner.InputError, match="pointcloud"):
         planner.solve(READY, READY, np.zeros((3, 2)))
+
+
+def test_waypoints_for_keeps_the_seed_within_the_step_bounds(panda):
+    """A long seed gets enough waypoints that its resampled steps start the NLP feasible."""
+    from planner.planning import waypoints_for
+    from planner.seed import resample
+    from planner.trajopt import TrajOptSettings
+
+    settings = TrajOptSettings()
+    far = READY + np.array([2.7, 0.6, 0.0, 0.8, 2.0, -0.5, 2.0])
+    path = np.vstack([READY, far, READY - np.array([0.0, 0.3, 0.0, 0.0, 0.0, 0.0, 0.0])])
+    T = waypoints_for(panda, path, settings)
+    assert settings.waypoints < T < 80
+    Q = resample(path, T)
+    assert np.linalg.norm(np.diff(Q, axis=0), axis=1).max() <= settings.step_max
+    tool = np.array([panda.frame_pose(q)[:3, 3] for q in Q])
+    assert np.linalg.norm(np.diff(tool, axis=0), axis=1).max() <= settings.ee_step_max
+    assert waypoints_for(panda, np.vstack([READY, READY + 0.01]), settings) == settings.waypoints
+
+
+def test_failed_verification_reports_where(panda):
+    """The exact check names the failing position in waypoint units: the repair constrains it there."""
+    pose = np.eye(4)
+    pose[:3, 3] = [0.3, 0.0, 0.5]
+    wall = Obstacle("box", (0.05, 2.0, 2.0), pose, "wall")
+    checker = PathChecker(panda, [wall])
+    a, b = READY.copy(), READY.copy()
+    a[0], b[0] = -1.2, 1.2  # sweeps the arm through the wall in front
+    check = checker.verify(np.vstack([a, b]))
+    assert not check.ok and check.segment == 0
+    assert 0.0 < check.position < 1.0

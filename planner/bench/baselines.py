@@ -21,8 +21,8 @@ from ..verify import PathChecker
 
 
 def _valid(checker: PathChecker):
-    robot = checker.robot
-    return lambda q: (not robot.in_self_collision(q)) and checker.clearance(q) > 0
+    """The exact validity our seeds use (meshes, SRDF self pairs, obstacles), so every planner checks alike."""
+    return checker.valid
 
 
 def sampling_planner(checker: PathChecker, start, goal, planner: str, time_limit: float, seed: int = 0):

@@ -14,6 +14,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
+from ..errors import PlannerError
 from ..planning import _cached_model, solve
 from ..resources import problems_dir
 from ..scene import load_mbm_family, load_problems, mbm_families
@@ -57,6 +58,10 @@ def bench_trajopt(
     planners: tuple[str, ...] = PLANNERS,
     progress: bool = True,
 ) -> dict:
+    unknown = sorted(set(planners) - set(PLANNERS))
+    if unknown:
+        raise PlannerError(f"unknown planner(s) {', '.join(unknown)}; valid: {', '.join(PLANNERS)}")
+    planners = ("ours",) + tuple(p for p in planners if p != "ours")  # ours decides which problems are valid
     torch.set_num_threads(1)
     model = _cached_model("panda")
     robot = model.robot
