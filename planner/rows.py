@@ -30,6 +30,39 @@ class BodyNetworks:
         self.radius = arrays["radius"].astype(np.float64)
         self.scale = arrays["scale"].astype(np.float64)
 
+    def distance(self, k: int, p_body: np.ndarray) -> np.ndarray:
+        """Distance (m,) of body k to body-frame points (m, 3)."""
+        rel = p_body - self.centre[k]
+        h, last = rel / self.scale[k], len(self.W) - 1
+        for i in range(last + 1):
+            h = h @ self.W[i][k] + self.b[i][k]
+            if i < last:
+                h = np.maximum(h, 0.0)
+        return np.sqrt(np.einsum("ij,ij->i", rel, rel) + SPHERE_EPS**2) - self.radius[k] + self.scale[k] * h[:, 0]
+
+    def near_pairs(self, poses: np.ndarray, P: np.ndarray, cutoff: float, tree=None):
+        """All (location, body, point, distance) with the point within ``cutoff`` of the body's bounding
+        sphere, for poses (L, K, 4, 4) and world points P (N, 3). Candidates come from a k-d tree over P
+        (``scipy.spatial.cKDTree``, built here if not given): the pairs near the arm are a few percent of
+        all L K N, which a dense screening product paid for in full (measured: 25 ms of 52 per call)."""
+        from scipy.spatial import cKDTree
+
+        L, K = poses.shape[:2]
+        R, t = poses[..., :3, :3], poses[..., :3, 3]
+        centres = (np.einsum("lkij,kj->lki", R, self.centre) + t).reshape(-1, 3)  # (L K, 3)
+        tree = cKDTree(P) if tree is None else tree
+        hits = tree.query_ball_point(centres, np.tile(self.radius, L) + cutoff)
+        counts = np.fromiter((len(h) for h in hits), dtype=np.intp, count=len(hits))
+        lk = np.repeat(np.arange(L * K), counts)
+        point = np.fromiter((i for h in hits for i in h), dtype=np.intp, count=int(counts.sum()))
+        loc, body = lk // K, lk % K
+        dist = np.empty(len(point))
+        for k in np.unique(body):
+            sel = np.flatnonzero(body == k)
+            p_body = np.einsum("mji,mj->mi", R[loc[sel], k], P[point[sel]] - t[loc[sel], k])
+            dist[sel] = self.distance(k, p_body)
+        return loc, body, point, dist
+
     def distance_and_gradient(self, k: int, p_body: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Distance (m,) of body k to body-frame points (m, 3) and its gradient w.r.t. the points (m, 3)."""
         rel = p_body - self.centre[k]

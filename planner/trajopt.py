@@ -29,8 +29,9 @@ from dataclasses import dataclass, field
 
 import casadi as ca
 import numpy as np
+from scipy.spatial import cKDTree
 
-from .rows import NumericRows, TrajectoryRows
+from .rows import NumericRows, TrajectoryRows, _networks
 from .symbolic import RowsWithJacobian, symbolic_model
 
 
@@ -171,6 +172,14 @@ def _smooth_terms(robot, T: int) -> tuple[ca.Function, ca.Function, ca.Function]
     return _SMOOTH[key]
 
 
+def _runs(keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Start and stop indices of the runs of equal consecutive values in ``keys``."""
+    if len(keys) == 0:
+        return np.zeros(0, int), np.zeros(0, int)
+    first = np.flatnonzero(np.r_[True, np.diff(keys) != 0])
+    return first, np.r_[first[1:], len(keys)]
+
+
 def _twin_softmin(d: ca.MX, J: ca.MX, sizes: list[int], t: float) -> tuple[ca.MX, ca.MX]:
     """Soft minimum rows (as ``TrajectoryRows``) of consecutive groups of ``sizes`` rows of (d, J)."""
     rows, jac, start = [], [], 0
@@ -193,6 +202,7 @@ class TrajectoryOptimiser:
         self.sym = symbolic_model(model)
         self.start, self.goal = np.asarray(start, float), np.asarray(goal, float)
         self.cloud = np.asarray(cloud, float).reshape(-1, 3)
+        self._tree = cKDTree(self.cloud) if len(self.cloud) else None
         sc = model.selfcollision
         self.d_start = self._min_distance(self.start)
         self.d_goal = self._min_distance(self.goal)
@@ -213,8 +223,12 @@ class TrajectoryOptimiser:
         """
         if len(self.cloud) == 0:
             return np.zeros((self.robot.K, 0))
-        cutoff = self.settings.clearance * 2 + self.settings.margin + 0.01
-        return self.model.body_distances(q, self.cloud, cutoff)
+        return self.model.body_distances(q, self.cloud, self._cutoff)
+
+    @property
+    def _cutoff(self) -> float:
+        """m: pairs farther than this from a body's sphere cannot enter a row or fall short of eps."""
+        return self.settings.clearance * 2 + self.settings.margin + 0.01
 
     def _min_distance(self, q: np.ndarray) -> float:
         return float(self._per_body(q).min()) if len(self.cloud) else np.inf
@@ -240,18 +254,24 @@ class TrajectoryOptimiser:
                 if (i, -1) not in active and scores[i] < self.s_min:
                     worst = max(worst, 1.0)  # a violated verdict outside the rows forces another round
                 active[(i, -1)] = np.zeros(1, dtype=int)
-        self.last_min = np.full(len(configs), np.inf)  # learned clearance at each location
-        for i, q in enumerate(configs):
-            d = self._per_body(q)
-            self.last_min[i] = float(d.min(initial=np.inf))
-            worst = max(worst, float(np.max(eps[i] - d, initial=0.0)))
-            for k in range(self.robot.K):
-                near = np.flatnonzero(d[k] < eps[i] + s.margin)
-                if near.size == 0:
-                    continue
-                near = near[np.argsort(d[k, near])[: s.max_points_per_body]]
-                old = active.get((i, k))
-                active[(i, k)] = near if old is None else np.union1d(old, near)
+        self.last_min = np.full(len(configs), np.inf)  # learned clearance at each location (inf: none near)
+        if len(self.cloud) == 0:
+            return active, worst
+        poses = np.stack([self.model._poses(q)[0] for q in configs])
+        loc, body, point, d = _networks(self.model).near_pairs(poses, self.cloud, self._cutoff, self._tree)
+        np.minimum.at(self.last_min, loc, d)
+        worst = max(worst, float(np.max(eps[loc] - d, initial=0.0)))
+        near = np.flatnonzero(d < eps[loc] + s.margin)
+        near = near[np.lexsort((d[near], body[near], loc[near]))]  # by location, body, then distance
+        group = loc[near] * self.robot.K + body[near]
+        first = np.flatnonzero(np.r_[True, np.diff(group) != 0])
+        rank = np.arange(len(near)) - np.repeat(first, np.diff(np.r_[first, len(near)]))
+        near = near[rank < s.max_points_per_body]  # the closest points of each (location, body)
+        group = loc[near] * self.robot.K + body[near]
+        for start, stop in zip(*_runs(group)):
+            key = (int(loc[near[start]]), int(body[near[start]]))
+            picked = point[near[start:stop]]
+            active[key] = picked if key not in active else np.union1d(active[key], picked)
         return active, worst
 
     # --- the NLP ---------------------------------------------------------------------------------
@@ -284,6 +304,11 @@ class TrajectoryOptimiser:
             "ipopt.max_iter": s.max_iter,
             "ipopt.tol": s.tol,
             "ipopt.acceptable_tol": 10 * s.tol,
+            # without the rows' curvature in the Hessian IPOPT can circle a flat optimum on curved
+            # constraints for its whole budget (measured); stop once feasible and the cost has settled
+            "ipopt.acceptable_iter": 2,
+            "ipopt.acceptable_constr_viol_tol": 1e-4,
+            "ipopt.acceptable_obj_change_tol": 1e-3,
             "ipopt.constr_viol_tol": 1e-5,
             "ipopt.hessian_approximation": s.hessian,
             "ipopt.mu_strategy": "adaptive",

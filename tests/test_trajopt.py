@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 import planner
-from planner.trajopt import TrajectoryOptimiser, TrajOptSettings, _smooth_terms
+from planner.trajopt import TrajectoryOptimiser, TrajOptSettings, _location_configs, _smooth_terms
 
 
 @pytest.fixture(scope="module")
@@ -98,3 +98,30 @@ def test_trust_region_keeps_each_round_near_the_current_trajectory(problem):
     result = TrajectoryOptimiser(model, p.start, p.goal, cloud, settings).solve(Q0)
     assert result.rounds == 1
     assert np.abs(result.q - Q0).max() <= 0.01 + 1e-6  # IPOPT may relax a bound by 1e-8 relative
+
+
+def test_batched_selection_equals_per_location_reference(problem, rng):
+    """``select`` (one screening product for all locations) picks what a per-location loop over the
+    model's own ``body_distances`` picks, and reports the same shortfall."""
+    import torch
+
+    p, model, cloud = problem
+    settings = TrajOptSettings(waypoints=8, margin=0.25)
+    Q = _trajectory(p, settings.waypoints, rng)
+    opt = TrajectoryOptimiser(model, p.start, p.goal, cloud, settings)
+    active, worst = opt.select(Q)
+    reference = model.to(dtype=torch.float64, backend="torch")
+    taus, configs = _location_configs(Q, settings.midpoints)
+    eps = opt.eps(taus)
+    expected, expected_worst = {}, 0.0
+    for i, q in enumerate(configs):
+        d = reference.body_distances(q, cloud, opt._cutoff)
+        expected_worst = max(expected_worst, float(np.max(eps[i] - d, initial=0.0)))
+        for k in range(model.robot.K):
+            near = np.flatnonzero(d[k] < eps[i] + settings.margin)
+            if near.size:
+                expected[(i, k)] = np.sort(near[np.argsort(d[k, near])[: settings.max_points_per_body]])
+    picked = {key: np.sort(v) for key, v in active.items() if key[1] >= 0}
+    assert picked.keys() == expected.keys() and len(picked) > 3
+    assert all(np.array_equal(picked[key], expected[key]) for key in picked)
+    assert abs(worst - expected_worst) < 1e-6 or worst >= 1.0  # 1.0: a violated S verdict outside the rows
