@@ -28,7 +28,7 @@ class PlanOptions:
     cloud_density: float = 1500.0  # points per m^2 sampled from a scene when no cloud is given
     verify_resolution: float = 0.01  # m of body motion between exact self-collision checks
     fallback_to_seed: bool = True  # return the exact-verified seed path if optimisation cannot verify
-    time_limit: float = 20.0  # s: no new seed or re-solve starts after this
+    time_limit: float = 10.0  # s: no new seed or re-solve starts after this
 
 
 @cache

@@ -213,6 +213,7 @@ class TrajectoryOptimiser:
             self.s_min = None
         self.cap: np.ndarray | None = None  # (L,) per-location ceiling on eps, set from the initial trajectory
         self.last_min = np.zeros(0)
+        self.verdict_only = False  # the last ``select`` fell short only on S verdicts outside the rows
 
     # --- learned distances -----------------------------------------------------------------------
     def _per_body(self, q: np.ndarray) -> np.ndarray:
@@ -247,20 +248,26 @@ class TrajectoryOptimiser:
         taus, configs = _location_configs(Q, s.midpoints, s.extra_locations)
         eps = self.eps(taus)
         active = {} if active is None else {key: val.copy() for key, val in active.items()}
-        worst = 0.0
+        worst, verdict = 0.0, False
         if self.s_min is not None:  # S rows: key (location, -1)
             scores = self.model.selfcollision.score(configs)
             for i in np.flatnonzero(scores < self.s_min + s.self_band):
                 if (i, -1) not in active and scores[i] < self.s_min:
-                    worst = max(worst, 1.0)  # a violated verdict outside the rows forces another round
+                    verdict = True  # a violated verdict outside the rows forces another round
                 active[(i, -1)] = np.zeros(1, dtype=int)
         self.last_min = np.full(len(configs), np.inf)  # learned clearance at each location (inf: none near)
-        if len(self.cloud) == 0:
-            return active, worst
+        if len(self.cloud):
+            worst = self._select_points(configs, eps, active)
+        self.verdict_only = verdict and worst <= s.shortfall
+        return active, max(worst, 1.0) if verdict else worst
+
+    def _select_points(self, configs: np.ndarray, eps: np.ndarray, active: dict) -> float:
+        """Grow ``active`` with the closest points of each (location, body); the worst shortfall of all points."""
+        s = self.settings
         poses = np.stack([self.model._poses(q)[0] for q in configs])
         loc, body, point, d = _networks(self.model).near_pairs(poses, self.cloud, self._cutoff, self._tree)
         np.minimum.at(self.last_min, loc, d)
-        worst = max(worst, float(np.max(eps[loc] - d, initial=0.0)))
+        worst = float(np.max(eps[loc] - d, initial=0.0))
         near = np.flatnonzero(d < eps[loc] + s.margin)
         near = near[np.lexsort((d[near], body[near], loc[near]))]  # by location, body, then distance
         group = loc[near] * self.robot.K + body[near]
@@ -272,7 +279,7 @@ class TrajectoryOptimiser:
             key = (int(loc[near[start]]), int(body[near[start]]))
             picked = point[near[start:stop]]
             active[key] = picked if key not in active else np.union1d(active[key], picked)
-        return active, worst
+        return worst
 
     # --- the NLP ---------------------------------------------------------------------------------
     def build(self, Q0: np.ndarray, active: dict) -> TrajOptProblem:
@@ -459,7 +466,7 @@ class TrajectoryOptimiser:
                     history.append(Q)
                 small_gain = f > (1.0 - s.min_gain) * best_cost
                 best_cost = min(best_cost, f)
-                if feasible and ((converged and not binding) or small_gain):
+                if feasible and (not binding or small_gain):  # a free region would not move it much further
                     break
                 delta *= 2.0 if feasible else 1.0
                 continue
@@ -469,6 +476,9 @@ class TrajectoryOptimiser:
                 break
             if time.perf_counter() - t0 > s.max_time:
                 break
+            if self.verdict_only:  # only S verdicts fell outside the rows: add them, keep the region
+                active = grown
+                continue
             active, _ = self.select(0.5 * (current + Q), grown)
             delta *= 0.5
         return TrajOptResult(

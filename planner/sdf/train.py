@@ -79,7 +79,7 @@ def train(
             opt.step()
             step += 1
             if s % 200 == 0:
-                bar.set_postfix(step=s, loss_cm=f"{100 * float(loss) ** 0.5:.3f}", lr=f"{lr:.1e}")
+                bar.set_postfix(step=s, loss_cm=f"{100 * float(loss.detach()) ** 0.5:.3f}", lr=f"{lr:.1e}")
         val = validation_rmse(net, Xv, Yv)
         history.append({"epoch": epoch, "val_rmse_cm": 100 * val, "lr": lr, "time_s": time.perf_counter() - start})
         bar.set_postfix(val_cm=f"{100 * val:.3f}", lr=f"{lr:.1e}")
