@@ -84,7 +84,7 @@ def cmd_plan(args) -> int:
         problems = [problems[args.index]]
     out = Path(args.out)
     bar = tqdm(problems, desc="planning", disable=len(problems) == 1)
-    ok, times = 0, []
+    ok, times, rows = 0, [], []
     for p in bar:
         r = solve(p.start, p.goal, robot=p.robot, scene=p.scene)
         ok += r.success
@@ -92,8 +92,25 @@ def cmd_plan(args) -> int:
         _print_result(p.name, r)
         path = out if len(problems) == 1 else out.with_name(f"{out.stem}_{p.name.replace('/', '_')}{out.suffix}")
         r.save(path)
+        rows.append(
+            {
+                "name": p.name,
+                "success": r.success,
+                "status": r.status,
+                "time_s": r.timings["total"],
+                "cost": r.cost if r.success else None,
+                "min_clearance_m": r.min_clearance if r.success else None,
+                "source": r.info.get("source"),
+                "timings": r.timings,
+            }
+        )
     median, p95 = np.median(times), np.percentile(times, 95)
     print(f"{ok}/{len(problems)} exact-verified; planning time median {median:.2f} s, p95 {p95:.2f} s")
+    if args.json:
+        from .bench.common import machine
+
+        summary = {"success": ok / len(problems), "time_median_s": float(median), "time_p95_s": float(p95)}
+        _write_json({"rows": rows, **summary, "machine": machine(), "threads": 1}, args.json)
     return 0 if ok == len(problems) else 1
 
 
@@ -251,6 +268,7 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--index", type=int, help="only this problem of the file")
     pl.add_argument("--robot", default="panda")
     pl.add_argument("--out", default="plan.json", help=".json, .csv or .npz")
+    pl.add_argument("--json", help="also write every problem's figures and the summary here")
     pl.set_defaults(func=cmd_plan)
 
     t = sub.add_parser("train", help="train the learned SDF or the self-collision SVM")

@@ -32,7 +32,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .rows import NumericRows, TrajectoryRows, _networks
-from .symbolic import RowsWithJacobian, symbolic_model
+from .symbolic import symbolic_model
 
 
 @dataclass(frozen=True)
@@ -382,7 +382,11 @@ class TrajectoryOptimiser:
             j_blocks.append(
                 ca.horzcat(*[weights[t] * J if weights.get(t) else ca.MX(J.shape[0], n) for t in range(1, T - 1)])
             )
-        fn = RowsWithJacobian("trajopt_rows", x, ca.vertcat(*d_blocks), ca.vertcat(*j_blocks))
+        g_fn = ca.Function("trajopt_rows_g", [x], [ca.vertcat(*d_blocks)])
+        J_fn = ca.Function("trajopt_rows_J", [x], [ca.vertcat(*j_blocks)])
+        fn = NumericRows(
+            "trajopt_rows", x.numel(), J_fn.sparsity_out(0), lambda X: (np.array(g_fn(X)).ravel(), J_fn(X))
+        )
         return fn, np.concatenate(lbg) if lbg else np.zeros(0)
 
     def _numpy_rows(self, T, taus, eps, active, steps_fn, rows):

@@ -105,6 +105,18 @@ def paper_route(
     return full(res.x), time.perf_counter() - t
 
 
+COST_WAYPOINTS = 64
+
+
+def comparable_cost(robot, path: np.ndarray) -> float:
+    """Eq. 10 cost of ``path`` cut into ``COST_WAYPOINTS`` waypoints evenly spaced in joint arc length.
+
+    The sum of squared steps depends on how finely a path is cut (halving every step halves it), so
+    a 4-waypoint RRT path and an 80-waypoint optimised one are only comparable when cut alike.
+    """
+    return path_cost(robot, resample(path, COST_WAYPOINTS))
+
+
 def path_metrics(robot, path: np.ndarray | None, checker: PathChecker, seconds: float) -> dict:
     """Exact verdict and costs of one path."""
     if path is None:
@@ -113,7 +125,9 @@ def path_metrics(robot, path: np.ndarray | None, checker: PathChecker, seconds: 
     return {
         "success": bool(check.ok),
         "time_s": seconds,
-        "cost": path_cost(robot, path),
+        "cost": comparable_cost(robot, path),
+        "cost_native": path_cost(robot, path),
+        "waypoints": len(path),
         "length_rad": float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum()),
         "min_clearance_m": float(check.min_clearance) if check.ok else None,
         "failure": check.reason,

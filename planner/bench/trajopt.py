@@ -19,7 +19,7 @@ from ..planning import _cached_model, solve
 from ..resources import problems_dir
 from ..scene import load_mbm_family, load_problems, mbm_families
 from ..verify import PathChecker
-from .baselines import paper_route, path_metrics, sampling_planner
+from .baselines import comparable_cost, paper_route, path_metrics, sampling_planner
 from .common import machine
 
 PLANNERS = ("ours", "paper_route", "rrtconnect", "rrtstar")
@@ -85,7 +85,9 @@ def bench_trajopt(
                     row = {
                         "success": ours.success,
                         "time_s": ours.timings["total"],
-                        "cost": ours.cost,
+                        "cost": comparable_cost(robot, ours.q) if ours.success else None,
+                        "cost_native": ours.cost,
+                        "waypoints": len(ours.q),
                         "length_rad": float(np.linalg.norm(np.diff(ours.q, axis=0), axis=1).sum())
                         if ours.success
                         else None,
