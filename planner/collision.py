@@ -101,3 +101,25 @@ class SceneCollision:
             )
             exact = min(exact, float(d))
         return min(exact, unrefined)
+
+    def witness(self, q: np.ndarray) -> tuple[np.ndarray, int]:
+        """(point (3,), obstacle index): the obstacle point nearest the robot's meshes at q (exact, slow:
+        every pair; for the repair after a failed check, where the learned cloud had no point near it)."""
+        robot = self.robot
+        pin.computeDistances(robot.model, robot.data, self._hull, self._hull_data, q)
+        best, point, index = np.inf, np.zeros(3), -1
+        n_robot = len(self._is_mesh)
+        for g, o in self._pairs:
+            M_g, M_o = self._hull_data.oMg[g], self._hull_data.oMg[o]
+            res = coal.DistanceResult()
+            d = coal.distance(
+                self._mesh.geometryObjects[g].geometry,
+                coal.Transform3s(M_g.rotation, M_g.translation),
+                self._hull.geometryObjects[o].geometry,
+                coal.Transform3s(M_o.rotation, M_o.translation),
+                self._request,
+                res,
+            )
+            if d < best:
+                best, point, index = float(d), np.array(res.getNearestPoint2()), o - n_robot
+        return point, index

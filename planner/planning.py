@@ -11,7 +11,7 @@ import numpy as np
 from . import validate
 from .model import CollisionModel, load_model
 from .result import PlanResult, path_cost, time_parametrise
-from .scene import Scene
+from .scene import Scene, surface_area
 from .seed import SeedSettings, plan_joint_path, resample
 from .trajopt import TrajectoryOptimiser, TrajOptSettings
 from .verify import PathChecker
@@ -141,7 +141,7 @@ def _solve_joint(model: CollisionModel, start, goal, pointcloud, scene: Scene | 
         key = Q.tobytes()
         if key not in checks:
             t_check = time.perf_counter()
-            checks[key] = checker.verify(Q, options.verify_resolution)
+            checks[key] = checker.verify(Q, options.verify_resolution, every_failure=True)
             timings["verify"] += time.perf_counter() - t_check
             info["exact_checks"] += checks[key].checks + checks[key].self_checks
         return checks[key]
@@ -185,15 +185,17 @@ def _solve_joint(model: CollisionModel, start, goal, pointcloud, scene: Scene | 
                     info["source"] = "optimised (an earlier round)"
                     return _success(rob, Q, earlier.min_clearance, timings, t_start, info)
             info["last_failure"] = check.reason
-            # repair: constrain where the exact check failed (and a quarter waypoint either side), from the
-            # failed trajectory; a self-collision the verdict let through also asks for a score margin
-            self_hit = check.reason.startswith("self-collision")
-            at = check.position if check.position is not None else settings.waypoints / 2
+            # repair: constrain everywhere the exact check failed (and a quarter waypoint either side), from
+            # the failed trajectory; a self-collision the verdict let through also asks for a score margin
+            spots = check.positions or [settings.waypoints / 2]
+            if scene is not None and check.witnesses:  # where the cloud had no point near the contact
+                learned_cloud = np.vstack([learned_cloud, *(_patch(scene, w) for w in check.witnesses)])
+            added = tuple(at + d for at in spots for d in (-0.25, 0.0, 0.25))
             settings = replace(
                 settings,
-                extra_locations=settings.extra_locations + (at - 0.25, at, at + 0.25),
-                self_margin=settings.self_margin + (0.5 if self_hit else 0.0),
-                self_band=settings.self_band * (2.0 if self_hit else 1.0),
+                extra_locations=settings.extra_locations + added,
+                self_margin=settings.self_margin + (0.5 if check.self_collision else 0.0),
+                self_band=settings.self_band * (2.0 if check.self_collision else 1.0),
             )
             Q0 = result.q
     if best_seed is None:
@@ -206,6 +208,22 @@ def _solve_joint(model: CollisionModel, start, goal, pointcloud, scene: Scene | 
             info["source"] = "seed"
             return _success(rob, best_seed, check.min_clearance, timings, t_start, info)
     return fail("verification_failed", info.get("last_failure", "no optimised path passed the exact check"), info)
+
+
+def _patch(scene: Scene, witness: tuple[np.ndarray, int], radius: float = 0.02, spacing: float = 0.003):
+    """Points on the witness's obstacle within ``radius`` of it, about ``spacing`` apart, and the witness.
+
+    A cloud at 1500 points/m^2 leaves ~2.6 cm between points: a finger can touch a face between them
+    while every point is millimetres away. The exact check names the contact; the repair adds the
+    surface around it, so the learned distance there is the distance to the surface.
+    """
+    point, index = witness
+    obstacle = scene.obstacles[index]
+    count = int(np.ceil(surface_area(obstacle) / spacing**2))
+    count = min(count, 200_000)
+    samples = obstacle.sample_surface(count, np.random.default_rng(0))
+    near = samples[np.linalg.norm(samples - point, axis=1) < radius]
+    return np.vstack([point[None], near])
 
 
 def waypoints_for(robot, path: np.ndarray, settings: TrajOptSettings, most: int = 80) -> int:

@@ -9,7 +9,7 @@ distance from joint j to any point downstream of it). Self-collision is checked 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -27,6 +27,10 @@ class Verification:
     reason: str = ""
     segment: int | None = None  # first failing segment
     position: float | None = None  # where it fails, in waypoint units (segment + fraction)
+    positions: list[float] = field(default_factory=list)  # every failure found (one per segment at most)
+    self_collision: bool = False  # some failure is a self-collision
+    witnesses: list[tuple[np.ndarray, int]] = field(default_factory=list)  # (obstacle point, obstacle index)
+    # nearest the robot where a failure came too close to a primitive obstacle
 
 
 def lever_arms(robot: Robot) -> np.ndarray:
@@ -78,8 +82,11 @@ class PathChecker:
         """Upper bound (m) on how far any body point moves along the straight joint step dq."""
         return float(np.abs(dq) @ self.lever)
 
-    def verify(self, path: np.ndarray, resolution: float = 0.01, certify_below: float = 1e-4) -> Verification:
-        """Certify the piecewise-linear joint path (M, n); fails at the first uncertifiable point."""
+    def verify(
+        self, path: np.ndarray, resolution: float = 0.01, certify_below: float = 1e-4, every_failure: bool = False
+    ) -> Verification:
+        """Certify the piecewise-linear joint path (M, n); stops at the first uncertifiable point, or with
+        ``every_failure`` goes on to the next segment and lists every failing position (for the repair)."""
         robot = self.robot
         path = np.asarray(path, dtype=float)
         out = Verification(True, np.inf, 0, 0)
@@ -87,30 +94,44 @@ class PathChecker:
             if np.any(q < robot.lower - 1e-9) or np.any(q > robot.upper + 1e-9):
                 return _fail(out, f"waypoint {i} leaves the joint limits", max(i - 1, 0))
         for seg, (qa, qb) in enumerate(zip(path[:-1], path[1:])):
-            dq = qb - qa
-            L = self.motion_bound(dq)
-            # self-collision at <= resolution of body motion
-            steps = max(1, int(np.ceil(L / resolution)))
-            for s in np.linspace(0.0, 1.0, steps + 1)[(1 if seg else 0) :]:
-                out.self_checks += 1
-                if robot.geometry.in_self_collision(qa + s * dq):
-                    return _fail(out, f"self-collision on segment {seg} at s={s:.3f}", seg, seg + s)
-            if not (self.obstacles or self.cloud is not None):
-                continue
-            s = 0.0
-            while True:
-                c = self.clearance(qa + s * dq)
-                out.checks += 1
-                out.min_clearance = min(out.min_clearance, c)
-                if c < certify_below:
-                    why = "collision" if c <= 0 else f"clearance {c * 1e3:.3f} mm too small to certify"
-                    return _fail(out, f"{why} on segment {seg} at s={s:.3f}", seg, seg + s)
-                if s >= 1.0 or L == 0.0:
-                    break
-                s = min(1.0, s + c / L)
+            failure = self._segment(out, seg, qa, qb, resolution, certify_below)
+            if failure is not None:
+                _fail(out, *failure)
+                if not every_failure:
+                    return out
         return out
+
+    def _segment(self, out: Verification, seg: int, qa, qb, resolution: float, certify_below: float):
+        """(reason, segment, position) of the first failure on the segment qa -> qb, or None."""
+        dq = qb - qa
+        L = self.motion_bound(dq)
+        steps = max(1, int(np.ceil(L / resolution)))  # self-collision at <= resolution of body motion
+        for s in np.linspace(0.0, 1.0, steps + 1)[(1 if seg else 0) :]:
+            out.self_checks += 1
+            if self.robot.geometry.in_self_collision(qa + s * dq):
+                out.self_collision = True
+                return f"self-collision on segment {seg} at s={s:.3f}", seg, seg + s
+        if not (self.obstacles or self.cloud is not None):
+            return None
+        s = 0.0
+        while True:
+            c = self.clearance(qa + s * dq)
+            out.checks += 1
+            out.min_clearance = min(out.min_clearance, c)
+            if c < certify_below:
+                why = "collision" if c <= 0 else f"clearance {c * 1e3:.3f} mm too small to certify"
+                if self.obstacles and self.scene.clearance(qa + s * dq) <= c:
+                    out.witnesses.append(self.scene.witness(qa + s * dq))
+                return f"{why} on segment {seg} at s={s:.3f}", seg, seg + s
+            if s >= 1.0 or L == 0.0:
+                return None
+            s = min(1.0, s + c / L)
 
 
 def _fail(out: Verification, reason: str, segment: int, position: float | None = None) -> Verification:
-    out.ok, out.reason, out.segment, out.position = False, reason, segment, position
+    """Record a failure; the first one names the reason, segment and position."""
+    if out.ok:
+        out.ok, out.reason, out.segment, out.position = False, reason, segment, position
+    if position is not None:
+        out.positions.append(position)
     return out

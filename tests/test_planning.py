@@ -151,3 +151,26 @@ def test_failed_verification_reports_where(panda):
     check = checker.verify(np.vstack([a, b]))
     assert not check.ok and check.segment == 0
     assert 0.0 < check.position < 1.0
+
+
+def test_verification_lists_every_failure_and_its_witness(panda):
+    """With every_failure the check goes on past the first failing segment (the repair constrains them
+    all at once) and names, for each contact with a primitive, the obstacle point nearest the robot."""
+    pose = np.eye(4)
+    pose[:3, 3] = [0.3, 0.0, 0.5]
+    wall = Obstacle("box", (0.05, 2.0, 2.0), pose, "wall")
+    checker = PathChecker(panda, [wall])
+    a, b = READY.copy(), READY.copy()
+    a[0], b[0] = -1.2, 1.2
+    path = np.vstack([a, b, a])  # through the wall and back
+    first = checker.verify(path)
+    every = checker.verify(path, every_failure=True)
+    assert first.positions == [first.position] and not every.ok
+    assert len(every.positions) == 2 and 0 < every.positions[0] < 1 < every.positions[1] < 2
+    assert every.reason == first.reason and len(every.witnesses) == 2
+    for (point, index), at in zip(every.witnesses, every.positions):
+        assert index == 0
+        assert abs(wall.signed_distance(point[None])[0]) < 1e-6  # on the wall's surface
+        lo = int(at)
+        q = (1 - (at - lo)) * path[lo] + (at - lo) * path[lo + 1]
+        assert panda.geometry.distance(q, point[None]).min() < 1e-3  # where the robot touches it
