@@ -49,3 +49,15 @@ def test_ur5_plans_its_shelf_scene(ur5_model):
 def test_models_refuse_the_other_robot(ur5):
     with pytest.raises(planner.ModelError, match="not for 'ur5'"):
         planner.load_model(ur5, folder=models_dir() / "panda")
+
+
+def test_reactive_scenarios_for_the_ur5(ur5):
+    """The moving-sphere scenarios name no robot's bodies: spheres aim at the UR5's distal bodies."""
+    from planner.reactive import ScenarioSettings, build_servo, make_scenario
+
+    settings = ScenarioSettings(duration=0.3)
+    scenario = make_scenario(ur5, 3, build_servo(ur5), settings)
+    assert scenario.q_start.shape == (6,)
+    assert set(scenario.aims) <= set(ur5.bodies[settings.shoulder :])
+    with pytest.raises(planner.InputError, match="not bodies of ur5"):
+        make_scenario(ur5, 3, build_servo(ur5), ScenarioSettings(duration=0.3, aim_bodies=("panda_hand",)))

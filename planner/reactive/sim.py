@@ -6,7 +6,7 @@ the arm along the naive motion (the same QP without obstacle rows): its centre p
 point on an arm body at the instant the naive motion reaches it. Spheres start 0.5-1.0 m from that
 point and never pass near the shoulder (links 0-2), which cannot dodge. Controllers see the spheres
 as surface point clouds (re-sampled every step) with a known speed bound, or, for NEO, as exact
-primitives with their velocities. The body names in the settings are the Panda's.
+primitives with their velocities. Nothing here names a robot's bodies: any arm's model works.
 """
 
 from __future__ import annotations
@@ -45,15 +45,8 @@ class ScenarioSettings:
     self_clearance: float = 0.01  # m, exact self distance at start and goal
     start_clearance: float = 0.2  # m, every sphere at least this far from the arm at t = 0
     base_clearance: float = 0.15  # m, sphere paths stay this far from the shoulder bodies (at the start)
-    aim_bodies: tuple[str, ...] = (
-        "panda_link3",
-        "panda_link4",
-        "panda_link5",
-        "panda_link6",
-        "panda_link7",
-        "panda_hand",
-    )  # bodies the spheres are aimed at
-    shoulder_bodies: tuple[str, ...] = ("panda_link0", "panda_link1", "panda_link2")  # cannot move out of the way
+    shoulder: int = 3  # the first bodies of the chain (Panda: link0-2) cannot move out of the way
+    aim_bodies: tuple[str, ...] | None = None  # bodies the spheres are aimed at; None: all after the shoulder
     attempts: int = 1000  # draws allowed for the configurations and for each sphere before giving up
 
     @property
@@ -185,13 +178,20 @@ def _base_clear(robot: Robot, q: np.ndarray, sphere: MovingSphere, settings: Sce
     t = np.linspace(0.0, settings.duration, max(2, int(length / 0.05) + 1))
     path = sphere.centre + t[:, None] * sphere.velocity
     poses = robot.body_poses(q)
-    for name in settings.shoulder_bodies:
-        k = robot.bodies.index(name)
+    for k in range(settings.shoulder):
         T = poses[k]
         clearance = robot.geometry.body_distance(k, (path - T[:3, 3]) @ T[:3, :3]).min() - sphere.radius
         if clearance < settings.base_clearance:
             return False
     return True
+
+
+def _aim_bodies(robot: Robot, settings: ScenarioSettings) -> tuple[str, ...]:
+    aims = settings.aim_bodies or tuple(robot.bodies[settings.shoulder :])
+    unknown = sorted(set(aims) - set(robot.bodies))
+    if unknown:
+        raise InputError(f"aim_bodies {unknown} are not bodies of {robot.name}; valid: {', '.join(robot.bodies)}")
+    return aims
 
 
 def first_collision(robot: Robot, Q: np.ndarray, spheres: tuple[MovingSphere, ...], dt: float) -> float | None:
@@ -228,7 +228,7 @@ def make_scenario(
             speed = rng.uniform(*settings.speed)
             distance = rng.uniform(*settings.distance)
             step = min(round(distance / speed / settings.dt), settings.steps)
-            body = str(rng.choice(settings.aim_bodies))
+            body = str(rng.choice(_aim_bodies(robot, settings)))
             k = robot.bodies.index(body)
             point, _ = trimesh.sample.sample_surface(robot.bodies_info[k].mesh, 1, seed=int(rng.integers(2**31)))
             T = robot.body_poses(Q[step])[k]
