@@ -89,18 +89,22 @@ class SceneCollision:
             if not self._is_mesh[g]:
                 exact = min(exact, float(hull[idx]))
                 continue
-            M_g, M_o = self._hull_data.oMg[g], self._hull_data.oMg[o]
-            res = coal.DistanceResult()
-            d = coal.distance(
-                self._mesh.geometryObjects[g].geometry,
-                coal.Transform3s(M_g.rotation, M_g.translation),
-                self._hull.geometryObjects[o].geometry,
-                coal.Transform3s(M_o.rotation, M_o.translation),
-                self._request,
-                res,
-            )
-            exact = min(exact, float(d))
+            exact = min(exact, self._mesh_distance(g, o)[0])
         return min(exact, unrefined)
+
+    def _mesh_distance(self, g: int, o: int) -> tuple[float, coal.DistanceResult]:
+        """Distance of robot mesh g to obstacle o at the placements of the last ``computeDistances``."""
+        M_g, M_o = self._hull_data.oMg[g], self._hull_data.oMg[o]
+        res = coal.DistanceResult()
+        d = coal.distance(
+            self._mesh.geometryObjects[g].geometry,
+            coal.Transform3s(M_g.rotation, M_g.translation),
+            self._hull.geometryObjects[o].geometry,
+            coal.Transform3s(M_o.rotation, M_o.translation),
+            self._request,
+            res,
+        )
+        return float(d), res
 
     def witness(self, q: np.ndarray) -> tuple[np.ndarray, int]:
         """(point (3,), obstacle index): the obstacle point nearest the robot's meshes at q (exact, slow:
@@ -110,16 +114,7 @@ class SceneCollision:
         best, point, index = np.inf, np.zeros(3), -1
         n_robot = len(self._is_mesh)
         for g, o in self._pairs:
-            M_g, M_o = self._hull_data.oMg[g], self._hull_data.oMg[o]
-            res = coal.DistanceResult()
-            d = coal.distance(
-                self._mesh.geometryObjects[g].geometry,
-                coal.Transform3s(M_g.rotation, M_g.translation),
-                self._hull.geometryObjects[o].geometry,
-                coal.Transform3s(M_o.rotation, M_o.translation),
-                self._request,
-                res,
-            )
+            d, res = self._mesh_distance(g, o)
             if d < best:
                 best, point, index = float(d), np.array(res.getNearestPoint2()), o - n_robot
         return point, index
