@@ -46,7 +46,8 @@ class TrajOptSettings:
     midpoints: bool = True  # also constrain each segment's midpoint
     step_max: float = 0.35  # rad, joint-space step norm
     ee_step_max: float = 0.15  # m, tool step
-    max_iter: int = 30  # per round; a round that stops here still moves the trajectory if it is accepted
+    max_iter: int = 20  # per round; a round that stops here still moves the trajectory if it is accepted
+    # (20 with a 0.15 rad region: MBM median 0.79 s, 63/63 verified; 30 with 0.5 rad: 1.04 s, 61/63)
     tol: float = 1e-3
     hessian: str = "gauss-newton"  # "gauss-newton" (cost and steps; see _smooth_terms) or "limited-memory"
     refresh: int = 6  # rounds: NLPs solved in the trust region, each with a refreshed active set
@@ -58,7 +59,7 @@ class TrajOptSettings:
     shortfall: float = 1e-3  # m: a round is accepted when no point falls further than this below eps
     min_gain: float = 0.03  # stop when an accepted round lowers the cost by less than this fraction
     max_time: float = 4.0  # s: no new round starts after this
-    trust_region: float = 0.5  # rad per joint and waypoint, the first round's region (see ``solve``)
+    trust_region: float = 0.15  # rad per joint and waypoint, the first round's region (see ``solve``)
     extra_locations: tuple[float, ...] = ()  # taus (waypoint units) constrained besides waypoints and midpoints
     temperature: float | None = 0.001  # m: soft-minimum rows per (location, body); None: a row per point
     rows: str = "numpy"  # "numpy" (``TrajectoryRows``) or "casadi" (the twin's expressions): same values
