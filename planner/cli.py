@@ -208,7 +208,11 @@ def cmd_bench(args) -> int:
 
         planners = tuple(name.strip() for name in args.planners.split(",") if name.strip())
         out = bench_trajopt(
-            problems=args.problems, rrtstar_budget=args.rrtstar_budget, families=args.families, planners=planners
+            problems=args.problems,
+            rrtstar_budget=args.rrtstar_budget,
+            families=args.families,
+            planners=planners,
+            seed_validity=args.seed_validity,
         )
         if not args.no_injection:
             out["selfcollision_injection"] = bench_injected_selfcollision()
@@ -317,6 +321,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="trajopt: comma-separated, from ours, paper_route, rrtconnect, rrtstar (ours always runs)",
     )
     b.add_argument("--no-injection", action="store_true", help="trajopt: skip the self-collision injection run")
+    b.add_argument(
+        "--seed-validity",
+        choices=["exact", "learned"],
+        default="exact",
+        help="trajopt: our OMPL seed's state validity, exact geometry or the learned D (> 0, exact self-collision)",
+    )
     b.add_argument("--trials", type=int, default=50, help="reactive: scenarios")
     b.set_defaults(func=cmd_bench)
 

@@ -15,7 +15,7 @@ import torch
 from tqdm.auto import tqdm
 
 from ..errors import PlannerError
-from ..planning import _cached_model, solve
+from ..planning import PlanOptions, _cached_model, solve
 from ..resources import problems_dir
 from ..scene import load_mbm_family, load_problems, mbm_families
 from ..verify import PathChecker
@@ -57,11 +57,15 @@ def bench_trajopt(
     rrtstar_budget: float = 50.0,
     planners: tuple[str, ...] = PLANNERS,
     progress: bool = True,
+    seed_validity: str = "exact",
 ) -> dict:
     unknown = sorted(set(planners) - set(PLANNERS))
     if unknown:
         raise PlannerError(f"unknown planner(s) {', '.join(unknown)}; valid: {', '.join(PLANNERS)}")
     planners = ("ours",) + tuple(p for p in planners if p != "ours")  # ours decides which problems are valid
+    if seed_validity not in ("exact", "learned"):
+        raise PlannerError(f"seed_validity must be 'exact' or 'learned'; got {seed_validity!r}")
+    options = PlanOptions(seed_validity=seed_validity)
     torch.set_num_threads(1)
     model = _cached_model("panda")
     robot = model.robot
@@ -74,7 +78,7 @@ def bench_trajopt(
         for p in items:
             bar.update()
             checker = PathChecker(robot, p.scene.obstacles)
-            ours = solve(p.start, p.goal, robot=model, scene=p.scene)
+            ours = solve(p.start, p.goal, robot=model, scene=p.scene, options=options)
             if ours.status in ("invalid_start", "invalid_goal"):
                 invalid.setdefault(scene_name, []).append(f"{p.name}: {ours.status} ({ours.message})")
                 continue
@@ -119,6 +123,7 @@ def bench_trajopt(
             "rrtconnect_budget_s": 5.0,
             "finger_opening_m": 0.04,
             "cloud_density_per_m2": 1500.0,
+            "seed_validity": seed_validity,
         },
         "per_problem": results,
     }
