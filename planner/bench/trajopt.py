@@ -9,6 +9,7 @@ Problems whose start or goal is invalid under the exact geometry are counted apa
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 
 import numpy as np
 import torch
@@ -135,7 +136,8 @@ def bench_injected_selfcollision(trajectories: int = 20, seed: int = 0, samples:
     Each trajectory runs start -> q_c -> goal with q_c in exact self-collision and start, goal free.
     Detection: the model's verdict flags at least one of ``samples`` configurations along it.
     Then the trajectory is optimised (it seeds our NLP, no obstacles) and the result is checked
-    exactly for self-collision.
+    exactly for self-collision; where it still collides, ``solve``'s repair (a score margin at the
+    failing positions, one re-solve) is applied and checked again (``free_after_repair``).
     """
     from ..seed import resample
     from ..trajopt import TrajectoryOptimiser, TrajOptSettings
@@ -157,15 +159,26 @@ def bench_injected_selfcollision(trajectories: int = 20, seed: int = 0, samples:
         path = np.vstack([resample(np.vstack([start, q_c]), half), resample(np.vstack([q_c, goal]), half)])
         exact = np.array([robot.in_self_collision(q) for q in path])
         flagged = np.array([model.is_colliding(q) for q in path])
-        opt = TrajectoryOptimiser(model, start, goal, np.zeros((0, 3)), TrajOptSettings(waypoints=24))
-        result = opt.solve(resample(path, 24))
-        check = checker.verify(result.q)
+        settings = TrajOptSettings(waypoints=24)
+        result = TrajectoryOptimiser(model, start, goal, np.zeros((0, 3)), settings).solve(resample(path, 24))
+        check = checker.verify(result.q, every_failure=True)
+        repaired = check
+        if not check.ok:  # solve's repair after an exact self-collision: a score margin where it failed
+            settings = replace(
+                settings,
+                extra_locations=tuple(at + d for at in check.positions for d in (-0.25, 0.0, 0.25)),
+                self_margin=settings.self_margin + 0.5,
+                self_band=settings.self_band * 2.0,
+            )
+            again = TrajectoryOptimiser(model, start, goal, np.zeros((0, 3)), settings).solve(result.q)
+            repaired = checker.verify(again.q)
         rows.append(
             {
                 "detected": bool(flagged.any()),
                 "exact_colliding_samples": int(exact.sum()),
                 "flagged_samples": int(flagged.sum()),
                 "optimised_free": bool(check.ok),
+                "free_after_repair": bool(repaired.ok),
                 "solver_status": result.status,
             }
         )
@@ -173,5 +186,6 @@ def bench_injected_selfcollision(trajectories: int = 20, seed: int = 0, samples:
         "trajectories": trajectories,
         "detected": float(np.mean([r["detected"] for r in rows])),
         "optimised_free": float(np.mean([r["optimised_free"] for r in rows])),
+        "free_after_repair": float(np.mean([r["free_after_repair"] for r in rows])),
         "rows": rows,
     }
