@@ -45,3 +45,29 @@ def test_plan_command_reports_bad_input(tmp_path):
 def test_eval_rejects_unknown_robot(what):
     out = run("eval", what, "--robot", "nosuchrobot")
     assert out.returncode == 2 and "available" in out.stderr
+
+
+def test_demo_plans_and_writes_verified_plans(tmp_path):
+    """The README's main command: plans bundled problems and writes each verified plan."""
+    out = run("demo", "--count", "2", "--out", str(tmp_path))
+    assert out.returncode == 0, out.stderr
+    assert "2/2 exact-verified" in out.stdout
+    plans = sorted(tmp_path.glob("*.json"))
+    assert len(plans) == 2 and all(json.loads(p.read_text())["success"] for p in plans)
+
+
+def test_plan_json_summary(tmp_path):
+    out = run(
+        "plan",
+        "problems/simple.yaml",
+        "--index",
+        "1",
+        "--out",
+        str(tmp_path / "p.json"),
+        "--json",
+        str(tmp_path / "s.json"),
+    )
+    assert out.returncode == 0, out.stderr
+    summary = json.loads((tmp_path / "s.json").read_text())
+    assert summary["success"] == 1.0 and len(summary["rows"]) == 1 and summary["rows"][0]["status"] == "success"
+    assert summary["time_median_s"] > 0 and "cpu" in summary["machine"]
