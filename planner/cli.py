@@ -110,7 +110,7 @@ def cmd_plan(args) -> int:
         from .bench.common import machine
 
         summary = {"success": ok / len(problems), "time_median_s": float(median), "time_p95_s": float(p95)}
-        _write_json({"rows": rows, **summary, "machine": machine(), "threads": 1}, args.json)
+        _write_json({"rows": rows, **summary, "machine": machine(), "threads": args.threads}, args.json)
     return 0 if ok == len(problems) else 1
 
 

@@ -9,12 +9,13 @@ from functools import cache
 import numpy as np
 
 from . import validate
+from .errors import InputError
 from .model import CollisionModel, load_model
 from .result import PlanResult, path_cost, time_parametrise
 from .scene import Scene, surface_area
 from .seed import SeedSettings, plan_joint_path, resample
 from .trajopt import TrajectoryOptimiser, TrajOptSettings
-from .verify import PathChecker
+from .verify import PathChecker, Verification
 
 
 @dataclass(frozen=True)
@@ -29,6 +30,10 @@ class PlanOptions:
     verify_resolution: float = 0.01  # m of body motion between exact self-collision checks
     fallback_to_seed: bool = True  # return the exact-verified seed path if optimisation cannot verify
     time_limit: float = 10.0  # s: no new seed or re-solve starts after this
+
+    def __post_init__(self):
+        if self.seed_validity not in ("exact", "learned"):
+            raise InputError(f"seed_validity must be 'exact' or 'learned'; got {self.seed_validity!r}")
 
 
 @cache
@@ -185,18 +190,10 @@ def _solve_joint(model: CollisionModel, start, goal, pointcloud, scene: Scene | 
                     info["source"] = "optimised (an earlier round)"
                     return _success(rob, Q, earlier.min_clearance, timings, t_start, info)
             info["last_failure"] = check.reason
-            # repair: constrain everywhere the exact check failed (and a quarter waypoint either side), from
-            # the failed trajectory; a self-collision the verdict let through also asks for a score margin
-            spots = check.positions or [settings.waypoints / 2]
+            # repair from the failed trajectory (``repair_settings``), with the surface near each contact
             if scene is not None and check.witnesses:  # where the cloud had no point near the contact
-                learned_cloud = np.vstack([learned_cloud, *(_patch(scene, w) for w in check.witnesses)])
-            added = tuple(at + d for at in spots for d in (-0.25, 0.0, 0.25))
-            settings = replace(
-                settings,
-                extra_locations=settings.extra_locations + added,
-                self_margin=settings.self_margin + (0.5 if check.self_collision else 0.0),
-                self_band=settings.self_band * (2.0 if check.self_collision else 1.0),
-            )
+                learned_cloud = np.vstack([learned_cloud, *_patches(scene, check.witnesses)])
+            settings = repair_settings(settings, check)
             Q0 = result.q
     if best_seed is None:
         return fail("seed_failed", f"OMPL found no path in {options.seed_attempts} attempts", info)
@@ -210,20 +207,36 @@ def _solve_joint(model: CollisionModel, start, goal, pointcloud, scene: Scene | 
     return fail("verification_failed", info.get("last_failure", "no optimised path passed the exact check"), info)
 
 
-def _patch(scene: Scene, witness: tuple[np.ndarray, int], radius: float = 0.02, spacing: float = 0.003):
-    """Points on the witness's obstacle within ``radius`` of it, about ``spacing`` apart, and the witness.
+def repair_settings(settings: TrajOptSettings, check: Verification) -> TrajOptSettings:
+    """Settings for the re-solve after a failed exact check: constrain everywhere it failed (and a quarter
+    waypoint either side); a self-collision the verdict let through also asks for a score margin."""
+    spots = check.positions or [settings.waypoints / 2]
+    return replace(
+        settings,
+        extra_locations=settings.extra_locations + tuple(at + d for at in spots for d in (-0.25, 0.0, 0.25)),
+        self_margin=settings.self_margin + (0.5 if check.self_collision else 0.0),
+        self_band=settings.self_band * (2.0 if check.self_collision else 1.0),
+    )
+
+
+def _patches(scene: Scene, witnesses: list, radius: float = 0.02, spacing: float = 0.003) -> list[np.ndarray]:
+    """Per witness (point, obstacle index): the point and its obstacle's surface within ``radius``, about
+    ``spacing`` apart (each obstacle's surface is sampled once, however many witnesses lie on it).
 
     A cloud at 1500 points/m^2 leaves ~2.6 cm between points: a finger can touch a face between them
     while every point is millimetres away. The exact check names the contact; the repair adds the
     surface around it, so the learned distance there is the distance to the surface.
     """
-    point, index = witness
-    obstacle = scene.obstacles[index]
-    count = int(np.ceil(surface_area(obstacle) / spacing**2))
-    count = min(count, 200_000)
-    samples = obstacle.sample_surface(count, np.random.default_rng(0))
-    near = samples[np.linalg.norm(samples - point, axis=1) < radius]
-    return np.vstack([point[None], near])
+    surfaces: dict[int, np.ndarray] = {}
+    patches = []
+    for point, index in witnesses:
+        if index not in surfaces:
+            obstacle = scene.obstacles[index]
+            count = min(int(np.ceil(surface_area(obstacle) / spacing**2)), 200_000)
+            surfaces[index] = obstacle.sample_surface(count, np.random.default_rng(0))
+        samples = surfaces[index]
+        patches.append(np.vstack([point[None], samples[np.linalg.norm(samples - point, axis=1) < radius]]))
+    return patches
 
 
 def waypoints_for(robot, path: np.ndarray, settings: TrajOptSettings, most: int = 80) -> int:

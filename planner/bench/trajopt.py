@@ -9,14 +9,13 @@ Problems whose start or goal is invalid under the exact geometry are counted apa
 from __future__ import annotations
 
 import time
-from dataclasses import replace
 
 import numpy as np
 import torch
 from tqdm.auto import tqdm
 
 from ..errors import PlannerError
-from ..planning import PlanOptions, _cached_model, solve
+from ..planning import PlanOptions, _cached_model, repair_settings, solve
 from ..resources import problems_dir
 from ..scene import load_mbm_family, load_problems, mbm_families
 from ..verify import PathChecker
@@ -64,8 +63,6 @@ def bench_trajopt(
     if unknown:
         raise PlannerError(f"unknown planner(s) {', '.join(unknown)}; valid: {', '.join(PLANNERS)}")
     planners = ("ours",) + tuple(p for p in planners if p != "ours")  # ours decides which problems are valid
-    if seed_validity not in ("exact", "learned"):
-        raise PlannerError(f"seed_validity must be 'exact' or 'learned'; got {seed_validity!r}")
     options = PlanOptions(seed_validity=seed_validity)
     torch.set_num_threads(1)
     model = _cached_model("panda")
@@ -164,12 +161,7 @@ def bench_injected_selfcollision(trajectories: int = 20, seed: int = 0, samples:
         check = checker.verify(result.q, every_failure=True)
         repaired = check
         if not check.ok:  # solve's repair after an exact self-collision: a score margin where it failed
-            settings = replace(
-                settings,
-                extra_locations=tuple(at + d for at in check.positions for d in (-0.25, 0.0, 0.25)),
-                self_margin=settings.self_margin + 0.5,
-                self_band=settings.self_band * 2.0,
-            )
+            settings = repair_settings(settings, check)
             again = TrajectoryOptimiser(model, start, goal, np.zeros((0, 3)), settings).solve(result.q)
             repaired = checker.verify(again.q)
         rows.append(

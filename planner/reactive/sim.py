@@ -207,6 +207,7 @@ def make_scenario(
 ) -> Scenario:
     """A deterministic scenario for ``seed``; ``servo`` (``build_servo``) gives the naive motion spheres aim at."""
     settings = settings or ScenarioSettings()
+    aim_bodies = _aim_bodies(robot, settings)
     rng = np.random.default_rng([seed, 0])
     lower, upper = robot.lower + settings.joint_margin, robot.upper - settings.joint_margin
     for _ in range(settings.attempts):
@@ -228,7 +229,7 @@ def make_scenario(
             speed = rng.uniform(*settings.speed)
             distance = rng.uniform(*settings.distance)
             step = min(round(distance / speed / settings.dt), settings.steps)
-            body = str(rng.choice(_aim_bodies(robot, settings)))
+            body = str(rng.choice(aim_bodies))
             k = robot.bodies.index(body)
             point, _ = trimesh.sample.sample_surface(robot.bodies_info[k].mesh, 1, seed=int(rng.integers(2**31)))
             T = robot.body_poses(Q[step])[k]
