@@ -20,8 +20,8 @@ out-of-limit start or goal as ``invalid_start`` / ``invalid_goal``.
 
 MotionBenchMaker (MBM) problems are a moveit_msgs/PlanningScene (``sceneNNNN.yaml``) and a
 moveit_msgs/MotionPlanRequest (``requestNNNN.yaml``) in robowflex YAML form; see
-``shared/benchmarks/motionbenchmaker/README.md``. Their root is ``$PLANNER_MBM`` or, by default,
-``shared/benchmarks/motionbenchmaker`` beside this checkout.
+``problems/motionbenchmaker/README.md``. Their root is ``$PLANNER_MBM`` or, by default, the project's own
+copy ``problems/motionbenchmaker`` (BSD-3, licence files beside it): nothing outside the project is read.
 
 Every problem raised while reading a file is a ``ProblemError`` naming the file, what was given and what is valid.
 """
@@ -371,9 +371,8 @@ def save_problems(
 
 
 def mbm_root() -> Path:
-    """The MotionBenchMaker problem folder: ``$PLANNER_MBM``, else ``shared/benchmarks/motionbenchmaker``."""
-    default = Path(__file__).resolve().parents[1].parent / "shared" / "benchmarks" / "motionbenchmaker"
-    return Path(os.environ.get("PLANNER_MBM", default))
+    """The MotionBenchMaker problem folder: ``$PLANNER_MBM``, else the project's ``problems/motionbenchmaker``."""
+    return Path(os.environ.get("PLANNER_MBM", problems_dir() / "motionbenchmaker"))
 
 
 def mbm_families(root: str | Path | None = None) -> list[str]:
