@@ -1,0 +1,248 @@
+"""Point clouds as obstacles: exact robot-vs-cloud queries, the cloud radius, downsampling, the self filter.
+
+A cloud samples surfaces seen by sensors; what lies between its points is not seen. The certificate
+(DESIGN §7): a path is certified with cloud radius r when every point of the robot stays at least r
+from every cloud point along the whole path. That excludes contact with any surface of which every
+point lies within r of a sample (on a flat face: samples up to about 1.4 r apart).
+
+Exact queries use one coal BVH over the cloud, built once per solve: each point is a degenerate
+triangle, so coal's BVH-BVH distance between a robot mesh and the cloud is the exact distance from the
+mesh surface to the nearest point (about 40 us per body at 100k points). A point inside a body is not
+near its surface, so the sign comes from libigl on the few points within the bodies' bounding spheres,
+where it is needed: at isolated configurations (``signed_clearance``, ``valid``). Along a path that
+starts free, a point can only enter a body by crossing its surface, so conservative advancement needs
+the surface distance alone.
+
+Clouds larger than ``max_points`` are reduced to voxel-cell means before the BVH is built; every
+point lies within ``slack`` of its cell's mean, and ``slack`` is subtracted from every distance, so
+the bound still holds for every original point (a structure that certifies the full cloud).
+"""
+
+from __future__ import annotations
+
+import coal
+import numpy as np
+import pinocchio as pin
+from scipy.spatial import cKDTree
+
+from .errors import InputError
+from .robot import Robot
+
+MAX_EXACT_POINTS = 400_000  # above this the BVH is built over voxel-cell means (slack > 0)
+
+
+def voxel_downsample(points: np.ndarray, cell: float) -> tuple[np.ndarray, float]:
+    """(M, 3) means of the points in each cubic cell of side ``cell`` (m), and the slack (m): the largest
+    distance from a point to its cell's mean (at most cell * sqrt(3) / 2)."""
+    if not cell > 0:
+        raise InputError(f"voxel cell must be a positive length in m; got {cell}")
+    if len(points) == 0:
+        return np.zeros((0, 3)), 0.0
+    keys = np.floor(points / cell).astype(np.int64)
+    _, inverse, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
+    inverse = inverse.ravel()
+    means = np.zeros((len(counts), 3))
+    np.add.at(means, inverse, points)
+    means /= counts[:, None]
+    slack = float(np.linalg.norm(points - means[inverse], axis=1).max())
+    return means, slack
+
+
+def estimate_radius(points: np.ndarray, lower: float = 0.002, upper: float = 0.03, sample: int = 20_000) -> float:
+    """A cloud radius r (m) from the cloud's spacing: the 90th percentile of nearest-neighbour distances
+    (on at most ``sample`` points), bounded to [lower, upper].
+
+    On a face sampled evenly with spacing a, every surface point lies within about 0.71 a of a sample;
+    the 90th percentile of the spacing covers the sparser parts of the face and the sensor's noise."""
+    if len(points) < 2:
+        return lower
+    rng = np.random.default_rng(0)
+    query = points if len(points) <= sample else points[rng.choice(len(points), sample, replace=False)]
+    d, _ = cKDTree(points).query(query, k=2)
+    return float(np.clip(np.percentile(d[:, 1], 90), lower, upper))
+
+
+def filter_robot(cloud: np.ndarray, robot: Robot, q: np.ndarray, padding: float = 0.02) -> np.ndarray:
+    """The cloud without the points within ``padding`` (m) of the robot at q: a camera sees the arm
+    (MoveIt's self filter does the same). Exact: libigl signed distance to the robot's meshes, on the
+    points inside the bodies' padded bounding spheres only."""
+    from . import validate
+
+    cloud = validate.points(cloud, "cloud") if len(cloud) else np.zeros((0, 3))
+    q = robot.check_q(q, "q")
+    if not padding >= 0:
+        raise InputError(f"padding must be >= 0 m; got {padding}")
+    near = _near_bodies(robot, q, cloud, padding)
+    keep = np.ones(len(cloud), dtype=bool)
+    if near.any():
+        keep[near] = robot.geometry.distance(q, cloud[near]) > padding
+    return cloud[keep]
+
+
+def _near_bodies(robot: Robot, q: np.ndarray, points: np.ndarray, margin: float) -> np.ndarray:
+    """(N,) bool: points within ``margin`` of some body's bounding sphere at q."""
+    near = np.zeros(len(points), dtype=bool)
+    if len(points) == 0:
+        return near
+    tree = cKDTree(points)
+    for T, body in zip(robot.body_poses(q), robot.bodies_info):
+        c, r = body.bounding_sphere
+        hits = tree.query_ball_point(T[:3, :3] @ c + T[:3, 3], r + margin)
+        near[hits] = True
+    return near
+
+
+def _cloud_bvh(points: np.ndarray) -> coal.BVHModelOBBRSS:
+    """The cloud as a coal BVH of degenerate triangles (p, p, p): exact point distances from any shape."""
+    bvh = coal.BVHModelOBBRSS()
+    bvh.beginModel(len(points), len(points))
+    bvh.addVertices(np.ascontiguousarray(points, dtype=np.float64))
+    bvh.addTriangles(np.repeat(np.arange(len(points))[:, None], 3, axis=1))
+    bvh.endModel()
+    return bvh
+
+
+def _object_sphere(shape) -> tuple[np.ndarray, float]:
+    """Centre (3,) and radius (m) of a sphere enclosing a coal shape, in the shape's frame."""
+    if isinstance(shape, coal.Box):
+        return np.zeros(3), float(np.linalg.norm(shape.halfSide))
+    vertices = np.asarray(shape.points(), dtype=float).reshape(-1, 3)
+    centre = 0.5 * (vertices.min(0) + vertices.max(0))
+    return centre, float(np.linalg.norm(vertices - centre, axis=1).max())
+
+
+class CloudCollision:
+    """Exact clearance and validity of one robot against one point cloud (fixed in the world frame).
+
+    Every query starts with a k-d tree broadphase: an object whose enclosing sphere is farther than
+    the cut-off from every point needs no narrow phase, its sphere bound is enough."""
+
+    def __init__(self, robot: Robot, cloud: np.ndarray, max_points: int = MAX_EXACT_POINTS, cutoff: float = 0.05):
+        self.robot = robot
+        self.cloud = np.asarray(cloud, dtype=float)
+        self.cutoff = cutoff  # m: beyond this an object's sphere bound stands in for its exact distance
+        points, slack = self.cloud, 0.0
+        if len(points) > max_points:  # reduce, keeping a certified bound for every original point
+            cell = 0.002
+            while len(points) > max_points:
+                points, slack = voxel_downsample(self.cloud, cell)
+                cell *= 1.5
+        self.points, self.slack = points, slack  # m: distances to ``points`` minus slack bound the cloud's
+        self.tree = cKDTree(self.cloud)
+        self._point_tree = self.tree if points is self.cloud else cKDTree(points)
+        self._shape = _cloud_bvh(points)
+        self._identity = coal.Transform3s()
+        objects = robot.collision_model.geometryObjects
+        self._meshes = [g.geometry for g in objects]
+        self._hulls = robot.geometry._hulls
+        spheres = [_object_sphere(h) for h in self._hulls]
+        self._centres = np.array([c for c, _ in spheres])
+        self._radii = np.array([r for _, r in spheres])
+        frames = [b.frame_id for b in robot.bodies_info]  # an object on a body's own frame: its body index
+        self._body_of = [frames.index(g.parentFrame) if g.parentFrame in frames else None for g in objects]
+        self._geometry = robot.collision_model
+        self._geometry_data = pin.GeometryData(robot.collision_model)
+        self._data = robot.model.createData()  # own FK scratch: never shares the robot's
+        self._distance_request = coal.DistanceRequest()
+        self._collision_request = coal.CollisionRequest()
+
+    def _place(self, q: np.ndarray, reach: float) -> np.ndarray:
+        """Place the robot's objects at q; each object's sphere bound (m, less slack) on its distance to the
+        nearest point, exact as a bound up to ``reach`` and capped there (a far k-d query is slow)."""
+        pin.framesForwardKinematics(self.robot.model, self._data, q)
+        pin.updateGeometryPlacements(self.robot.model, self._data, self._geometry, self._geometry_data)
+        placed = self._geometry_data.oMg
+        centres = np.array([M.rotation @ c + M.translation for M, c in zip(placed, self._centres)])
+        upper = reach + self._radii.max() + self.slack
+        nearest, _ = self._point_tree.query(centres, distance_upper_bound=upper)
+        return np.minimum(nearest, upper) - self._radii - self.slack
+
+    def _transform(self, g: int) -> coal.Transform3s:
+        M = self._geometry_data.oMg[int(g)]
+        return coal.Transform3s(M.rotation, M.translation)
+
+    def surface_distance(self, q: np.ndarray) -> float:
+        """Lower bound (m) on the distance from the robot's surfaces to every cloud point: exact (less
+        ``slack``) for the objects within ``cutoff``, their sphere bound for the others. Not signed: a
+        point inside a body counts by its distance to the surface."""
+        bound = self._place(q, self.cutoff)
+        for g in np.flatnonzero(bound < self.cutoff):
+            result = coal.DistanceResult()
+            d = coal.distance(self._meshes[g], self._transform(g), self._shape, self._identity, self._distance_request, result)
+            bound[g] = d - self.slack
+        return float(bound.min())
+
+    def nearest_point(self, q: np.ndarray) -> np.ndarray:
+        """(3,) the cloud point (or cell mean) nearest the robot's surfaces at q (exact over every object)."""
+        self._place(q, 0.0)
+        best, point = np.inf, np.zeros(3)
+        for g, mesh in enumerate(self._meshes):
+            result = coal.DistanceResult()
+            d = coal.distance(mesh, self._transform(g), self._shape, self._identity, self._distance_request, result)
+            if d < best:
+                best, point = d, np.array(result.getNearestPoint2())
+        return point
+
+    def signed_clearance(self, q: np.ndarray) -> float:
+        """Exact signed distance (m) from the robot at q to the nearest cloud point: negative when a point
+        lies inside a body (libigl on the points inside the bodies' bounding spheres)."""
+        c = self.surface_distance(q)
+        inside = self._candidates(q, 0.0)
+        if len(inside):
+            c = min(c, float(self.robot.geometry.distance(q, inside).min()))
+        return c
+
+    def valid(self, q: np.ndarray, margin: float = 0.0) -> bool:
+        """No cloud point within ``margin`` (m) of the robot at q, inside it included (exact).
+
+        Broadphase by spheres; then a point within the margin of an object's surface is a contact; a
+        convex hull contains its mesh, so hull-vs-cloud collision catches points inside a body, and
+        only where a hull is hit does libigl decide exactly."""
+        bound = self._place(q, margin)
+        near = np.flatnonzero(bound <= margin)
+        if len(near) == 0:
+            return True
+        request = self._collision_request
+        request.security_margin = margin + self.slack
+        for g in near:
+            result = coal.CollisionResult()
+            if coal.collide(self._meshes[g], self._transform(g), self._shape, self._identity, request, result):
+                if self.slack == 0.0:
+                    return False
+                break  # a cell mean within margin + slack: only the original points decide
+        else:
+            hit = [g for g in near if self._meshes[g] is not self._hulls[g] and self._hull_hit(g, request)]
+            if not hit:
+                return True
+            if all(self._body_of[g] is not None for g in hit):  # decide on the hit bodies' points alone
+                return all(self._body_clear(g, margin) for g in hit)
+        points = self._candidates(q, margin)
+        return len(points) == 0 or float(self.robot.geometry.distance(q, points).min()) > margin
+
+    def _hull_hit(self, g: int, request: coal.CollisionRequest) -> bool:
+        """Object g's convex hull (a superset of its mesh) meets the cloud within the request's margin."""
+        result = coal.CollisionResult()
+        return bool(coal.collide(self._hulls[g], self._transform(g), self._shape, self._identity, request, result))
+
+    def _body_clear(self, g: int, margin: float) -> bool:
+        """The cloud points within reach of object g are all farther than ``margin`` from its body (libigl)."""
+        M = self._geometry_data.oMg[int(g)]
+        centre = M.rotation @ self._centres[g] + M.translation
+        points = self.cloud[self.tree.query_ball_point(centre, self._radii[g] + margin)]
+        if len(points) == 0:
+            return True
+        k = self._body_of[g]
+        T = self._body_pose(k)
+        return float(self.robot.geometry.body_distance(k, (points - T[:3, 3]) @ T[:3, :3]).min()) > margin
+
+    def _body_pose(self, k: int) -> np.ndarray:
+        """(4, 4) world-from-body k at the configuration last placed."""
+        return self._data.oMf[self.robot.bodies_info[k].frame_id].homogeneous
+
+    def _candidates(self, q: np.ndarray, margin: float) -> np.ndarray:
+        """Cloud points within ``margin`` of some body's bounding sphere at q."""
+        hits: set[int] = set()
+        for T, body in zip(self.robot.body_poses(q), self.robot.bodies_info):
+            c, r = body.bounding_sphere
+            hits.update(self.tree.query_ball_point(T[:3, :3] @ c + T[:3, 3], r + margin))
+        return self.cloud[sorted(hits)]
