@@ -49,17 +49,17 @@ def voxel_downsample(points: np.ndarray, cell: float) -> tuple[np.ndarray, float
 
 
 def estimate_radius(points: np.ndarray, lower: float = 0.002, upper: float = 0.03, sample: int = 20_000) -> float:
-    """A cloud radius r (m) from the cloud's spacing: the 90th percentile of nearest-neighbour distances
-    (on at most ``sample`` points), bounded to [lower, upper].
+    """A cloud radius r (m) from the cloud's spacing: 0.75 x the 90th percentile of nearest-neighbour
+    distances (on at most ``sample`` points), bounded to [lower, upper].
 
-    On a face sampled evenly with spacing a, every surface point lies within about 0.71 a of a sample;
-    the 90th percentile of the spacing covers the sparser parts of the face and the sensor's noise."""
+    On a face sampled on a grid of spacing a, every surface point lies within 0.71 a of a sample; the
+    90th percentile of the spacing stands for a where the sampling is sparser than average."""
     if len(points) < 2:
         return lower
     rng = np.random.default_rng(0)
     query = points if len(points) <= sample else points[rng.choice(len(points), sample, replace=False)]
     d, _ = cKDTree(points).query(query, k=2)
-    return float(np.clip(np.percentile(d[:, 1], 90), lower, upper))
+    return float(np.clip(0.75 * np.percentile(d[:, 1], 90), lower, upper))
 
 
 def filter_robot(cloud: np.ndarray, robot: Robot, q: np.ndarray, padding: float = 0.02) -> np.ndarray:
@@ -168,7 +168,9 @@ class CloudCollision:
         bound = self._place(q, self.cutoff)
         for g in np.flatnonzero(bound < self.cutoff):
             result = coal.DistanceResult()
-            d = coal.distance(self._meshes[g], self._transform(g), self._shape, self._identity, self._distance_request, result)
+            d = coal.distance(
+                self._meshes[g], self._transform(g), self._shape, self._identity, self._distance_request, result
+            )
             bound[g] = d - self.slack
         return float(bound.min())
 

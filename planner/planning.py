@@ -11,6 +11,7 @@ import numpy as np
 from . import validate
 from .errors import InputError
 from .model import CollisionModel, load_model
+from .cloud import estimate_radius, filter_robot, voxel_downsample
 from .result import PlanResult, path_cost, time_parametrise
 from .scene import Scene, surface_area
 from .seed import SeedSettings, plan_joint_path, resample
@@ -30,10 +31,23 @@ class PlanOptions:
     verify_resolution: float = 0.01  # m of body motion between exact self-collision checks
     fallback_to_seed: bool = True  # return the exact-verified seed path if optimisation cannot verify
     time_limit: float = 10.0  # s: no new seed or re-solve starts after this
+    cloud_radius: float | None = None  # m, r of the cloud certificate; None: estimated from the cloud's spacing
+    cloud_cell: float = 0.01  # m, voxel cell of the cloud the learned rows see (the exact check sees every point)
+    cloud_clearance: float = 0.015  # m, learned clearance asked beyond r in the path's interior
+    self_filter: bool = True  # remove the cloud points on the robot at the start configuration
+    self_filter_padding: float = 0.02  # m
 
     def __post_init__(self):
         if self.seed_validity not in ("exact", "learned"):
             raise InputError(f"seed_validity must be 'exact' or 'learned'; got {self.seed_validity!r}")
+        if self.cloud_radius is not None and not (np.isfinite(self.cloud_radius) and self.cloud_radius >= 0):
+            raise InputError(f"cloud_radius must be None (estimate) or a length >= 0 in m; got {self.cloud_radius}")
+        for name in ("cloud_cell", "cloud_clearance", "self_filter_padding"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value >= (0 if name != "cloud_cell" else 1e-4)):
+                raise InputError(
+                    f"{name} must be a finite length in m (cloud_cell >= 0.1 mm, others >= 0); got {value}"
+                )
 
 
 @cache
@@ -96,11 +110,13 @@ def _solve_joint(model: CollisionModel, start, goal, pointcloud, scene: Scene | 
     rob = model.robot
     start = validate.configuration(start, rob.n, "start")
     goal = validate.configuration(goal, rob.n, "goal")
-    cloud = np.zeros((0, 3)) if pointcloud is None else validate.points(pointcloud, "pointcloud")
-    learned_cloud = cloud
-    if scene is not None and len(scene.obstacles) and len(cloud) == 0:
-        learned_cloud = scene.pointcloud(options.cloud_density, seed=options.seed.seed)
-    checker = PathChecker(rob, scene.obstacles if scene is not None else None, cloud if len(cloud) else None)
+    cloud = validate.cloud(pointcloud, "pointcloud")
+    info: dict = {"seeds": 0, "solves": 0, "iterations": 0, "exact_checks": 0}
+    cloud, radius, learned_cloud = _prepare_cloud(rob, cloud, start, options, info)
+    if scene is not None and len(scene.obstacles):
+        samples = scene.pointcloud(options.cloud_density, seed=options.seed.seed)
+        learned_cloud = np.vstack([learned_cloud, samples])
+    checker = PathChecker(rob, scene.obstacles if scene is not None else None, cloud, cloud_radius=radius)
     timings = {"seed": 0.0, "optimise": 0.0, "verify": 0.0}
 
     def fail(status: str, message: str, info: dict | None = None) -> PlanResult:
@@ -128,7 +144,10 @@ def _solve_joint(model: CollisionModel, start, goal, pointcloud, scene: Scene | 
             return fail(f"invalid_{name}", f"{name} is in self-collision (exact check)")
         c = checker.clearance(q)
         if c <= 0:
-            return fail(f"invalid_{name}", f"{name} touches an obstacle (exact clearance {c * 1e3:.2f} mm)")
+            return fail(f"invalid_{name}", f"{name} touches an obstacle (exact clearance {c * 1e3:.2f} mm)", info)
+        info[f"{name}_clearance"] = float(c)
+        if len(cloud) and c < radius:
+            info.setdefault("endpoints_within_radius", []).append(name)
 
     def valid(q: np.ndarray) -> bool:
         if options.seed_validity == "learned":
@@ -137,7 +156,6 @@ def _solve_joint(model: CollisionModel, start, goal, pointcloud, scene: Scene | 
             return len(learned_cloud) == 0 or float(model.distance(q, learned_cloud).min()) > options.seed_clearance
         return checker.valid(q)
 
-    info: dict = {"seeds": 0, "solves": 0, "iterations": 0, "exact_checks": 0}
     best_seed: np.ndarray | None = None
     checks: dict = {}
 
@@ -167,6 +185,8 @@ def _solve_joint(model: CollisionModel, start, goal, pointcloud, scene: Scene | 
             continue
         best_seed = raw if best_seed is None else best_seed
         settings = replace(options.trajopt, waypoints=waypoints_for(rob, raw, options.trajopt))
+        if len(cloud):
+            settings = replace(settings, clearance=max(settings.clearance, radius + options.cloud_clearance))
         Q0 = resample(raw, settings.waypoints)
         for refine in range(options.refine_attempts + 1):
             if refine and time.perf_counter() - t_start > options.time_limit:
@@ -183,16 +203,18 @@ def _solve_joint(model: CollisionModel, start, goal, pointcloud, scene: Scene | 
             check = verify(result.q)
             if check.ok:
                 info["source"] = "optimised" if not refine else f"optimised (repaired {refine}x)"
-                return _success(rob, result.q, check.min_clearance, timings, t_start, info)
+                return _success(rob, result.q, check, timings, t_start, info)
             for Q in reversed(result.history[-3:]):  # the last accepted rounds' trajectories, newest first
                 earlier = verify(Q)
                 if earlier.ok:
                     info["source"] = "optimised (an earlier round)"
-                    return _success(rob, Q, earlier.min_clearance, timings, t_start, info)
+                    return _success(rob, Q, earlier, timings, t_start, info)
             info["last_failure"] = check.reason
             # repair from the failed trajectory (``repair_settings``), with the surface near each contact
             if scene is not None and check.witnesses:  # where the cloud had no point near the contact
                 learned_cloud = np.vstack([learned_cloud, *_patches(scene, check.witnesses)])
+            if check.cloud_witnesses:  # the full cloud around a failure, where the voxel means were too coarse
+                learned_cloud = np.vstack([learned_cloud, *_cloud_patches(checker, check.cloud_witnesses)])
             settings = repair_settings(settings, check)
             Q0 = result.q
     if best_seed is None:
@@ -203,8 +225,34 @@ def _solve_joint(model: CollisionModel, start, goal, pointcloud, scene: Scene | 
         timings["verify"] += time.perf_counter() - t0
         if check.ok:
             info["source"] = "seed"
-            return _success(rob, best_seed, check.min_clearance, timings, t_start, info)
+            return _success(rob, best_seed, check, timings, t_start, info)
     return fail("verification_failed", info.get("last_failure", "no optimised path passed the exact check"), info)
+
+
+def _prepare_cloud(robot, cloud: np.ndarray, start: np.ndarray, options: PlanOptions, info: dict):
+    """(cloud the exact check judges, its radius r, cloud the learned rows see): the self filter at the
+    start, r given or estimated, voxel means for the rows. Counts go into ``info``."""
+    if len(cloud) == 0:
+        return cloud, 0.0, cloud
+    info["cloud_points"] = len(cloud)
+    if options.self_filter:
+        kept = filter_robot(cloud, robot, start, options.self_filter_padding)
+        info["self_filter_removed"] = len(cloud) - len(kept)
+        cloud = kept
+    if len(cloud) == 0:
+        return cloud, 0.0, cloud
+    radius = estimate_radius(cloud) if options.cloud_radius is None else float(options.cloud_radius)
+    info["cloud_radius"] = radius
+    info["cloud_radius_source"] = "estimated" if options.cloud_radius is None else "given"
+    learned, _ = voxel_downsample(cloud, options.cloud_cell)
+    info["learned_points"] = len(learned)
+    return cloud, radius, learned
+
+
+def _cloud_patches(checker: PathChecker, witnesses: list[np.ndarray], radius: float = 0.02) -> list[np.ndarray]:
+    """Every cloud point within ``radius`` of each witness: the rows see the full cloud where it failed."""
+    tree = checker.cloud_collision.tree
+    return [checker.cloud[tree.query_ball_point(w, radius)].reshape(-1, 3) for w in witnesses]
 
 
 def repair_settings(settings: TrajOptSettings, check: Verification) -> TrajOptSettings:
@@ -258,17 +306,23 @@ def waypoints_for(robot, path: np.ndarray, settings: TrajOptSettings, most: int 
     return int(min(most, max(settings.waypoints, np.ceil(steps) + 1)))
 
 
-def _success(robot, q: np.ndarray, clearance: float, timings: dict, t_start: float, info: dict) -> PlanResult:
+def _success(robot, q: np.ndarray, check: Verification, timings: dict, t_start: float, info: dict) -> PlanResult:
     timings["total"] = time.perf_counter() - t_start
+    message = "exact-verified"
+    if np.isfinite(check.cloud_clearance):
+        info["cloud_clearance"] = float(check.cloud_clearance)
+        message += f"; every robot point kept >= {check.cloud_radius * 1e3:.1f} mm from every cloud point"
+        if info.get("endpoints_within_radius"):
+            message += f" (less near {' and '.join(info['endpoints_within_radius'])}, accepted at their own clearance)"
     return PlanResult(
         True,
         "success",
         q,
         time_parametrise(q, robot.velocity_limits),
         robot.joint_names,
-        float(clearance),
+        float(check.min_clearance),
         path_cost(robot, q),
         timings,
-        "exact-verified",
+        message,
         info,
     )

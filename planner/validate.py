@@ -40,6 +40,22 @@ def points(p, name: str = "points") -> np.ndarray:
     return finite_array(p, name, (None, 3))
 
 
+MAX_CLOUD_POINTS = 20_000_000  # ~1.5 GB of exact-check structures; beyond it, downsample before planning
+
+
+def cloud(p, name: str = "pointcloud") -> np.ndarray:
+    """A point cloud (N, 3) in m; None or an empty array is an empty cloud. NaN/inf raise (a depth
+    image's no-return pixels are dropped by ``planner.load_cloud``, never here)."""
+    if p is None or (np.size(p) == 0 and np.ndim(p) <= 2):
+        return np.zeros((0, 3))
+    if np.ndim(p) == 2 and np.shape(p)[0] > MAX_CLOUD_POINTS:
+        raise InputError(
+            f"{name} has {np.shape(p)[0]:,} points; at most {MAX_CLOUD_POINTS:,} fit the exact check's memory: "
+            "downsample it first (planner.voxel_downsample)"
+        )
+    return finite_array(p, name, (None, 3))
+
+
 def within_limits(q: np.ndarray, lower: np.ndarray, upper: np.ndarray, name: str, tol: float = 1e-9) -> None:
     """Raise InputError naming the first joint outside [lower, upper]."""
     bad = np.flatnonzero((q < lower - tol) | (q > upper + tol))

@@ -5,6 +5,12 @@ with exact clearance c, no point of the robot can reach an obstacle before some 
 by c, and a joint step dq moves no body point by more than sum_j lever_j |dq_j| (lever_j bounds the
 distance from joint j to any point downstream of it). Self-collision is checked at steps of at most
 ``resolution`` metres of body-point motion, and joint limits at every waypoint.
+
+Against a point cloud the certificate has a radius r (DESIGN §7, ``planner.cloud``): every robot point
+stays at least rho from every cloud point, where rho = r along the path and, near an endpoint that sits
+closer than r, rho ramps up from half that endpoint's own exact clearance at ``ramp`` metres per radian of
+joint-space arc length away from it. rho changes at most ``ramp`` |dq| per unit of a segment's parameter,
+so a step of (c - rho) / (L + ramp |dq|) keeps the cloud at least rho away (L the segment's motion bound).
 """
 
 from __future__ import annotations
@@ -13,6 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .cloud import CloudCollision
 from .collision import SceneCollision
 from .geometry import Obstacle
 from .robot import Robot
@@ -31,6 +38,9 @@ class Verification:
     self_collision: bool = False  # some failure is a self-collision
     witnesses: list[tuple[np.ndarray, int]] = field(default_factory=list)  # (obstacle point, obstacle index)
     # nearest the robot where a failure came too close to a primitive obstacle
+    cloud_witnesses: list[np.ndarray] = field(default_factory=list)  # cloud points nearest a cloud failure
+    cloud_clearance: float = np.inf  # m, smallest distance to the cloud met (lower bound between checks)
+    cloud_radius: float = 0.0  # m, r of the certificate (rho along the path, relaxed near close endpoints)
 
 
 def lever_arms(robot: Robot) -> np.ndarray:
@@ -55,28 +65,46 @@ def lever_arms(robot: Robot) -> np.ndarray:
 
 
 class PathChecker:
-    """Exact clearance of a robot against primitive obstacles and/or a point cloud."""
+    """Exact clearance of a robot against primitive obstacles and/or a point cloud.
 
-    def __init__(self, robot: Robot, obstacles: list[Obstacle] | None = None, cloud: np.ndarray | None = None):
+    ``cloud_radius`` r: a path is certified when the robot keeps r from every cloud point (see the module
+    docstring for endpoints closer than r); ``ramp`` (m/rad): how fast the requirement grows away from them."""
+
+    def __init__(
+        self,
+        robot: Robot,
+        obstacles: list[Obstacle] | None = None,
+        cloud: np.ndarray | None = None,
+        cloud_radius: float = 0.0,
+        ramp: float = 0.05,
+    ):
         self.robot = robot
         self.obstacles = list(obstacles or [])
         self.cloud = None if cloud is None or len(cloud) == 0 else np.asarray(cloud, dtype=float)
+        self.cloud_radius = float(cloud_radius)
+        self.ramp = float(ramp)
+        self.max_checks = 300  # per segment: a path that creeps along the bound is failed, not certified forever
         self.lever = lever_arms(robot)
         self.scene = SceneCollision(robot, self.obstacles)
+        self.cloud_collision = None
+        if self.cloud is not None:
+            self.cloud_collision = CloudCollision(robot, self.cloud, cutoff=self.cloud_radius + 0.04)
 
     def clearance(self, q: np.ndarray) -> float:
         """Certified signed clearance (m) at q: exact within 2 cm of contact, a lower bound beyond; inf when
-        there is nothing to hit."""
+        there is nothing to hit. Against the cloud: the distance to its nearest point (signed: negative
+        when a point lies inside the robot)."""
         c = self.scene.clearance(q)
-        if self.cloud is not None:
-            c = min(c, float(self.robot.geometry.distance(q, self.cloud).min()))
+        if self.cloud_collision is not None:
+            c = min(c, self.cloud_collision.signed_clearance(q))
         return c
 
-    def valid(self, q: np.ndarray) -> bool:
-        """q is free of self-collision and of contact with the obstacles and the cloud (exact)."""
+    def valid(self, q: np.ndarray, margin: float = 0.0) -> bool:
+        """q is free of self-collision and of contact with the obstacles, and no cloud point lies within
+        ``margin`` of the robot (exact)."""
         if self.scene.collides(q):
             return False
-        return self.cloud is None or float(self.robot.geometry.distance(q, self.cloud).min()) > 0
+        return self.cloud_collision is None or self.cloud_collision.valid(q, margin)
 
     def motion_bound(self, dq: np.ndarray) -> float:
         """Upper bound (m) on how far any body point moves along the straight joint step dq."""
@@ -89,19 +117,43 @@ class PathChecker:
         ``every_failure`` goes on to the next segment and lists every failing position (for the repair)."""
         robot = self.robot
         path = np.asarray(path, dtype=float)
-        out = Verification(True, np.inf, 0, 0)
+        out = Verification(True, np.inf, 0, 0, cloud_radius=self.cloud_radius)
         for i, q in enumerate(path):
             if np.any(q < robot.lower - 1e-9) or np.any(q > robot.upper + 1e-9):
                 return _fail(out, f"waypoint {i} leaves the joint limits", max(i - 1, 0))
+        arc = np.linalg.norm(np.diff(path, axis=0), axis=1)
+        ramp = self._cloud_ramp(path, arc, out, certify_below)
+        if ramp is None:
+            return _fail(out, "the path starts with a cloud point inside the robot", 0, 0.0)
         for seg, (qa, qb) in enumerate(zip(path[:-1], path[1:])):
-            failure = self._segment(out, seg, qa, qb, resolution, certify_below)
+            failure = self._segment(out, seg, qa, qb, resolution, certify_below, ramp)
             if failure is not None:
                 _fail(out, *failure)
                 if not every_failure:
                     return out
         return out
 
-    def _segment(self, out: Verification, seg: int, qa, qb, resolution: float, certify_below: float):
+    def _cloud_ramp(self, path: np.ndarray, arc: np.ndarray, out: Verification, certify_below: float):
+        """rho(seg, s): the clearance the cloud must keep at s on segment seg; None when the path starts with
+        a cloud point inside the robot (advancement needs a start free of them, it tracks surfaces only)."""
+        r = self.cloud_radius
+        if self.cloud_collision is None:
+            return lambda seg, s: 0.0
+        ends = [self.cloud_collision.signed_clearance(path[0]), self.cloud_collision.signed_clearance(path[-1])]
+        out.checks += 2
+        if ends[0] <= 0:
+            return None
+        rho0 = [min(r, 0.5 * c) if c < r + certify_below else r for c in ends]
+        before = np.concatenate([[0.0], np.cumsum(arc)])  # joint-space arc length from the start, rad
+        total = before[-1]
+
+        def rho(seg: int, s: float) -> float:
+            b = before[seg] + s * arc[seg] if len(arc) else 0.0
+            return min(r, rho0[0] + self.ramp * b, rho0[1] + self.ramp * (total - b))
+
+        return rho
+
+    def _segment(self, out: Verification, seg: int, qa, qb, resolution: float, certify_below: float, rho):
         """(reason, segment, position) of the first failure on the segment qa -> qb, or None."""
         dq = qb - qa
         L = self.motion_bound(dq)
@@ -113,19 +165,40 @@ class PathChecker:
                 return f"self-collision on segment {seg} at s={s:.3f}", seg, seg + s
         if not (self.obstacles or self.cloud is not None):
             return None
-        s = 0.0
+        cloud = self.cloud_collision
+        s, checks = 0.0, 0
         while True:
-            c = self.clearance(qa + s * dq)
+            q = qa + s * dq
+            c = self.scene.clearance(q)  # primitives: certified when > certify_below
             out.checks += 1
             out.min_clearance = min(out.min_clearance, c)
             if c < certify_below:
                 why = "collision" if c <= 0 else f"clearance {c * 1e3:.3f} mm too small to certify"
-                if self.obstacles and self.scene.clearance(qa + s * dq) <= c:
-                    out.witnesses.append(self.scene.witness(qa + s * dq))
+                if self.obstacles:
+                    out.witnesses.append(self.scene.witness(q))
                 return f"{why} on segment {seg} at s={s:.3f}", seg, seg + s
+            step = c / L if L > 0 else np.inf
+            if cloud is not None:
+                need = rho(seg, s)
+                d = cloud.surface_distance(q)
+                out.cloud_clearance = min(out.cloud_clearance, d)
+                out.min_clearance = min(out.min_clearance, d)
+                if d - need < certify_below:
+                    out.cloud_witnesses.append(cloud.nearest_point(q))
+                    return (
+                        f"cloud {d * 1e3:.2f} mm from the robot, certificate needs {need * 1e3:.2f} mm, "
+                        f"on segment {seg} at s={s:.3f}",
+                        seg,
+                        seg + s,
+                    )
+                growth = self.ramp * float(np.linalg.norm(dq)) if need < self.cloud_radius else 0.0  # rho <= r
+                step = min(step, (d - need) / (L + growth) if L > 0 else np.inf)
             if s >= 1.0 or L == 0.0:
                 return None
-            s = min(1.0, s + c / L)
+            checks += 1
+            if checks > self.max_checks:
+                return f"clearance too close to the certificate to finish segment {seg} (at s={s:.3f})", seg, seg + s
+            s = min(1.0, s + step)
 
 
 def _fail(out: Verification, reason: str, segment: int, position: float | None = None) -> Verification:
