@@ -6,6 +6,9 @@
 >>> result = planner.solve(start, goal, pointcloud)
 """
 
+from .camera import DepthCamera, camera_rig, capture_cloud
+from .cloud import CloudCollision, estimate_radius, filter_robot, voxel_downsample
+from .cloudio import load_cloud, save_cloud
 from .errors import InputError, ModelError, PlannerError, ProblemError, RobotError
 from .geometry import Obstacle
 from .ik import IKResult, IKSettings, Pose, ik
@@ -19,7 +22,9 @@ from .trajopt import TrajectoryOptimiser, TrajOptSettings
 from .verify import PathChecker
 
 __all__ = [
+    "CloudCollision",
     "CollisionModel",
+    "DepthCamera",
     "IKResult",
     "IKSettings",
     "InputError",
@@ -38,10 +43,17 @@ __all__ = [
     "SeedSettings",
     "TrajOptSettings",
     "TrajectoryOptimiser",
+    "camera_rig",
+    "capture_cloud",
+    "estimate_radius",
+    "filter_robot",
     "ik",
+    "load_cloud",
     "load_mbm_problem",
     "load_model",
     "load_problems",
     "load_scene",
+    "save_cloud",
     "solve",
+    "voxel_downsample",
 ]

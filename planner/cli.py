@@ -228,6 +228,14 @@ def cmd_bench(args) -> int:
         from .reactive.bench import bench_reactive
 
         out = bench_reactive(trials=args.trials)
+    elif args.what == "cloud":
+        from .bench.cloud import SOURCES, bench_cloud
+
+        sources = tuple(s for s in args.sources.split(",") if s)
+        unknown = sorted(set(sources) - set(SOURCES))
+        if unknown:
+            raise PlannerError(f"--sources: unknown {unknown}; valid: {list(SOURCES)}")
+        out = bench_cloud(per_family=args.families, first=args.first, sources=sources, scaling=not args.no_scaling)
     _write_json(out, args.json)
     return 0
 
@@ -308,7 +316,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.set_defaults(func=cmd_reconstruct)
 
     b = sub.add_parser("bench", help="benchmarks, JSON out")
-    b.add_argument("what", choices=["distance", "trajopt", "reactive", "ik", "posegoal"])
+    b.add_argument("what", choices=["distance", "trajopt", "reactive", "ik", "posegoal", "cloud"])
     b.add_argument("--json", help="write the results here")
     b.add_argument("--repeats", type=int, default=50, help="distance: timed repetitions")
     b.add_argument("--problems", type=int, default=50, help="trajopt, posegoal: problems per scene")
@@ -328,6 +336,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="trajopt: our OMPL seed's state validity, exact geometry or the learned D (> 0, exact self-collision)",
     )
     b.add_argument("--trials", type=int, default=50, help="reactive: scenarios")
+    b.add_argument("--first", type=int, default=0, help="cloud: index of the first MBM problem per family")
+    b.add_argument(
+        "--sources", default="primitives,surface2k,surface20k,rig", help="cloud: comma-separated cloud sources"
+    )
+    b.add_argument("--no-scaling", action="store_true", help="cloud: skip the 10k / 100k / 1M point timings")
     b.set_defaults(func=cmd_bench)
 
     k = sub.add_parser("ik", help="collision-aware inverse kinematics for a tool pose")

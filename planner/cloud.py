@@ -92,6 +92,18 @@ def _near_bodies(robot: Robot, q: np.ndarray, points: np.ndarray, margin: float)
     return near
 
 
+def winding_number(V: np.ndarray, F: np.ndarray, p: np.ndarray) -> float:
+    """Generalised winding number of the closed mesh (V, F) at p (3,): 1 inside, 0 outside (Van Oosterom
+    and Strackee's solid angle per triangle). A few microseconds for a 300-face mesh, where libigl's call
+    costs ~0.3 ms (it builds its tree each time)."""
+    a, b, c = V[F[:, 0]] - p, V[F[:, 1]] - p, V[F[:, 2]] - p
+    la, lb, lc = np.linalg.norm(a, axis=1), np.linalg.norm(b, axis=1), np.linalg.norm(c, axis=1)
+    det = np.einsum("ij,ij->i", a, np.cross(b, c))
+    dot = la * lb * lc + np.einsum("ij,ij->i", a, b) * lc + np.einsum("ij,ij->i", b, c) * la
+    dot += np.einsum("ij,ij->i", c, a) * lb
+    return float(np.arctan2(det, dot).sum() / (2.0 * np.pi))
+
+
 def _cloud_bvh(points: np.ndarray) -> coal.BVHModelOBBRSS:
     """The cloud as a coal BVH of degenerate triangles (p, p, p): exact point distances from any shape."""
     bvh = coal.BVHModelOBBRSS()
@@ -143,8 +155,23 @@ class CloudCollision:
         self._geometry = robot.collision_model
         self._geometry_data = pin.GeometryData(robot.collision_model)
         self._data = robot.model.createData()  # own FK scratch: never shares the robot's
+        self._broadphase = self._hull_model()  # C++ fast path of ``valid``: hulls vs cloud, stop at first hit
+        self._broadphase_data = pin.GeometryData(self._broadphase)
+        self._broadphase_margin = None
         self._distance_request = coal.DistanceRequest()
         self._collision_request = coal.CollisionRequest()
+
+    def _hull_model(self) -> pin.GeometryModel:
+        """The robot's convex hulls and the cloud on the world joint, one pair per robot object."""
+        gm = pin.GeometryModel()
+        for geom, hull in zip(self.robot.collision_model.geometryObjects, self._hulls):
+            obj = pin.GeometryObject(geom)
+            obj.geometry = hull
+            gm.addGeometryObject(obj)
+        cloud_id = gm.addGeometryObject(pin.GeometryObject("cloud", 0, pin.SE3.Identity(), self._shape))
+        for g in range(len(self._hulls)):
+            gm.addCollisionPair(pin.CollisionPair(g, cloud_id))
+        return gm
 
     def _place(self, q: np.ndarray, reach: float) -> np.ndarray:
         """Place the robot's objects at q; each object's sphere bound (m, less slack) on its distance to the
@@ -200,6 +227,15 @@ class CloudCollision:
         Broadphase by spheres; then a point within the margin of an object's surface is a contact; a
         convex hull contains its mesh, so hull-vs-cloud collision catches points inside a body, and
         only where a hull is hit does libigl decide exactly."""
+        if self._broadphase_margin != margin:
+            for request in self._broadphase_data.collisionRequests:
+                request.security_margin = margin + self.slack
+            self._broadphase_margin = margin
+        model = self.robot.model
+        if not pin.computeCollisions(model, self._data, self._broadphase, self._broadphase_data, q, True):
+            return True  # no hull within margin of a point: the meshes, inside them too, are clear
+        if self._contact_confirmed(margin):
+            return False
         bound = self._place(q, margin)
         near = np.flatnonzero(bound <= margin)
         if len(near) == 0:
@@ -220,6 +256,24 @@ class CloudCollision:
                 return all(self._body_clear(g, margin) for g in hit)
         points = self._candidates(q, margin)
         return len(points) == 0 or float(self.robot.geometry.distance(q, points).min()) > margin
+
+    def _contact_confirmed(self, margin: float) -> bool:
+        """After a broadphase hit: the point the hit names is within ``margin`` of its body (exact). Hulls
+        hug the Panda's meshes, so this settles nearly every hit with one libigl query."""
+        for g, result in enumerate(self._broadphase_data.collisionResults):
+            if not result.isCollision():
+                continue
+            if self.slack > 0.0:
+                return False  # a cell mean: the original points decide
+            point = self.points[result.getContact(0).b2]
+            k = self._body_of[g]
+            if k is None:
+                return self._meshes[g] is self._hulls[g]  # a primitive object is its own hull: exact
+            pin.updateFramePlacements(self.robot.model, self._data)  # computeCollisions placed joints only
+            T = self._body_pose(k)
+            p_body = (point - T[:3, 3]) @ T[:3, :3]
+            return any(winding_number(V, F, p_body) > 0.5 for V, F in self.robot.geometry.components[k])
+        return False
 
     def _hull_hit(self, g: int, request: coal.CollisionRequest) -> bool:
         """Object g's convex hull (a superset of its mesh) meets the cloud within the request's margin."""

@@ -9,9 +9,9 @@ from functools import cache
 import numpy as np
 
 from . import validate
+from .cloud import estimate_radius, filter_robot, voxel_downsample
 from .errors import InputError
 from .model import CollisionModel, load_model
-from .cloud import estimate_radius, filter_robot, voxel_downsample
 from .result import PlanResult, path_cost, time_parametrise
 from .scene import Scene, surface_area
 from .seed import SeedSettings, plan_joint_path, resample

@@ -1,0 +1,166 @@
+"""``planner bench cloud``: planning from point clouds the planner is given instead of the primitives.
+
+Sources, side by side in one run on the same MotionBenchMaker problems (fingers at the model's 0.04 m):
+``primitives`` (the scene itself, the reference), ``surface2k`` / ``surface20k`` (even surface samples at
+2,000 / 20,000 points per m^2), ``rig`` (four simulated depth cameras, 0.5 mm depth noise at 1 m growing as
+depth^2, the robot's own surface in view: the self filter removes it). Every returned path is judged by
+the exact check against the scene's primitives, which the cloud planner never saw. Problems whose goal is
+invalid against the primitives are counted apart; for the rig, goals within 5 mm of the true surfaces too.
+Also measured: exact validity checks per second and time to plan at 10k / 100k / 1M points.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from scipy.spatial import cKDTree
+from tqdm.auto import tqdm
+
+from ..camera import camera_rig, capture_cloud
+from ..cloud import CloudCollision
+from ..planning import _cached_model, solve
+from ..scene import Problem, load_mbm_family, mbm_families
+from ..verify import PathChecker
+from .common import machine
+
+SOURCES = ("primitives", "surface2k", "surface20k", "rig")
+RIG_CLOSE_GOAL = 0.005  # m: rig goals nearer the true surfaces than this are counted apart
+
+
+def rig_cloud(problem: Problem, seed: int = 0) -> np.ndarray:
+    """Four depth cameras around the workspace (0.5 mm noise at 1 m, as depth^2), the robot at its start."""
+    cameras = camera_rig((0.45, 0.0, 0.35), 1.6, 1.1, count=4, width=200, height=150, fov=60.0, noise=0.0005)
+    robot = _cached_model(problem.robot).robot
+    return capture_cloud(cameras, problem.scene.obstacles, robot, problem.start, seed=seed)
+
+
+def make_cloud(problem: Problem, source: str, seed: int) -> np.ndarray:
+    if source == "surface2k":
+        return problem.scene.pointcloud(2000.0, seed=seed)
+    if source == "surface20k":
+        return problem.scene.pointcloud(20000.0, seed=seed)
+    if source == "rig":
+        return rig_cloud(problem, seed)
+    raise ValueError(source)
+
+
+def _judge(problem: Problem, q: np.ndarray, cloud: np.ndarray | None) -> dict:
+    """The exact check of the returned path against the true primitives; for a contact, whether a cloud point
+    lay within 1 cm of the contact (a seen surface) or not."""
+    check = PathChecker(_cached_model(problem.robot).robot, problem.scene.obstacles).verify(q, every_failure=False)
+    out = {"contact": not check.ok, "true_clearance_m": None if not check.ok else float(check.min_clearance)}
+    if not check.ok and cloud is not None and len(cloud) and check.witnesses:
+        d, _ = cKDTree(cloud).query(check.witnesses[0][0])
+        out["contact_seen"] = bool(d < 0.01)
+    return out
+
+
+def bench_cloud(
+    per_family: int = 3,
+    first: int = 0,
+    sources: tuple[str, ...] = SOURCES,
+    families: tuple[str, ...] | None = None,
+    scaling: bool = True,
+    progress: bool = True,
+) -> dict:
+    """Rows per (problem, source) and summaries per source and per (source, family)."""
+    rows = []
+    fams = families or tuple(mbm_families())
+    jobs = [(f, i, p) for f in fams for i, p in enumerate(load_mbm_family(f)) if first <= i < first + per_family]
+    for family, index, problem in tqdm(jobs, desc="bench cloud", disable=not progress):
+        true_goal = problem.scene.clearance(_cached_model(problem.robot).robot, problem.goal)
+        for source in sources:
+            cloud = None if source == "primitives" else make_cloud(problem, source, seed=1000 + index)
+            t = time.perf_counter()
+            if cloud is None:
+                result = solve(problem.start, problem.goal, robot=problem.robot, scene=problem.scene)
+            else:
+                result = solve(problem.start, problem.goal, cloud, robot=problem.robot)
+            elapsed = time.perf_counter() - t
+            row = {
+                "family": family,
+                "problem": problem.name,
+                "source": source,
+                "points": 0 if cloud is None else len(cloud),
+                "success": bool(result.success),
+                "status": result.status,
+                "time_s": elapsed,
+                "goal_true_clearance_m": float(true_goal),
+                "counted_apart": bool(true_goal <= 0 or (source == "rig" and true_goal < RIG_CLOSE_GOAL)),
+                "cloud_radius_m": result.info.get("cloud_radius"),
+                "self_filter_removed": result.info.get("self_filter_removed"),
+                "timings": result.timings,
+            }
+            if result.success:
+                row.update(_judge(problem, result.q, cloud))
+            rows.append(row)
+    out = {"machine": machine(), "threads": 1, "rows": rows, "summary": _summaries(rows, sources)}
+    if scaling:
+        out["scaling"] = bench_scaling()
+    return out
+
+
+def _summary(rows: list[dict]) -> dict:
+    valid = [r for r in rows if not r["counted_apart"]]
+    ok = [r for r in valid if r["success"]]
+    times = [r["time_s"] for r in valid]
+    radii = [r["cloud_radius_m"] for r in valid if r["cloud_radius_m"] is not None]
+    return {
+        "valid_goals": len(valid),
+        "counted_apart": len(rows) - len(valid),
+        "solved": len(ok),
+        "success": len(ok) / len(valid) if valid else None,
+        "contacts": sum(bool(r.get("contact")) for r in ok),
+        "contacts_unseen": sum(bool(r.get("contact")) and not r.get("contact_seen", True) for r in ok),
+        "time_median_s": float(np.median(times)) if times else None,
+        "time_p95_s": float(np.percentile(times, 95)) if times else None,
+        "radius_median_m": float(np.median(radii)) if radii else None,
+    }
+
+
+def _summaries(rows: list[dict], sources: tuple[str, ...]) -> dict:
+    out = {}
+    for source in sources:
+        mine = [r for r in rows if r["source"] == source]
+        out[source] = {"all": _summary(mine)}
+        for family in sorted({r["family"] for r in mine}):
+            out[source][family] = _summary([r for r in mine if r["family"] == family])
+    return out
+
+
+def bench_scaling(sizes: tuple[int, ...] = (10_000, 100_000, 1_000_000), checks: int = 2000) -> list[dict]:
+    """Exact validity checks per second (uniform configurations) and time to plan, per cloud size, on the
+    first bookshelf_small problem sampled at the density that gives each size."""
+    problem = load_mbm_family("bookshelf_small_panda")[0]
+    robot = _cached_model(problem.robot).robot
+    Q = robot.random_configurations(checks, np.random.default_rng(0))
+    rows = []
+    for size in sizes:
+        cloud = problem.scene.pointcloud(count=size, seed=7)
+        t = time.perf_counter()
+        collision = CloudCollision(robot, cloud)
+        build = time.perf_counter() - t
+        t = time.perf_counter()
+        for q in Q:
+            collision.valid(q)
+        per_check = (time.perf_counter() - t) / len(Q)
+        t = time.perf_counter()
+        result = solve(problem.start, problem.goal, cloud, robot=problem.robot)
+        plan = time.perf_counter() - t
+        judged = _judge(problem, result.q, cloud) if result.success else {}
+        rows.append(
+            {
+                "points": size,
+                "build_s": build,
+                "slack_m": collision.slack,
+                "checks_per_s": 1.0 / per_check,
+                "plan_s": plan,
+                "success": result.success,
+                "status": result.status,
+                "cloud_radius_m": result.info.get("cloud_radius"),
+                "contact": judged.get("contact"),
+                "timings": result.timings,
+            }
+        )
+    return rows
