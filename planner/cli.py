@@ -224,11 +224,11 @@ def cmd_bench(args) -> int:
         from .bench.posegoal import bench_pose_goals
 
         out = bench_pose_goals(problems=args.problems)
-    else:
+    elif args.what == "reactive":
         from .reactive.bench import bench_reactive
 
         out = bench_reactive(trials=args.trials)
-    elif args.what == "cloud":
+    else:
         from .bench.cloud import SOURCES, bench_cloud
 
         sources = tuple(s for s in args.sources.split(",") if s)
