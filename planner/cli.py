@@ -69,24 +69,42 @@ def cmd_demo(args) -> int:
 def cmd_plan(args) -> int:
     from tqdm.auto import tqdm
 
-    from .planning import solve
-    from .scene import load_any, load_mbm_problem
+    from .planning import PlanOptions, solve
+    from .scene import Problem, Scene, load_any, load_mbm_problem, load_mbm_request
 
-    if args.scene or args.request:
+    cloud = None
+    if args.cloud:
+        from .cloudio import load_cloud_with_stats
+
+        cloud, stats = load_cloud_with_stats(args.cloud)
+        print(f"cloud {args.cloud}: {stats['points']} points ({stats['dropped_nonfinite']} non-finite dropped)")
+    options = PlanOptions(cloud_radius=args.cloud_radius, self_filter=not args.no_self_filter)
+    if cloud is not None and not args.scene and (args.request or args.start or args.goal):
+        if args.request:
+            start, goal = load_mbm_request(args.request, args.robot)
+        elif args.start and args.goal:
+            start, goal = np.array(args.start), np.array(args.goal)
+        else:
+            raise PlannerError("with --cloud give --request REQUEST.yaml, or both --start and --goal")
+        problems = [Problem(Path(args.cloud).stem, Scene([]), start, goal, args.robot)]
+    elif args.scene or args.request:
         if not (args.scene and args.request):
             raise PlannerError("--scene and --request go together (a MotionBenchMaker pair)")
         problems = [load_mbm_problem(args.scene, args.request, args.robot)]
     elif args.problem:
         problems = load_any(args.problem, args.robot)
     else:
-        raise PlannerError("give a PROBLEM file, or --scene SCENE.yaml --request REQUEST.yaml")
+        raise PlannerError(
+            "give a PROBLEM file, --scene SCENE.yaml --request REQUEST.yaml, or --cloud CLOUD with --request or "
+            "--start/--goal"
+        )
     if args.index is not None:
         problems = [problems[args.index]]
     out = Path(args.out)
     bar = tqdm(problems, desc="planning", disable=len(problems) == 1)
     ok, times, rows = 0, [], []
     for p in bar:
-        r = solve(p.start, p.goal, robot=p.robot, scene=p.scene)
+        r = solve(p.start, p.goal, cloud, robot=p.robot, scene=p.scene, options=options)
         ok += r.success
         times.append(r.timings["total"])
         _print_result(p.name, r)
@@ -254,7 +272,7 @@ def cmd_ik(args) -> int:
 def cmd_view(args) -> int:
     from .viewer import view_cli
 
-    return view_cli(args.plan, args.scene, args.port, args.host, args.png)
+    return view_cli(args.plan, args.scene, args.port, args.host, args.png, args.cloud)
 
 
 def cmd_react(args) -> int:
@@ -277,6 +295,11 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("problem", nargs="?", help="our problem YAML, an MBM family folder or name")
     pl.add_argument("--scene", help="MotionBenchMaker sceneNNNN.yaml")
     pl.add_argument("--request", help="MotionBenchMaker requestNNNN.yaml")
+    pl.add_argument("--cloud", help="point cloud (.ply, .pcd, .npy, .npz) in the robot base frame, m")
+    pl.add_argument("--start", type=float, nargs="+", help="start configuration, rad (with --cloud)")
+    pl.add_argument("--goal", type=float, nargs="+", help="goal configuration, rad (with --cloud)")
+    pl.add_argument("--cloud-radius", type=float, help="m, the cloud certificate's r (default: from the spacing)")
+    pl.add_argument("--no-self-filter", action="store_true", help="keep cloud points on the robot at the start")
     pl.add_argument("--index", type=int, help="only this problem of the file")
     pl.add_argument("--robot", default="panda")
     pl.add_argument("--out", default="plan.json", help=".json, .csv or .npz")
@@ -356,6 +379,7 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--port", type=int, help="default 8080 or the next free port")
     v.add_argument("--host", default="127.0.0.1", help="address to listen on (default loopback only)")
     v.add_argument("--png", help="write this PNG instead of serving")
+    v.add_argument("--cloud", help="point cloud file to draw (.ply, .pcd, .npy, .npz)")
     v.set_defaults(func=cmd_view)
 
     rc = sub.add_parser("react", help="run one reactive-control scenario and write its trajectory")

@@ -459,17 +459,16 @@ def _by_name(names: Any, values: Any, robot: Robot, where: str, what: str) -> np
     return _joint_vector([table[j] for j in robot.joint_names], robot, where, what)
 
 
-def load_mbm_problem(scene_yaml: str | Path, request_yaml: str | Path, robot: Robot | str = "panda") -> Problem:
-    """One MBM problem: obstacles from the PlanningScene, start and joint goal from the MotionPlanRequest.
+def load_mbm_request(request_yaml: str | Path, robot: Robot | str = "panda") -> tuple[np.ndarray, np.ndarray]:
+    """(start, goal), both (n,) rad in robot.joint_names order, from a MoveIt MotionPlanRequest.
 
-    Start: ``start_state.joint_state`` by name; goal: ``goal_constraints[0].joint_constraints`` by joint_name;
-    both in robot.joint_names order (extra joints such as the fingers are ignored). The goal is not checked
-    against the joint limits: some MBM goals lie outside them and the planner reports ``invalid_goal``.
+    Start: ``start_state.joint_state`` by name; goal: ``goal_constraints[0].joint_constraints`` by joint_name
+    (extra joints such as the fingers are ignored). The goal is not checked against the joint limits: some
+    MBM goals lie outside them and the planner reports ``invalid_goal``.
     """
     request_path = Path(request_yaml)
     request = _read_yaml(request_path)
     robot = _resolve_robot(robot, str(request_path))
-    scene = load_mbm_scene(scene_yaml)
     where = str(request_path)
     state = _get(_get(request, "start_state", where, dict), "joint_state", f"{where}: start_state", dict)
     start = _by_name(state.get("name"), state.get("position"), robot, where, "start_state.joint_state")
@@ -489,6 +488,16 @@ def load_mbm_problem(scene_yaml: str | Path, request_yaml: str | Path, robot: Ro
         where,
         "goal_constraints[0].joint_constraints",
     )
+    return start, goal
+
+
+def load_mbm_problem(scene_yaml: str | Path, request_yaml: str | Path, robot: Robot | str = "panda") -> Problem:
+    """One MBM problem: obstacles from the PlanningScene, start and joint goal from the MotionPlanRequest
+    (``load_mbm_request``)."""
+    request_path = Path(request_yaml)
+    robot = _resolve_robot(robot, str(request_path))
+    start, goal = load_mbm_request(request_path, robot)
+    scene = load_mbm_scene(scene_yaml)
     number = re.sub(r"\D", "", request_path.stem) or request_path.stem
     return Problem(f"{request_path.parent.name}/{number}", scene, start, goal, robot.name, str(request_path))
 

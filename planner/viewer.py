@@ -343,8 +343,10 @@ def view_cli(
     port: int | None = None,
     host: str = "127.0.0.1",
     png: str | Path | None = None,
+    cloud_path: str | Path | None = None,
 ) -> int:
-    """``planner view``: serve a saved plan (and its scene) until Ctrl-C, or with ``png`` render it offscreen."""
+    """``planner view``: serve a saved plan (and its scene or cloud) until Ctrl-C, or with ``png`` render it
+    offscreen."""
     from .model import load_model
     from .scene import load_scene
 
@@ -353,6 +355,10 @@ def view_cli(
     plan = _plan(plan, robot)
     scene = load_scene(scene_path) if scene_path is not None else None
     pointcloud = scene.pointcloud() if scene is not None and scene.obstacles else None
+    if cloud_path is not None:
+        from .cloudio import load_cloud
+
+        pointcloud = load_cloud(cloud_path)
     model = None
     if pointcloud is not None:
         try:

@@ -1,0 +1,142 @@
+"""Point clouds as obstacles: exact queries against libigl, the certificate's radius, the self filter, solve."""
+
+import numpy as np
+import pytest
+
+import planner
+from planner.cloud import CloudCollision, estimate_radius, filter_robot, voxel_downsample, winding_number
+from planner.scene import Scene, load_mbm_family
+
+READY = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
+
+
+@pytest.fixture(scope="module")
+def robot():
+    return planner.Robot.load("panda")
+
+
+@pytest.fixture(scope="module")
+def shelf():
+    return load_mbm_family("bookshelf_small_panda")[0]
+
+
+def test_cloud_queries_match_libigl(robot, shelf):
+    cloud = shelf.scene.pointcloud(1500.0, seed=3)
+    collision = CloudCollision(robot, cloud, cutoff=0.05)
+    Q = np.vstack([shelf.goal, robot.random_configurations(40, np.random.default_rng(1))])
+    for q in Q:
+        exact = float(robot.geometry.distance(q, cloud).min())
+        signed = collision.signed_clearance(q)
+        assert signed <= exact + 1e-9  # a lower bound everywhere
+        if exact < 0.05:
+            assert signed == pytest.approx(exact, abs=1e-9)  # exact where it matters
+        assert collision.valid(q) == (exact > 0)
+        assert collision.valid(q, 0.01) == (exact > 0.01)
+
+
+def test_reduced_cloud_keeps_a_certified_bound(robot, shelf):
+    cloud = shelf.scene.pointcloud(1500.0, seed=4)
+    collision = CloudCollision(robot, cloud, max_points=len(cloud) // 4)
+    assert collision.slack > 0 and len(collision.points) <= len(cloud) // 4
+    for q in robot.random_configurations(20, np.random.default_rng(2)):
+        assert collision.surface_distance(q) <= float(np.abs(robot.geometry.distance(q, cloud)).min()) + 1e-9
+
+
+def test_voxel_downsample_slack_bounds_every_point():
+    points = np.random.default_rng(0).uniform(-1, 1, (5000, 3))
+    means, slack = voxel_downsample(points, 0.1)
+    assert len(means) < len(points) and 0 < slack <= 0.1 * np.sqrt(3) / 2
+    nearest = np.min(np.linalg.norm(points[:, None] - means[None], axis=2), axis=1)
+    assert nearest.max() <= slack + 1e-12
+    with pytest.raises(planner.InputError):
+        voxel_downsample(points, 0.0)
+
+
+def test_winding_number_tells_inside(robot):
+    V, F = robot.geometry.components[4][0]
+    P = np.random.default_rng(0).uniform(-0.2, 0.2, (200, 3))
+    inside = np.array([winding_number(V, F, p) > 0.5 for p in P])
+    assert np.array_equal(inside, robot.geometry.body_distance(4, P) < 0)
+
+
+def _wall_touching(robot, q, depth: float = 0.002, spacing: float = 0.03):
+    """A wall whose face the robot at q enters by ``depth``, and a grid cloud on that face whose points sit
+    away from where the robot enters (it passes between them)."""
+    vertices = np.vstack(
+        [(T[:3, :3] @ b.mesh.vertices.T).T + T[:3, 3] for T, b in zip(robot.body_poses(q), robot.bodies_info)]
+    )
+    tip = vertices[np.argmax(vertices[:, 0])]
+    x0 = tip[0] - depth
+    pose = np.eye(4)
+    pose[:3, 3] = [x0 + 0.01, tip[1], tip[2]]
+    wall = planner.Obstacle("box", (0.02, 1.0, 1.0), pose, "wall")
+    offsets = (np.arange(-15, 16) + 0.5) * spacing  # the tip sits in the middle of a grid cell
+    y, z = np.meshgrid(tip[1] + offsets, tip[2] + offsets)
+    cloud = np.column_stack([np.full(y.size, x0), y.ravel(), z.ravel()])
+    return wall, cloud
+
+
+def test_certificate_fails_a_path_passing_between_sparse_points(robot):
+    q = np.array([0.0, 0.3, 0.0, -1.8, 0.0, 2.1, 0.785])
+    wall, cloud = _wall_touching(robot, q)
+    path = np.vstack([q, q])
+    assert not planner.PathChecker(robot, [wall]).verify(path).ok  # the robot touches the true face
+    assert planner.PathChecker(robot, None, cloud, cloud_radius=0.0).verify(path).ok  # no point is touched
+    r = estimate_radius(cloud)
+    assert r == pytest.approx(0.75 * 0.03)  # on a grid every face point lies within 0.71 x spacing of a sample
+    check = planner.PathChecker(robot, None, cloud, cloud_radius=r).verify(np.vstack([q - 0.05, q]))
+    assert not check.ok and "certificate needs" in check.reason and check.cloud_witnesses
+
+
+def test_endpoint_closer_than_r_is_accepted_at_its_own_clearance(robot):
+    q = np.array([0.0, 0.3, 0.0, -1.8, 0.0, 2.1, 0.785])
+    _, cloud = _wall_touching(robot, q, depth=-0.006)  # the robot stops 6 mm short of the face
+    c = planner.PathChecker(robot, None, cloud, cloud_radius=0.02)
+    assert 0 < c.clearance(q) < 0.02
+    back = q.copy()
+    back[1] -= 0.4  # away from the wall
+    check = c.verify(np.vstack([back, q]))
+    assert check.ok, check.reason
+    assert check.cloud_clearance == pytest.approx(c.clearance(q), abs=1e-6)
+
+
+def test_self_filter_removes_the_arm_from_a_rig_cloud(robot):
+    floor = planner.Obstacle("box", (2.0, 2.0, 0.02), np.diag([1.0, 1.0, 1.0, 1.0]), "floor")
+    floor.pose[2, 3] = -0.011
+    cameras = planner.camera_rig((0.3, 0.0, 0.4), 1.4, 1.0, count=4, width=96, height=72)
+    cloud = planner.capture_cloud(cameras, [floor], robot, READY, seed=0)
+    on_robot = robot.exact_distance(READY, cloud) < 0.005
+    assert on_robot.sum() > 200  # the cameras see the arm
+    kept = filter_robot(cloud, robot, READY, padding=0.01)
+    assert len(kept) == len(cloud) - on_robot.sum() - np.sum(
+        (robot.exact_distance(READY, cloud) >= 0.005) & (robot.exact_distance(READY, cloud) <= 0.01)
+    )
+    assert robot.exact_distance(READY, kept).min() > 0.01
+    assert np.abs(floor.signed_distance(kept)).max() < 0.01  # what is left is the floor
+
+
+def test_solve_from_a_cloud_is_certified_and_reports_r(robot):
+    pose = np.eye(4)
+    pose[:3, 3] = [0.45, 0.0, 0.45]
+    scene = Scene([planner.Obstacle("box", (0.1, 0.6, 0.1), pose, "bar")])
+    cloud = scene.pointcloud(3000.0, seed=0)
+    start = READY
+    goal = np.array([0.9, -0.3, 0.4, -2.2, 0.2, 1.9, 0.6])
+    result = planner.solve(start, goal, cloud)
+    assert result.success, result.message
+    assert result.info["cloud_radius"] == pytest.approx(estimate_radius(cloud))
+    assert (
+        result.info["cloud_clearance"] >= min(result.info["cloud_radius"], 0.5 * result.info["goal_clearance"]) - 1e-9
+    )
+    assert planner.PathChecker(robot, scene.obstacles).verify(result.q).ok  # and clear of the true box
+    empty = planner.solve(start, goal, np.zeros((0, 3)))
+    assert empty.success
+
+
+def test_cloud_input_errors():
+    with pytest.raises(planner.InputError, match="NaN"):
+        planner.solve(READY, READY, np.array([[0.0, 0.0, np.nan]]))
+    with pytest.raises(planner.InputError, match="shape"):
+        planner.solve(READY, READY, np.zeros((4, 2)))
+    with pytest.raises(planner.InputError, match="cloud_radius"):
+        planner.PlanOptions(cloud_radius=-1.0)
