@@ -13,9 +13,9 @@ where it is needed: at isolated configurations (``signed_clearance``, ``valid``)
 starts free, a point can only enter a body by crossing its surface, so conservative advancement needs
 the surface distance alone.
 
-Clouds larger than ``max_points`` are reduced to voxel-cell means before the BVH is built; every
-point lies within ``slack`` of its cell's mean, and ``slack`` is subtracted from every distance, so
-the bound still holds for every original point (a structure that certifies the full cloud).
+Clouds larger than ``max_points`` are reduced to one point per voxel cell before the BVHs are built;
+every point lies within ``slack`` of its cell's representative, and ``slack`` is subtracted from every
+distance, so the bound still holds for every original point (a structure that certifies the full cloud).
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ from scipy.spatial import cKDTree
 from .errors import InputError
 from .robot import Robot
 
-MAX_EXACT_POINTS = 400_000  # above this the BVH is built over voxel-cell means (slack > 0)
+MAX_EXACT_POINTS = 600_000  # above this the BVHs hold one point per voxel cell (slack > 0)
 
 
 def voxel_downsample(points: np.ndarray, cell: float) -> tuple[np.ndarray, float]:
@@ -38,14 +38,30 @@ def voxel_downsample(points: np.ndarray, cell: float) -> tuple[np.ndarray, float
         raise InputError(f"voxel cell must be a positive length in m; got {cell}")
     if len(points) == 0:
         return np.zeros((0, 3)), 0.0
-    keys = np.floor(points / cell).astype(np.int64)
-    _, inverse, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
+    _, inverse, counts = np.unique(_voxel_keys(points, cell), return_inverse=True, return_counts=True)
     inverse = inverse.ravel()
     means = np.zeros((len(counts), 3))
     np.add.at(means, inverse, points)
     means /= counts[:, None]
     slack = float(np.linalg.norm(points - means[inverse], axis=1).max())
     return means, slack
+
+
+def voxel_representatives(points: np.ndarray, cell: float) -> tuple[np.ndarray, float]:
+    """(M, 3) one cloud point per occupied cell of side ``cell`` (m), and the slack (m): the largest distance
+    from a point to its cell's representative. Representatives are real points, so a contact found with one
+    is a contact with the cloud."""
+    keys = _voxel_keys(points, cell)
+    _, first, inverse = np.unique(keys, return_index=True, return_inverse=True)
+    reps = points[first]
+    return reps, float(np.linalg.norm(points - reps[inverse.ravel()], axis=1).max())
+
+
+def _voxel_keys(points: np.ndarray, cell: float) -> np.ndarray:
+    """(N,) one int64 per cubic cell of side ``cell``: 21 bits per axis (2 M cells a side)."""
+    ijk = np.floor(points / cell).astype(np.int64)
+    ijk -= ijk.min(0)
+    return (ijk[:, 0] << 42) | (ijk[:, 1] << 21) | ijk[:, 2]
 
 
 def estimate_radius(points: np.ndarray, lower: float = 0.002, upper: float = 0.03, sample: int = 20_000) -> float:
@@ -104,9 +120,10 @@ def winding_number(V: np.ndarray, F: np.ndarray, p: np.ndarray) -> float:
     return float(np.arctan2(det, dot).sum() / (2.0 * np.pi))
 
 
-def _cloud_bvh(points: np.ndarray) -> coal.BVHModelOBBRSS:
-    """The cloud as a coal BVH of degenerate triangles (p, p, p): exact point distances from any shape."""
-    bvh = coal.BVHModelOBBRSS()
+def _cloud_bvh(points: np.ndarray, kind=coal.BVHModelOBBRSS) -> coal.BVHModelBase:
+    """The cloud as a coal BVH of degenerate triangles (p, p, p): exact point distances from any shape
+    (OBBRSS: distance and collision; OBB: collision only, about 2x faster at it, measured)."""
+    bvh = kind()
     bvh.beginModel(len(points), len(points))
     bvh.addVertices(np.ascontiguousarray(points, dtype=np.float64))
     bvh.addTriangles(np.repeat(np.arange(len(points))[:, None], 3, axis=1))
@@ -134,11 +151,10 @@ class CloudCollision:
         self.cloud = np.asarray(cloud, dtype=float)
         self.cutoff = cutoff  # m: beyond this an object's sphere bound stands in for its exact distance
         points, slack = self.cloud, 0.0
-        if len(points) > max_points:  # reduce, keeping a certified bound for every original point
-            cell = 0.002
-            while len(points) > max_points:
-                points, slack = voxel_downsample(self.cloud, cell)
-                cell *= 1.5
+        cell = 0.002
+        while len(points) > max_points:  # reduce, keeping a certified bound for every original point
+            points, slack = voxel_representatives(self.cloud, cell)
+            cell *= max(1.1, np.sqrt(len(points) / max_points))  # occupied cells ~ area / cell^2 on surfaces
         self.points, self.slack = points, slack  # m: distances to ``points`` minus slack bound the cloud's
         self.tree = cKDTree(self.cloud)
         self._point_tree = self.tree if points is self.cloud else cKDTree(points)
@@ -158,20 +174,35 @@ class CloudCollision:
         self._broadphase = self._hull_model()  # C++ fast path of ``valid``: hulls vs cloud, stop at first hit
         self._broadphase_data = pin.GeometryData(self._broadphase)
         self._broadphase_margin = None
+        self._surfaces = self._pair_model(self._meshes, self._shape)  # meshes are OBBRSS: so must the cloud be
+        self._surfaces_data = pin.GeometryData(self._surfaces)
         self._distance_request = coal.DistanceRequest()
         self._collision_request = coal.CollisionRequest()
 
     def _hull_model(self) -> pin.GeometryModel:
-        """The robot's convex hulls and the cloud on the world joint, one pair per robot object."""
+        """The robot's convex hulls and the cloud (an OBB tree) on the world joint, one pair per object."""
+        return self._pair_model(self._hulls, _cloud_bvh(self.points, coal.BVHModelOBB))
+
+    def _pair_model(self, shapes: list, cloud_shape) -> pin.GeometryModel:
+        """The robot's objects with the given shapes and the cloud on the world joint, one pair per object,
+        distal objects first (they meet the scene first, and a query stops at the first contact)."""
         gm = pin.GeometryModel()
-        for geom, hull in zip(self.robot.collision_model.geometryObjects, self._hulls):
+        for geom, shape in zip(self.robot.collision_model.geometryObjects, shapes):
             obj = pin.GeometryObject(geom)
-            obj.geometry = hull
+            obj.geometry = shape
             gm.addGeometryObject(obj)
-        cloud_id = gm.addGeometryObject(pin.GeometryObject("cloud", 0, pin.SE3.Identity(), self._shape))
-        for g in range(len(self._hulls)):
+        cloud_id = gm.addGeometryObject(pin.GeometryObject("cloud", 0, pin.SE3.Identity(), cloud_shape))
+        for g in reversed(range(len(shapes))):
             gm.addCollisionPair(pin.CollisionPair(g, cloud_id))
         return gm
+
+    def surface_clear(self, q: np.ndarray, margin: float) -> bool:
+        """No cloud point within ``margin`` (m, plus slack) of the robot's surfaces at q (exact meshes, C++).
+        Not signed, like ``surface_distance``: along a path from a free start that is what advancement needs."""
+        for request in self._surfaces_data.collisionRequests:
+            request.security_margin = margin + self.slack
+        model = self.robot.model
+        return not pin.computeCollisions(model, self._data, self._surfaces, self._surfaces_data, q, True)
 
     def _place(self, q: np.ndarray, reach: float) -> np.ndarray:
         """Place the robot's objects at q; each object's sphere bound (m, less slack) on its distance to the
@@ -213,13 +244,12 @@ class CloudCollision:
         return point
 
     def signed_clearance(self, q: np.ndarray) -> float:
-        """Exact signed distance (m) from the robot at q to the nearest cloud point: negative when a point
-        lies inside a body (libigl on the points inside the bodies' bounding spheres)."""
-        c = self.surface_distance(q)
-        inside = self._candidates(q, 0.0)
-        if len(inside):
-            c = min(c, float(self.robot.geometry.distance(q, inside).min()))
-        return c
+        """Signed distance (m) from the robot at q to the nearest cloud point, negative when a point lies
+        inside a body: exact (libigl on every original point within ``cutoff`` of a body's bounding sphere)
+        below ``cutoff``, a lower bound above it. For isolated configurations: start, goal, a path's start."""
+        near = self._candidates(q, self.cutoff)
+        exact = float(self.robot.geometry.distance(q, near).min()) if len(near) else np.inf
+        return exact if exact < self.cutoff else max(min(exact, self.surface_distance(q)), self.cutoff)
 
     def valid(self, q: np.ndarray, margin: float = 0.0) -> bool:
         """No cloud point within ``margin`` (m) of the robot at q, inside it included (exact).
@@ -247,7 +277,7 @@ class CloudCollision:
             if coal.collide(self._meshes[g], self._transform(g), self._shape, self._identity, request, result):
                 if self.slack == 0.0:
                     return False
-                break  # a cell mean within margin + slack: only the original points decide
+                break  # a representative within margin + slack: only the original points decide
         else:
             hit = [g for g in near if self._meshes[g] is not self._hulls[g] and self._hull_hit(g, request)]
             if not hit:
@@ -260,12 +290,11 @@ class CloudCollision:
     def _contact_confirmed(self, margin: float) -> bool:
         """After a broadphase hit: the point the hit names is within ``margin`` of its body (exact). Hulls
         hug the Panda's meshes, so this settles nearly every hit with one libigl query."""
-        for g, result in enumerate(self._broadphase_data.collisionResults):
+        for pair, result in zip(self._broadphase.collisionPairs, self._broadphase_data.collisionResults):
             if not result.isCollision():
                 continue
-            if self.slack > 0.0:
-                return False  # a cell mean: the original points decide
-            point = self.points[result.getContact(0).b2]
+            g = pair.first
+            point = self.points[result.getContact(0).b2]  # a real cloud point (representatives are)
             k = self._body_of[g]
             if k is None:
                 return self._meshes[g] is self._hulls[g]  # a primitive object is its own hull: exact

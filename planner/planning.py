@@ -32,8 +32,10 @@ class PlanOptions:
     fallback_to_seed: bool = True  # return the exact-verified seed path if optimisation cannot verify
     time_limit: float = 10.0  # s: no new seed or re-solve starts after this
     cloud_radius: float | None = None  # m, r of the cloud certificate; None: estimated from the cloud's spacing
-    cloud_cell: float = 0.01  # m, voxel cell of the cloud the learned rows see (the exact check sees every point)
+    cloud_cell: float = 0.015  # m, voxel cell of the cloud the learned rows see (the exact check sees every point)
     cloud_clearance: float = 0.015  # m, learned clearance asked beyond r in the path's interior
+    cloud_ramp: float = 0.025  # m per waypoint: the learned clearance's growth away from the endpoints, with a
+    # cloud (the certificate's rho grows up to 0.05 m/rad x 0.35 rad steps = 1.75 cm per waypoint; 1 cm lagged it)
     self_filter: bool = True  # remove the cloud points on the robot at the start configuration
     self_filter_padding: float = 0.02  # m
 
@@ -185,8 +187,17 @@ def _solve_joint(model: CollisionModel, start, goal, pointcloud, scene: Scene | 
             continue
         best_seed = raw if best_seed is None else best_seed
         settings = replace(options.trajopt, waypoints=waypoints_for(rob, raw, options.trajopt))
-        if len(cloud):
-            settings = replace(settings, clearance=max(settings.clearance, radius + options.cloud_clearance))
+        if len(cloud):  # near the endpoints the certificate's rho climbs to r within a few segments: watch closer
+            T = settings.waypoints
+            ends = tuple(t + f for t in (0, 1, T - 3, T - 2) for f in (0.25, 0.75))
+            settings = replace(
+                settings,
+                clearance=max(settings.clearance, radius + options.cloud_clearance),
+                ramp=max(settings.ramp, options.cloud_ramp),
+                # the seed keeps no margin: without a floor at r the rows could never ask more than it had
+                floor=None if settings.floor is None else max(settings.floor, radius + 0.005),
+                extra_locations=settings.extra_locations + ends,
+            )
         Q0 = resample(raw, settings.waypoints)
         for refine in range(options.refine_attempts + 1):
             if refine and time.perf_counter() - t_start > options.time_limit:

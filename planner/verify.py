@@ -39,7 +39,7 @@ class Verification:
     witnesses: list[tuple[np.ndarray, int]] = field(default_factory=list)  # (obstacle point, obstacle index)
     # nearest the robot where a failure came too close to a primitive obstacle
     cloud_witnesses: list[np.ndarray] = field(default_factory=list)  # cloud points nearest a cloud failure
-    cloud_clearance: float = np.inf  # m, smallest distance to the cloud met (lower bound between checks)
+    cloud_clearance: float = np.inf  # m, smallest certified lower bound on the distance to the cloud
     cloud_radius: float = 0.0  # m, r of the certificate (rho along the path, relaxed near close endpoints)
 
 
@@ -76,13 +76,14 @@ class PathChecker:
         obstacles: list[Obstacle] | None = None,
         cloud: np.ndarray | None = None,
         cloud_radius: float = 0.0,
-        ramp: float = 0.05,
+        ramp: float = 0.03,
     ):
         self.robot = robot
         self.obstacles = list(obstacles or [])
         self.cloud = None if cloud is None or len(cloud) == 0 else np.asarray(cloud, dtype=float)
         self.cloud_radius = float(cloud_radius)
         self.ramp = float(ramp)
+        self.cloud_step = 0.02  # m: the largest clearance margin beyond rho one cloud check tries to certify
         self.max_checks = 300  # per segment: a path that creeps along the bound is failed, not certified forever
         self.lever = lever_arms(robot)
         self.scene = SceneCollision(robot, self.obstacles)
@@ -166,7 +167,7 @@ class PathChecker:
         if not (self.obstacles or self.cloud is not None):
             return None
         cloud = self.cloud_collision
-        s, checks = 0.0, 0
+        s, checks, margin = 0.0, 0, self.cloud_step
         while True:
             q = qa + s * dq
             c = self.scene.clearance(q)  # primitives: certified when > certify_below
@@ -180,10 +181,14 @@ class PathChecker:
             step = c / L if L > 0 else np.inf
             if cloud is not None:
                 need = rho(seg, s)
-                d = cloud.surface_distance(q)
-                out.cloud_clearance = min(out.cloud_clearance, d)
-                out.min_clearance = min(out.min_clearance, d)
-                if d - need < certify_below:
+                # the largest margin m (halving from ``cloud_step``) with no cloud point within need + m of the
+                # surfaces: boolean queries with a margin cost a fraction of an exact distance (measured 10x)
+                while margin >= certify_below and not cloud.surface_clear(q, need + margin):
+                    margin *= 0.5
+                    out.checks += 1
+                if margin < certify_below:
+                    d = cloud.surface_distance(q)
+                    out.cloud_clearance = min(out.cloud_clearance, d)
                     out.cloud_witnesses.append(cloud.nearest_point(q))
                     return (
                         f"cloud {d * 1e3:.2f} mm from the robot, certificate needs {need * 1e3:.2f} mm, "
@@ -191,8 +196,11 @@ class PathChecker:
                         seg,
                         seg + s,
                     )
+                out.cloud_clearance = min(out.cloud_clearance, need + margin)
+                out.min_clearance = min(out.min_clearance, need + margin)
                 growth = self.ramp * float(np.linalg.norm(dq)) if need < self.cloud_radius else 0.0  # rho <= r
-                step = min(step, (d - need) / (L + growth) if L > 0 else np.inf)
+                step = min(step, margin / (L + growth) if L > 0 else np.inf)
+                margin = min(self.cloud_step, 2.0 * margin)
             if s >= 1.0 or L == 0.0:
                 return None
             checks += 1

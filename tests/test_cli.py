@@ -71,3 +71,24 @@ def test_plan_json_summary(tmp_path):
     summary = json.loads((tmp_path / "s.json").read_text())
     assert summary["success"] == 1.0 and len(summary["rows"]) == 1 and summary["rows"][0]["status"] == "success"
     assert summary["time_median_s"] > 0 and "cpu" in summary["machine"]
+
+
+def test_plan_from_a_cloud_file_and_a_moveit_request(tmp_path):
+    import planner
+    from planner.bench.cloud import rig_cloud
+    from planner.scene import load_mbm_family, mbm_root
+
+    problem = load_mbm_family("box_panda")[1]
+    cloud_path = tmp_path / "cloud.pcd"
+    planner.save_cloud(rig_cloud(problem, seed=0), cloud_path)
+    request = mbm_root() / "box_panda" / "request0002.yaml"
+    out = run("plan", "--cloud", str(cloud_path), "--request", str(request), "--out", str(tmp_path / "p.json"))
+    assert out.returncode == 0, out.stdout + out.stderr
+    plan = json.loads((tmp_path / "p.json").read_text())
+    assert plan["success"] and plan["status"] == "success"
+    judge = planner.PathChecker(planner.Robot.load("panda"), problem.scene.obstacles)
+    assert judge.verify([p["positions"] for p in plan["points"]]).ok  # clear of the true primitives
+    broken = tmp_path / "broken.pcd"
+    broken.write_bytes(cloud_path.read_bytes()[:200])
+    out = run("plan", "--cloud", str(broken), "--request", str(request), "--out", str(tmp_path / "q.json"))
+    assert out.returncode != 0 and "broken.pcd" in out.stderr and "Traceback" not in out.stderr

@@ -97,7 +97,8 @@ def test_endpoint_closer_than_r_is_accepted_at_its_own_clearance(robot):
     back[1] -= 0.4  # away from the wall
     check = c.verify(np.vstack([back, q]))
     assert check.ok, check.reason
-    assert check.cloud_clearance == pytest.approx(c.clearance(q), abs=1e-6)
+    # a certified lower bound: at least half the goal's own clearance, never above it
+    assert 0.5 * c.clearance(q) - 1e-9 <= check.cloud_clearance <= c.clearance(q) + 1e-9
 
 
 def test_self_filter_removes_the_arm_from_a_rig_cloud(robot):

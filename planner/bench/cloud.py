@@ -2,8 +2,8 @@
 
 Sources, side by side in one run on the same MotionBenchMaker problems (fingers at the model's 0.04 m):
 ``primitives`` (the scene itself, the reference), ``surface2k`` / ``surface20k`` (even surface samples at
-2,000 / 20,000 points per m^2), ``rig`` (four simulated depth cameras, 0.5 mm depth noise at 1 m growing as
-depth^2, the robot's own surface in view: the self filter removes it). Every returned path is judged by
+2,000 / 20,000 points per m^2), ``rig`` (four simulated depth cameras on the robot's side, 0.5 mm depth
+noise at 1 m growing as depth^2, the robot's own surface in view: the self filter removes it). Every returned path is judged by
 the exact check against the scene's primitives, which the cloud planner never saw. Problems whose goal is
 invalid against the primitives are counted apart; for the rig, goals within 5 mm of the true surfaces too.
 Also measured: exact validity checks per second and time to plan at 10k / 100k / 1M points.
@@ -17,7 +17,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 from tqdm.auto import tqdm
 
-from ..camera import camera_rig, capture_cloud
+from ..camera import DepthCamera, capture_cloud
 from ..cloud import CloudCollision
 from ..planning import _cached_model, solve
 from ..scene import Problem, load_mbm_family, mbm_families
@@ -28,9 +28,21 @@ SOURCES = ("primitives", "surface2k", "surface20k", "rig")
 RIG_CLOSE_GOAL = 0.005  # m: rig goals nearer the true surfaces than this are counted apart
 
 
+def workspace_rig(width: int = 200, height: int = 150, noise: float = 0.0005) -> list[DepthCamera]:
+    """Four depth cameras on the robot's side of the workspace, as a lab mounts them: on an arc of 1.4 m
+    radius around (0.6, 0, 0.4) m, 70 and 35 degrees either side of straight behind the robot, 0.9 m up,
+    all looking at that point (0.5 mm depth noise at 1 m by default, growing as depth^2)."""
+    centre = np.array([0.6, 0.0, 0.4])
+    angles = np.radians([180.0 - 70.0, 180.0 - 35.0, 180.0 + 35.0, 180.0 + 70.0])
+    return [
+        DepthCamera(centre + [1.4 * np.cos(a), 1.4 * np.sin(a), 0.5], centre, width=width, height=height, noise=noise)
+        for a in angles
+    ]
+
+
 def rig_cloud(problem: Problem, seed: int = 0) -> np.ndarray:
-    """Four depth cameras around the workspace (0.5 mm noise at 1 m, as depth^2), the robot at its start."""
-    cameras = camera_rig((0.45, 0.0, 0.35), 1.6, 1.1, count=4, width=200, height=150, fov=60.0, noise=0.0005)
+    """The workspace rig's cloud of the problem's scene, the robot at its start in view."""
+    cameras = workspace_rig()
     robot = _cached_model(problem.robot).robot
     return capture_cloud(cameras, problem.scene.obstacles, robot, problem.start, seed=seed)
 
