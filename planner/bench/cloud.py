@@ -4,8 +4,9 @@ Sources, side by side in one run on the same MotionBenchMaker problems (fingers 
 ``primitives`` (the scene itself, the reference), ``surface2k`` / ``surface20k`` (even surface samples at
 2,000 / 20,000 points per m^2), ``rig`` (four simulated depth cameras on the robot's side, 0.5 mm depth
 noise at 1 m growing as depth^2, the robot's own surface in view: the self filter removes it). Every returned
-path is judged by the exact check against the scene's primitives, which the cloud planner never saw. Problems whose goal is
-invalid against the primitives are counted apart; for the rig, goals within 5 mm of the true surfaces too.
+path is judged by the exact check against the scene's primitives, which the cloud planner never saw.
+Problems whose goal is invalid against the primitives are counted apart; for the rig, goals within 5 mm of
+the true surfaces too.
 Also measured: exact validity checks per second and time to plan at 10k / 100k / 1M points.
 """
 
