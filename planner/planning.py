@@ -7,6 +7,7 @@ from dataclasses import dataclass, field, replace
 from functools import cache
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from . import validate
 from .cloud import estimate_radius, filter_robot, voxel_downsample
@@ -114,11 +115,12 @@ def _solve_joint(model: CollisionModel, start, goal, pointcloud, scene: Scene | 
     goal = validate.configuration(goal, rob.n, "goal")
     cloud = validate.cloud(pointcloud, "pointcloud")
     info: dict = {"seeds": 0, "solves": 0, "iterations": 0, "exact_checks": 0}
-    cloud, radius, learned_cloud = _prepare_cloud(rob, cloud, start, options, info)
+    cloud, radius, learned_cloud, tree = _prepare_cloud(rob, cloud, start, options, info)
     if scene is not None and len(scene.obstacles):
         samples = scene.pointcloud(options.cloud_density, seed=options.seed.seed)
         learned_cloud = np.vstack([learned_cloud, samples])
-    checker = PathChecker(rob, scene.obstacles if scene is not None else None, cloud, cloud_radius=radius)
+    obstacles = scene.obstacles if scene is not None else None
+    checker = PathChecker(rob, obstacles, cloud, cloud_radius=radius, cloud_tree=tree)
     timings = {"seed": 0.0, "optimise": 0.0, "verify": 0.0}
 
     def fail(status: str, message: str, info: dict | None = None) -> PlanResult:
@@ -156,7 +158,7 @@ def _solve_joint(model: CollisionModel, start, goal, pointcloud, scene: Scene | 
             if rob.in_self_collision(q):
                 return False
             return len(learned_cloud) == 0 or float(model.distance(q, learned_cloud).min()) > options.seed_clearance
-        return checker.valid(q)
+        return checker.seed_valid(q)
 
     best_seed: np.ndarray | None = None
     checks: dict = {}
@@ -241,23 +243,24 @@ def _solve_joint(model: CollisionModel, start, goal, pointcloud, scene: Scene | 
 
 
 def _prepare_cloud(robot, cloud: np.ndarray, start: np.ndarray, options: PlanOptions, info: dict):
-    """(cloud the exact check judges, its radius r, cloud the learned rows see): the self filter at the
-    start, r given or estimated, voxel means for the rows. Counts go into ``info``."""
+    """(cloud the exact check judges, its radius r, cloud the learned rows see, a k-d tree over the first):
+    the self filter at the start, r given or estimated, voxel means for the rows. Counts go into ``info``."""
     if len(cloud) == 0:
-        return cloud, 0.0, cloud
+        return cloud, 0.0, cloud, None
     info["cloud_points"] = len(cloud)
     if options.self_filter:
         kept = filter_robot(cloud, robot, start, options.self_filter_padding)
         info["self_filter_removed"] = len(cloud) - len(kept)
         cloud = kept
     if len(cloud) == 0:
-        return cloud, 0.0, cloud
-    radius = estimate_radius(cloud) if options.cloud_radius is None else float(options.cloud_radius)
+        return cloud, 0.0, cloud, None
+    tree = cKDTree(cloud)
+    radius = estimate_radius(cloud, tree=tree) if options.cloud_radius is None else float(options.cloud_radius)
     info["cloud_radius"] = radius
     info["cloud_radius_source"] = "estimated" if options.cloud_radius is None else "given"
     learned, _ = voxel_downsample(cloud, options.cloud_cell)
     info["learned_points"] = len(learned)
-    return cloud, radius, learned
+    return cloud, radius, learned, tree
 
 
 def _cloud_patches(checker: PathChecker, witnesses: list[np.ndarray], radius: float = 0.02) -> list[np.ndarray]:

@@ -68,7 +68,8 @@ class PathChecker:
     """Exact clearance of a robot against primitive obstacles and/or a point cloud.
 
     ``cloud_radius`` r: a path is certified when the robot keeps r from every cloud point (see the module
-    docstring for endpoints closer than r); ``ramp`` (m/rad): how fast the requirement grows away from them."""
+    docstring for endpoints closer than r); ``ramp`` (m/rad): how fast the requirement grows away from them;
+    ``cloud_tree``: a ``scipy.spatial.cKDTree`` over the cloud, if the caller built one."""
 
     def __init__(
         self,
@@ -77,6 +78,7 @@ class PathChecker:
         cloud: np.ndarray | None = None,
         cloud_radius: float = 0.0,
         ramp: float = 0.03,
+        cloud_tree=None,
     ):
         self.robot = robot
         self.obstacles = list(obstacles or [])
@@ -89,7 +91,7 @@ class PathChecker:
         self.scene = SceneCollision(robot, self.obstacles)
         self.cloud_collision = None
         if self.cloud is not None:
-            self.cloud_collision = CloudCollision(robot, self.cloud, cutoff=self.cloud_radius + 0.04)
+            self.cloud_collision = CloudCollision(robot, self.cloud, cutoff=self.cloud_radius + 0.04, tree=cloud_tree)
 
     def clearance(self, q: np.ndarray) -> float:
         """Certified signed clearance (m) at q: exact within 2 cm of contact, a lower bound beyond; inf when
@@ -106,6 +108,13 @@ class PathChecker:
         if self.scene.collides(q):
             return False
         return self.cloud_collision is None or self.cloud_collision.valid(q, margin)
+
+    def seed_valid(self, q: np.ndarray) -> bool:
+        """``valid`` for a sampling planner's seed: the same, except that a cloud reduced to voxel
+        representatives is checked against those alone (see ``CloudCollision.seed_valid``)."""
+        if self.scene.collides(q):
+            return False
+        return self.cloud_collision is None or self.cloud_collision.seed_valid(q)
 
     def motion_bound(self, dq: np.ndarray) -> float:
         """Upper bound (m) on how far any body point moves along the straight joint step dq."""
@@ -204,7 +213,7 @@ class PathChecker:
             if s >= 1.0 or L == 0.0:
                 return None
             checks += 1
-            if checks > self.max_checks:
+            if cloud is not None and checks > self.max_checks:
                 return f"clearance too close to the certificate to finish segment {seg} (at s={s:.3f})", seg, seg + s
             s = min(1.0, s + step)
 
