@@ -37,6 +37,7 @@ class PlanOptions:
     cloud_clearance: float = 0.015  # m, learned clearance asked beyond r in the path's interior
     cloud_ramp: float = 0.025  # m per waypoint: the learned clearance's growth away from the endpoints, with a
     # cloud (the certificate's rho grows up to 0.05 m/rad x 0.35 rad steps = 1.75 cm per waypoint; 1 cm lagged it)
+    cloud_floor: float = 0.005  # m beyond r: the learned clearance asked wherever the seed ran closer
     self_filter: bool = True  # remove the cloud points on the robot at the start configuration
     self_filter_padding: float = 0.02  # m
 
@@ -45,7 +46,7 @@ class PlanOptions:
             raise InputError(f"seed_validity must be 'exact' or 'learned'; got {self.seed_validity!r}")
         if self.cloud_radius is not None and not (np.isfinite(self.cloud_radius) and self.cloud_radius >= 0):
             raise InputError(f"cloud_radius must be None (estimate) or a length >= 0 in m; got {self.cloud_radius}")
-        for name in ("cloud_cell", "cloud_clearance", "self_filter_padding"):
+        for name in ("cloud_cell", "cloud_clearance", "cloud_ramp", "cloud_floor", "self_filter_padding"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value >= (0 if name != "cloud_cell" else 1e-4)):
                 raise InputError(
@@ -197,7 +198,7 @@ def _solve_joint(model: CollisionModel, start, goal, pointcloud, scene: Scene | 
                 clearance=max(settings.clearance, radius + options.cloud_clearance),
                 ramp=max(settings.ramp, options.cloud_ramp),
                 # the seed keeps no margin: without a floor at r the rows could never ask more than it had
-                floor=None if settings.floor is None else max(settings.floor, radius + 0.005),
+                floor=None if settings.floor is None else max(settings.floor, radius + options.cloud_floor),
                 extra_locations=settings.extra_locations + ends,
             )
         Q0 = resample(raw, settings.waypoints)
