@@ -6,6 +6,8 @@
 >>> result = planner.solve(start, goal, pointcloud)
 """
 
+from importlib.metadata import PackageNotFoundError, version
+
 from .camera import DepthCamera, camera_rig, capture_cloud
 from .cloud import CloudCollision, estimate_radius, filter_robot, voxel_downsample
 from .cloudio import load_cloud, save_cloud
@@ -20,6 +22,11 @@ from .scene import Problem, Scene, load_mbm_problem, load_problems, load_scene
 from .seed import SeedSettings
 from .trajopt import TrajectoryOptimiser, TrajOptSettings
 from .verify import PathChecker
+
+try:
+    __version__ = version("planner")
+except PackageNotFoundError:  # a source tree that was not installed
+    __version__ = "0.0.0+unknown"
 
 __all__ = [
     "CloudCollision",

@@ -57,6 +57,7 @@ class TrajOptSettings:
     floor: float | None = 0.005  # m: eps at a location never exceeds the initial trajectory's distance there
     # (less ``slack``) or this, whichever is larger; None: always the full eps (tight scenes start infeasible)
     shortfall: float = 1e-3  # m: a round is accepted when no point falls further than this below eps
+    accept_shortfall: float = 0.005  # m: a rejected round this close is still offered to the exact check
     min_gain: float = 0.03  # stop when an accepted round lowers the cost by less than this fraction
     max_time: float = 4.0  # s: no new round starts after this
     trust_region: float = 0.15  # rad per joint and waypoint, the first round's region (see ``solve``)
@@ -475,7 +476,9 @@ class TrajectoryOptimiser:
                     break
                 delta *= 2.0 if feasible else 1.0
                 continue
-            if converged and accept is not None and accept(Q):
+            if accept is not None and (converged or worst <= s.accept_shortfall) and accept(Q):
+                # close in learned terms (IPOPT often stops at max_iter from a start short of the floor):
+                # the exact check decides
                 accepted = True
                 history.append(Q)
                 break
