@@ -97,6 +97,32 @@ def filter_robot(cloud: np.ndarray, robot: Robot, q: np.ndarray, padding: float 
     return cloud[keep]
 
 
+def within_reach(robot: Robot, points: np.ndarray, margin: float) -> np.ndarray:
+    """(N,) bool: points that some configuration of the robot could bring within ``margin`` (m) of it.
+
+    Each root joint's origin is fixed, and ``lever_arms`` bounds the distance from it to every point
+    downstream, whatever q; bodies on no joint are fixed. Points outside all those spheres (plus the
+    margin) can never come within ``margin`` of the robot, so dropping them changes no certificate."""
+    from .verify import lever_arms
+
+    chain = robot.chain
+    if not len(points):
+        return np.zeros(0, dtype=bool)
+    if any(p < 0 and not chain.revolute[j] for j, p in enumerate(chain.parents)):
+        return np.ones(len(points), dtype=bool)  # a prismatic root moves its pivot: no fixed sphere
+    lever = lever_arms(robot)
+    spheres = [(chain.T_parent_joint[j][:3, 3], lever[j]) for j, p in enumerate(chain.parents) if p < 0]
+    for k, body in enumerate(robot.bodies_info):
+        if chain.body_joint[k] < 0:
+            T = chain.T_joint_body[k]
+            c, r = body.bounding_sphere
+            spheres.append((T[:3, :3] @ c + T[:3, 3], r))
+    keep = np.zeros(len(points), dtype=bool)
+    for centre, radius in spheres:
+        keep |= np.linalg.norm(points - centre, axis=1) <= radius + margin
+    return keep
+
+
 def _near_bodies(robot: Robot, q: np.ndarray, points: np.ndarray, margin: float) -> np.ndarray:
     """(N,) bool: points within ``margin`` of some body's bounding sphere at q (vectorised, in chunks: a
     k-d tree costs more to build than K sphere tests cost to run, measured at 1M points)."""

@@ -10,7 +10,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from . import validate
-from .cloud import estimate_radius, filter_robot, voxel_downsample
+from .cloud import estimate_radius, filter_robot, voxel_downsample, within_reach
 from .errors import InputError
 from .model import CollisionModel, load_model
 from .result import PlanResult, path_cost, time_parametrise
@@ -18,6 +18,8 @@ from .scene import Scene, surface_area
 from .seed import SeedSettings, plan_joint_path, resample
 from .trajopt import TrajectoryOptimiser, TrajOptSettings
 from .verify import PathChecker, Verification
+
+REACH_MARGIN = 0.1  # m: cloud points kept beyond the robot's reach (> r + every margin a check or repair uses)
 
 
 @dataclass(frozen=True)
@@ -253,6 +255,11 @@ def _prepare_cloud(robot, cloud: np.ndarray, start: np.ndarray, options: PlanOpt
         kept = filter_robot(cloud, robot, start, options.self_filter_padding)
         info["self_filter_removed"] = len(cloud) - len(kept)
         cloud = kept
+    given = options.cloud_radius
+    margin = REACH_MARGIN if given is None else max(REACH_MARGIN, given + 0.07)  # estimated r <= 3 cm
+    reach = within_reach(robot, cloud, margin)  # points no configuration can come near: exact to drop
+    info["beyond_reach_removed"] = int(len(cloud) - reach.sum())
+    cloud = cloud[reach]
     if len(cloud) == 0:
         return cloud, 0.0, cloud, None
     tree = cKDTree(cloud)

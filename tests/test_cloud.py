@@ -141,3 +141,14 @@ def test_cloud_input_errors():
         planner.solve(READY, READY, np.zeros((4, 2)))
     with pytest.raises(planner.InputError, match="cloud_radius"):
         planner.PlanOptions(cloud_radius=-1.0)
+
+
+def test_points_beyond_reach_never_come_near(robot):
+    from planner.cloud import within_reach
+
+    points = np.random.default_rng(0).uniform(-2.0, 2.0, (20000, 3))
+    keep = within_reach(robot, points, 0.05)
+    assert 0 < keep.sum() < len(points)
+    far = points[~keep]
+    for q in robot.random_configurations(30, np.random.default_rng(1)):
+        assert robot.exact_distance(q, far).min() > 0.05
