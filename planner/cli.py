@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import os
 import sys
 import time
@@ -283,8 +284,16 @@ def cmd_react(args) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="planner", description=__doc__)
+    common = argparse.ArgumentParser(add_help=False)  # accepted before or after the subcommand
+    common.add_argument("--threads", type=int, default=argparse.SUPPRESS, help="torch/BLAS threads (default 1)")
+    common.add_argument(
+        "--log-level", default=argparse.SUPPRESS, choices=["debug", "info", "warning", "error"], help="default warning"
+    )
     p.add_argument("--threads", type=int, default=1, help="torch/BLAS threads (default 1: fastest here)")
+    p.add_argument("--log-level", default="warning", choices=["debug", "info", "warning", "error"])
     sub = p.add_subparsers(dest="command", required=True)
+    _add_parser = sub.add_parser
+    sub.add_parser = lambda *a, **k: _add_parser(*a, parents=[common], **k)
 
     d = sub.add_parser("demo", help="plan the bundled simple scene and print the verified results")
     d.add_argument("--count", type=int, default=5, help="how many of its 50 problems")
@@ -392,6 +401,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if args.threads < 1:
+        print(f"planner: error: --threads must be >= 1; got {args.threads}", file=sys.stderr)
+        return 2
+    logging.basicConfig(level=args.log_level.upper(), format="%(name)s: %(message)s")
     _threads(args.threads)
     start = time.perf_counter()
     try:

@@ -24,14 +24,12 @@ class SeedSettings:
     seed: int = 0
 
 
-ou.setLogLevel(ou.LogLevel.LOG_WARN)
-
-
 def plan_joint_path(
     robot: Robot, start: np.ndarray, goal: np.ndarray, is_valid: Callable[[np.ndarray], bool], settings: SeedSettings
 ) -> np.ndarray | None:
     """A valid joint path (M, n) from start to goal by OMPL, or None if none was found in time."""
     n = robot.n
+    ou.setLogLevel(ou.LogLevel.LOG_WARN)  # set where a plan runs: importing planner leaves OMPL's level alone
     ou.RNG.setSeed(int(settings.seed) + 1)
     space = ob.RealVectorStateSpace(n)
     bounds = ob.RealVectorBounds(n)

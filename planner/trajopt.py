@@ -22,7 +22,7 @@ The exact geometry judges the result afterwards.
 
 from __future__ import annotations
 
-import os
+import logging
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -110,7 +110,7 @@ def _location_configs(Q: np.ndarray, midpoints: bool, extra=()) -> tuple[np.ndar
     return taus, (1 - w) * Q[lo] + w * Q[hi]
 
 
-_DEBUG = bool(os.environ.get("PLANNER_DEBUG"))
+_LOG = logging.getLogger(__name__)  # rounds at DEBUG: `planner --log-level debug ...` or logging.basicConfig
 _SMOOTH: dict[tuple[int, int], tuple[ca.Function, ca.Function, ca.Function]] = {}
 
 
@@ -307,7 +307,7 @@ class TrajectoryOptimiser:
         nlp = {"x": x, "f": cost, "g": rows_fn(x)}
         n_g = len(np.concatenate(lbg))
         opts = {
-            "ipopt.print_level": 5 if os.environ.get("PLANNER_DEBUG") == "2" else 0,
+            "ipopt.print_level": 5 if _LOG.isEnabledFor(logging.DEBUG - 5) else 0,  # IPOPT's own log below DEBUG
             "print_time": False,
             "ipopt.sb": "yes",
             "ipopt.max_iter": s.max_iter,
@@ -455,13 +455,20 @@ class TrajectoryOptimiser:
             Q = np.vstack([self.start, X, self.goal])
             grown, worst = self.select(Q, active)
             binding = float(np.max(np.abs(X.ravel() - problem.x0), initial=0.0)) > 0.9 * delta
-            if _DEBUG:
+            if _LOG.isEnabledFor(logging.DEBUG):
                 g = np.array(sol["g"]).ravel()
-                print(
-                    f"  round {rounds} it {stats.get('iter_count')} {status[:14]} worst {worst:.4f} "
-                    f"viol {np.maximum(problem.lbg - g, 0).max():.1e} rows {problem.n_rows} delta {delta:.3f} "
-                    f"binding {binding} f {float(sol['f']):.3f} t {time.perf_counter() - t0:.2f}",
-                    flush=True,
+                _LOG.debug(
+                    "round %d it %s %s worst %.4f viol %.1e rows %s delta %.3f binding %s f %.3f t %.2f",
+                    rounds,
+                    stats.get("iter_count"),
+                    status[:14],
+                    worst,
+                    np.maximum(problem.lbg - g, 0).max(),
+                    problem.n_rows,
+                    delta,
+                    binding,
+                    float(sol["f"]),
+                    time.perf_counter() - t0,
                 )
             if worst <= tol or (not feasible and worst < current_worst - tol):
                 # no point outside the active set violates the clearance (or, from an infeasible seed,

@@ -92,3 +92,13 @@ def test_plan_from_a_cloud_file_and_a_moveit_request(tmp_path):
     broken.write_bytes(cloud_path.read_bytes()[:200])
     out = run("plan", "--cloud", str(broken), "--request", str(request), "--out", str(tmp_path / "q.json"))
     assert out.returncode != 0 and "broken.pcd" in out.stderr and "Traceback" not in out.stderr
+
+
+def test_module_entry_point_and_options_after_the_subcommand():
+    out = subprocess.run([sys.executable, "-m", "planner", "--help"], capture_output=True, text=True, cwd=ROOT)
+    assert out.returncode == 0 and "usage: planner" in out.stdout
+    args = build_parser().parse_args(["demo", "--threads", "2", "--log-level", "info"])
+    assert args.threads == 2 and args.log_level == "info"
+    assert build_parser().parse_args(["demo"]).threads == 1
+    bad = run("demo", "--threads", "0")
+    assert bad.returncode == 2 and "--threads must be >= 1" in bad.stderr
