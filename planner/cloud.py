@@ -206,7 +206,7 @@ class CloudCollision:
         self._identity = coal.Transform3s()
         objects = robot.collision_model.geometryObjects
         self._meshes = [g.geometry for g in objects]
-        self._hulls = robot.geometry._hulls
+        self._hulls = robot.geometry.hulls
         spheres = [_object_sphere(h) for h in self._hulls]
         self._centres = np.array([c for c, _ in spheres])
         self._radii = np.array([r for _, r in spheres])

@@ -57,13 +57,13 @@ class SceneCollision:
             robot.model, self._mesh, self._mesh_data
         )
         # distance model: hulls against obstacles only
-        self._hull, _ = _scene_model(robot, self.obstacles, exact._hulls)
+        self._hull, _ = _scene_model(robot, self.obstacles, exact.hulls)
         for g in range(n_robot):
             for i in range(n_obst):
                 self._hull.addCollisionPair(pin.CollisionPair(g, n_robot + i))
         self._hull_data = pin.GeometryData(self._hull)
         self._pairs = [(p.first, p.second) for p in self._hull.collisionPairs]
-        self._is_mesh = [shape is not hull for shape, hull in zip(meshes, exact._hulls)]
+        self._is_mesh = [shape is not hull for shape, hull in zip(meshes, exact.hulls)]
         self._request = coal.DistanceRequest()
 
     def collides(self, q: np.ndarray) -> bool:

@@ -103,14 +103,14 @@ class ExactGeometry:
         self.self_model = gm
         self.self_data = pin.GeometryData(gm)
         self.collision_data = pin.GeometryData(robot.collision_model)
-        self._hulls = []
+        self.hulls: list = []  # per collision object: its convex hull (a primitive is its own), contains the mesh
         for geom in robot.collision_model.geometryObjects:
             shape = geom.geometry
             if isinstance(shape, coal.BVHModelBase):
                 shape.buildConvexHull(True, "Qt")
-                self._hulls.append(shape.convex)
+                self.hulls.append(shape.convex)
             else:
-                self._hulls.append(shape)
+                self.hulls.append(shape)
 
     def _remove_adjacent_pairs(self, gm: pin.GeometryModel) -> None:
         """Objects on the same or on directly connected joints always touch; never check them."""
@@ -168,7 +168,7 @@ class ExactGeometry:
         pin.updateGeometryPlacements(robot.model, robot.data, robot.collision_model, self.collision_data, q)
         shapes = [(o.coal_shape(), coal.Transform3s(o.pose[:3, :3], o.pose[:3, 3])) for o in obstacles]
         req, candidates = coal.DistanceRequest(), []
-        for g, (_geom, hull) in enumerate(zip(robot.collision_model.geometryObjects, self._hulls)):
+        for g, (_geom, hull) in enumerate(zip(robot.collision_model.geometryObjects, self.hulls)):
             T_g = coal.Transform3s(self.collision_data.oMg[g].rotation, self.collision_data.oMg[g].translation)
             for shape, T_o in shapes:
                 res = coal.DistanceResult()
@@ -179,7 +179,7 @@ class ExactGeometry:
             if hull_d >= best:
                 break
             geom = robot.collision_model.geometryObjects[g].geometry
-            if geom is self._hulls[g]:
+            if geom is self.hulls[g]:
                 best = min(best, hull_d)
                 continue
             res = coal.DistanceResult()
