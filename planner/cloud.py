@@ -38,8 +38,7 @@ def voxel_downsample(points: np.ndarray, cell: float) -> tuple[np.ndarray, float
         raise InputError(f"voxel cell must be a positive length in m; got {cell}")
     if len(points) == 0:
         return np.zeros((0, 3)), 0.0
-    _, inverse, counts = np.unique(_voxel_keys(points, cell), return_inverse=True, return_counts=True)
-    inverse = inverse.ravel()
+    _, inverse, counts = _cells(points, cell)
     means = np.zeros((len(counts), 3))
     np.add.at(means, inverse, points)
     means /= counts[:, None]
@@ -51,17 +50,19 @@ def voxel_representatives(points: np.ndarray, cell: float) -> tuple[np.ndarray, 
     """(M, 3) one cloud point per occupied cell of side ``cell`` (m), and the slack (m): the largest distance
     from a point to its cell's representative. Representatives are real points, so a contact found with one
     is a contact with the cloud."""
-    keys = _voxel_keys(points, cell)
-    _, first, inverse = np.unique(keys, return_index=True, return_inverse=True)
+    first, inverse, _ = _cells(points, cell)
     reps = points[first]
-    return reps, float(np.linalg.norm(points - reps[inverse.ravel()], axis=1).max())
+    return reps, float(np.linalg.norm(points - reps[inverse], axis=1).max())
 
 
-def _voxel_keys(points: np.ndarray, cell: float) -> np.ndarray:
-    """(N,) one int64 per cubic cell of side ``cell``: 21 bits per axis (2 M cells a side)."""
+def _cells(points: np.ndarray, cell: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Occupied cubic cells of side ``cell``: (first point of each (M,), cell of each point (N,), counts (M,)).
+    Cells are keyed by one int64, 21 bits per axis (2 M cells a side)."""
     ijk = np.floor(points / cell).astype(np.int64)
     ijk -= ijk.min(0)
-    return (ijk[:, 0] << 42) | (ijk[:, 1] << 21) | ijk[:, 2]
+    keys = (ijk[:, 0] << 42) | (ijk[:, 1] << 21) | ijk[:, 2]
+    _, first, inverse, counts = np.unique(keys, return_index=True, return_inverse=True, return_counts=True)
+    return first, inverse.ravel(), counts
 
 
 def estimate_radius(
@@ -123,14 +124,21 @@ def within_reach(robot: Robot, points: np.ndarray, margin: float) -> np.ndarray:
     return keep
 
 
-def _near_bodies(robot: Robot, q: np.ndarray, points: np.ndarray, margin: float) -> np.ndarray:
-    """(N,) bool: points within ``margin`` of some body's bounding sphere at q (vectorised, in chunks: a
-    k-d tree costs more to build than K sphere tests cost to run, measured at 1M points)."""
+def _near_bodies(
+    robot: Robot, q: np.ndarray, points: np.ndarray, margin: float, tree: cKDTree | None = None
+) -> np.ndarray:
+    """(N,) bool: points within ``margin`` of some body's bounding sphere at q. With a k-d tree over the
+    points, ball queries; without, vectorised sphere tests in chunks (building a tree for one query costs
+    more than K sphere tests, measured at 1M points)."""
     near = np.zeros(len(points), dtype=bool)
     spheres = [
         (T[:3, :3] @ b.bounding_sphere[0] + T[:3, 3], b.bounding_sphere[1] + margin)
         for T, b in zip(robot.body_poses(q), robot.bodies_info)
     ]
+    if tree is not None:
+        for centre, radius in spheres:
+            near[tree.query_ball_point(centre, radius)] = True
+        return near
     for start in range(0, len(points), 200_000):
         chunk = points[start : start + 200_000]
         hit = np.zeros(len(chunk), dtype=bool)
@@ -175,8 +183,8 @@ def _object_sphere(shape) -> tuple[np.ndarray, float]:
 class CloudCollision:
     """Exact clearance and validity of one robot against one point cloud (fixed in the world frame).
 
-    Every query starts with a k-d tree broadphase: an object whose enclosing sphere is farther than
-    the cut-off from every point needs no narrow phase, its sphere bound is enough."""
+    Distances start with a k-d tree bound: an object whose enclosing sphere is farther than the cut-off
+    from every point needs no narrow phase. Validity starts with one C++ query of the convex hulls."""
 
     def __init__(
         self,
@@ -193,9 +201,7 @@ class CloudCollision:
         self.cutoff = cutoff  # m: beyond this an object's sphere bound stands in for its exact distance
         points, slack = self.cloud, 0.0
         if len(points) > max_points:  # reduce, keeping a certified bound for every original point
-            spacing = (
-                estimate_radius(self.cloud, lower=1e-4, upper=1.0, tree=self.tree) / 0.75
-            )  # ~90th percentile spacing
+            spacing = estimate_radius(self.cloud, lower=1e-4, upper=1.0, tree=self.tree) / 0.75  # p90 spacing
             cell = spacing * np.sqrt(len(points) / max_points)  # occupied cells ~ area / cell^2 on surfaces
             while len(points) > max_points:
                 points, slack = voxel_representatives(self.cloud, cell)
@@ -217,7 +223,7 @@ class CloudCollision:
         self._data = robot.model.createData()  # own FK scratch: never shares the robot's
         self._broadphase = self._hull_model()  # C++ fast path of ``valid``: hulls vs cloud, stop at first hit
         self._broadphase_data = pin.GeometryData(self._broadphase)
-        self._broadphase_margin = None
+        self._broadphase_security = None  # the security margin last set on the broadphase requests
         self._surfaces = self._pair_model(self._meshes, self._shape)  # meshes are OBBRSS: so must the cloud be
         self._surfaces_data = pin.GeometryData(self._surfaces)
         self._distance_request = coal.DistanceRequest()
@@ -276,8 +282,9 @@ class CloudCollision:
             bound[g] = d - self.slack
         return float(bound.min())
 
-    def nearest_point(self, q: np.ndarray) -> np.ndarray:
-        """(3,) the cloud point (or cell mean) nearest the robot's surfaces at q (exact over every object)."""
+    def nearest_point(self, q: np.ndarray) -> tuple[float, np.ndarray]:
+        """(distance less slack (m), point (3,)): the cloud point (or representative) nearest the robot's
+        surfaces at q, exact over every object."""
         self._place(q, 0.0)
         best, point = np.inf, np.zeros(3)
         for g, mesh in enumerate(self._meshes):
@@ -285,7 +292,7 @@ class CloudCollision:
             d = coal.distance(mesh, self._transform(g), self._shape, self._identity, self._distance_request, result)
             if d < best:
                 best, point = d, np.array(result.getNearestPoint2())
-        return point
+        return best - self.slack, point
 
     def signed_clearance(self, q: np.ndarray) -> float:
         """Signed distance (m) from the robot at q to the nearest cloud point, negative when a point lies
@@ -301,18 +308,24 @@ class CloudCollision:
         ``slack``: a seed only starts the optimiser, the exact check judges the path."""
         if self.slack == 0.0:
             return self.valid(q)
-        if self._broadphase_margin != -1.0:
-            for request in self._broadphase_data.collisionRequests:
-                request.security_margin = 0.0
-            self._broadphase_margin = -1.0  # margin 0 without the slack
-        model = self.robot.model
-        if not pin.computeCollisions(model, self._data, self._broadphase, self._broadphase_data, q, True):
+        if not self._broadphase_hit(q, 0.0):  # representatives only: no slack
             return True
-        return not self._contact_confirmed(0.0) and self._hits_outside()
+        return not self._contact_confirmed() and self._hits_outside()
+
+    def _broadphase_hit(self, q: np.ndarray, security: float) -> bool:
+        """Some convex hull meets a (representative) cloud point within ``security`` m at q (C++, stops at
+        the first hit, distal objects first)."""
+        if self._broadphase_security != security:
+            for request in self._broadphase_data.collisionRequests:
+                request.security_margin = security
+            self._broadphase_security = security
+        model = self.robot.model
+        return bool(pin.computeCollisions(model, self._data, self._broadphase, self._broadphase_data, q, True))
 
     def _hits_outside(self) -> bool:
-        """After a broadphase hit at margin 0: the hit representative lies outside a mesh object's body
-        (a hull gap), so the meshes may be clear; decided by the representative's winding number."""
+        """After a broadphase hit whose point is not inside its body: True when the hit object sits on a
+        body's frame, so the point lies in the gap between its hull and mesh (a seed accepts that); an object
+        on no body's frame could not be judged by winding number, and counts as a contact."""
         for pair, result in zip(self._broadphase.collisionPairs, self._broadphase_data.collisionResults):
             if result.isCollision():
                 return self._body_of[pair.first] is not None
@@ -324,14 +337,9 @@ class CloudCollision:
         Broadphase by spheres; then a point within the margin of an object's surface is a contact; a
         convex hull contains its mesh, so hull-vs-cloud collision catches points inside a body, and
         only where a hull is hit does libigl decide exactly."""
-        if self._broadphase_margin != margin:
-            for request in self._broadphase_data.collisionRequests:
-                request.security_margin = margin + self.slack
-            self._broadphase_margin = margin
-        model = self.robot.model
-        if not pin.computeCollisions(model, self._data, self._broadphase, self._broadphase_data, q, True):
+        if not self._broadphase_hit(q, margin + self.slack):
             return True  # no hull within margin of a point: the meshes, inside them too, are clear
-        if self._contact_confirmed(margin):
+        if self._contact_confirmed():
             return False
         bound = self._place(q, margin)
         near = np.flatnonzero(bound <= margin)
@@ -354,9 +362,10 @@ class CloudCollision:
         points = self._candidates(q, margin)
         return len(points) == 0 or float(self.robot.geometry.distance(q, points).min()) > margin
 
-    def _contact_confirmed(self, margin: float) -> bool:
-        """After a broadphase hit: the point the hit names is within ``margin`` of its body (exact). Hulls
-        hug the Panda's meshes, so this settles nearly every hit with one libigl query."""
+    def _contact_confirmed(self) -> bool:
+        """After a broadphase hit: the point the hit names lies inside its body (winding number), or the hit
+        object is a primitive (its own hull): a contact either way. Hulls hug the Panda's meshes, so this
+        settles nearly every hit with one point."""
         for pair, result in zip(self._broadphase.collisionPairs, self._broadphase_data.collisionResults):
             if not result.isCollision():
                 continue
@@ -393,8 +402,4 @@ class CloudCollision:
 
     def _candidates(self, q: np.ndarray, margin: float) -> np.ndarray:
         """Cloud points within ``margin`` of some body's bounding sphere at q."""
-        hits: set[int] = set()
-        for T, body in zip(self.robot.body_poses(q), self.robot.bodies_info):
-            c, r = body.bounding_sphere
-            hits.update(self.tree.query_ball_point(T[:3, :3] @ c + T[:3, 3], r + margin))
-        return self.cloud[sorted(hits)]
+        return self.cloud[_near_bodies(self.robot, q, self.cloud, margin, self.tree)]

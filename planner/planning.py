@@ -38,7 +38,8 @@ class PlanOptions:
     cloud_cell: float = 0.015  # m, voxel cell of the cloud the learned rows see (the exact check sees every point)
     cloud_clearance: float = 0.015  # m, learned clearance asked beyond r in the path's interior
     cloud_ramp: float = 0.025  # m per waypoint: the learned clearance's growth away from the endpoints, with a
-    # cloud (the certificate's rho grows up to 0.05 m/rad x 0.35 rad steps = 1.75 cm per waypoint; 1 cm lagged it)
+    # cloud (the certificate's rho grows up to 0.03 m/rad x 0.35 rad steps = 1.05 cm per waypoint; the trajopt
+    # default 1 cm left paths creeping along r near the goal on the tuning problems, 2.5 cm did not)
     cloud_floor: float = 0.005  # m beyond r: the learned clearance asked wherever the seed ran closer
     self_filter: bool = True  # remove the cloud points on the robot at the start configuration
     self_filter_padding: float = 0.02  # m
@@ -263,9 +264,9 @@ def _prepare_cloud(robot, cloud: np.ndarray, start: np.ndarray, options: PlanOpt
     if len(cloud) == 0:
         return cloud, 0.0, cloud, None
     tree = cKDTree(cloud)
-    radius = estimate_radius(cloud, tree=tree) if options.cloud_radius is None else float(options.cloud_radius)
+    radius = estimate_radius(cloud, tree=tree) if given is None else float(given)
     info["cloud_radius"] = radius
-    info["cloud_radius_source"] = "estimated" if options.cloud_radius is None else "given"
+    info["cloud_radius_source"] = "estimated" if given is None else "given"
     learned, _ = voxel_downsample(cloud, options.cloud_cell)
     info["learned_points"] = len(learned)
     return cloud, radius, learned, tree

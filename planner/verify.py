@@ -196,9 +196,9 @@ class PathChecker:
                     margin *= 0.5
                     out.checks += 1
                 if margin < certify_below:
-                    d = cloud.surface_distance(q)
+                    d, witness = cloud.nearest_point(q)
                     out.cloud_clearance = min(out.cloud_clearance, d)
-                    out.cloud_witnesses.append(cloud.nearest_point(q))
+                    out.cloud_witnesses.append(witness)
                     return (
                         f"cloud {d * 1e3:.2f} mm from the robot, certificate needs {need * 1e3:.2f} mm, "
                         f"on segment {seg} at s={s:.3f}",
