@@ -5,13 +5,14 @@ A cloud samples surfaces seen by sensors; what lies between its points is not se
 from every cloud point along the whole path. That excludes contact with any surface of which every
 point lies within r of a sample (on a flat face: samples up to about 1.4 r apart).
 
-Exact queries use one coal BVH over the cloud, built once per solve: each point is a degenerate
-triangle, so coal's BVH-BVH distance between a robot mesh and the cloud is the exact distance from the
-mesh surface to the nearest point (about 40 us per body at 100k points). A point inside a body is not
-near its surface, so the sign comes from libigl on the few points within the bodies' bounding spheres,
-where it is needed: at isolated configurations (``signed_clearance``, ``valid``). Along a path that
-starts free, a point can only enter a body by crossing its surface, so conservative advancement needs
-the surface distance alone.
+Exact queries use one coal OBB tree over the cloud, built once per solve: each point is a degenerate
+triangle, so coal's collision of a robot mesh (an OBB tree too) with the cloud at a security margin m
+says exactly whether some point lies within m of the mesh surface. Boolean margin queries are all the
+certificate needs, and an OBB tree builds in 60 % of an OBBRSS tree's time and answers them 1.5-3x faster
+(measured at 130k points), so no distance tree is built. A point inside a body is not near its surface,
+so the sign comes from libigl on the few points within the bodies' bounding spheres, where it is needed:
+at isolated configurations (``signed_clearance``, ``valid``). Along a path that starts free, a point can
+only enter a body by crossing its surface, so conservative advancement needs the surface alone.
 
 Clouds larger than ``max_points`` are reduced to one point per voxel cell before the BVHs are built;
 every point lies within ``slack`` of its cell's representative, and ``slack`` is subtracted from every
@@ -160,10 +161,9 @@ def winding_number(V: np.ndarray, F: np.ndarray, p: np.ndarray) -> float:
     return float(np.arctan2(det, dot).sum() / (2.0 * np.pi))
 
 
-def _cloud_bvh(points: np.ndarray, kind=coal.BVHModelOBBRSS) -> coal.BVHModelBase:
-    """The cloud as a coal BVH of degenerate triangles (p, p, p): exact point distances from any shape
-    (OBBRSS: distance and collision; OBB: collision only, about 2x faster at it, measured)."""
-    bvh = kind()
+def _cloud_bvh(points: np.ndarray) -> coal.BVHModelOBB:
+    """The cloud as a coal OBB tree of degenerate triangles (p, p, p): exact margin queries from any shape."""
+    bvh = coal.BVHModelOBB()
     bvh.beginModel(len(points), len(points))
     bvh.addVertices(np.ascontiguousarray(points, dtype=np.float64))
     bvh.addTriangles(np.repeat(np.arange(len(points))[:, None], 3, axis=1))
@@ -211,7 +211,7 @@ class CloudCollision:
         self._shape = _cloud_bvh(points)
         self._identity = coal.Transform3s()
         objects = robot.collision_model.geometryObjects
-        self._meshes = [g.geometry for g in objects]
+        self._meshes = robot.geometry.obb_trees
         self._hulls = robot.geometry.hulls
         spheres = [_object_sphere(h) for h in self._hulls]
         self._centres = np.array([c for c, _ in spheres])
@@ -221,17 +221,13 @@ class CloudCollision:
         self._geometry = robot.collision_model
         self._geometry_data = pin.GeometryData(robot.collision_model)
         self._data = robot.model.createData()  # own FK scratch: never shares the robot's
-        self._broadphase = self._hull_model()  # C++ fast path of ``valid``: hulls vs cloud, stop at first hit
+        # C++ fast path of ``valid``: hulls vs cloud, stop at first hit
+        self._broadphase = self._pair_model(self._hulls, self._shape)
         self._broadphase_data = pin.GeometryData(self._broadphase)
         self._broadphase_security = None  # the security margin last set on the broadphase requests
-        self._surfaces = self._pair_model(self._meshes, self._shape)  # meshes are OBBRSS: so must the cloud be
+        self._surfaces = self._pair_model(self._meshes, self._shape)
         self._surfaces_data = pin.GeometryData(self._surfaces)
-        self._distance_request = coal.DistanceRequest()
         self._collision_request = coal.CollisionRequest()
-
-    def _hull_model(self) -> pin.GeometryModel:
-        """The robot's convex hulls and the cloud (an OBB tree) on the world joint, one pair per object."""
-        return self._pair_model(self._hulls, _cloud_bvh(self.points, coal.BVHModelOBB))
 
     def _pair_model(self, shapes: list, cloud_shape) -> pin.GeometryModel:
         """The robot's objects with the given shapes and the cloud on the world joint, one pair per object,
@@ -248,7 +244,7 @@ class CloudCollision:
 
     def surface_clear(self, q: np.ndarray, margin: float) -> bool:
         """No cloud point within ``margin`` (m, plus slack) of the robot's surfaces at q (exact meshes, C++).
-        Not signed, like ``surface_distance``: along a path from a free start that is what advancement needs."""
+        Not signed: along a path from a free start that is what advancement needs."""
         for request in self._surfaces_data.collisionRequests:
             request.security_margin = margin + self.slack
         model = self.robot.model
@@ -269,30 +265,29 @@ class CloudCollision:
         M = self._geometry_data.oMg[int(g)]
         return coal.Transform3s(M.rotation, M.translation)
 
-    def surface_distance(self, q: np.ndarray) -> float:
-        """Lower bound (m) on the distance from the robot's surfaces to every cloud point: exact (less
-        ``slack``) for the objects within ``cutoff``, their sphere bound for the others. Not signed: a
-        point inside a body counts by its distance to the surface."""
-        bound = self._place(q, self.cutoff)
-        for g in np.flatnonzero(bound < self.cutoff):
-            result = coal.DistanceResult()
-            d = coal.distance(
-                self._meshes[g], self._transform(g), self._shape, self._identity, self._distance_request, result
-            )
-            bound[g] = d - self.slack
-        return float(bound.min())
+    def nearest_point(self, q: np.ndarray, within: float, tol: float = 1e-4) -> tuple[float, np.ndarray] | None:
+        """(d, point (3,)) for a robot at q with some cloud point within ``within`` (m) of its surfaces: d
+        (less slack) within ``tol`` below the surface distance of the nearest point, by bisection on margin
+        queries, and a cloud point (or representative) within d + tol of the surfaces. None when no point
+        lies within ``within``."""
+        if self.surface_clear(q, within):
+            return None
+        low, high = 0.0, within  # some point within high + slack; none within low + slack (unless low == 0)
+        point = self._surface_hit()
+        while high - low > tol:
+            mid = 0.5 * (low + high)
+            if self.surface_clear(q, mid):
+                low = mid
+            else:
+                high, point = mid, self._surface_hit()
+        return max(low - self.slack, 0.0), point
 
-    def nearest_point(self, q: np.ndarray) -> tuple[float, np.ndarray]:
-        """(distance less slack (m), point (3,)): the cloud point (or representative) nearest the robot's
-        surfaces at q, exact over every object."""
-        self._place(q, 0.0)
-        best, point = np.inf, np.zeros(3)
-        for g, mesh in enumerate(self._meshes):
-            result = coal.DistanceResult()
-            d = coal.distance(mesh, self._transform(g), self._shape, self._identity, self._distance_request, result)
-            if d < best:
-                best, point = d, np.array(result.getNearestPoint2())
-        return best - self.slack, point
+    def _surface_hit(self) -> np.ndarray:
+        """The cloud point the last ``surface_clear`` query found within its margin."""
+        for result in self._surfaces_data.collisionResults:
+            if result.isCollision():
+                return self.points[result.getContact(0).b2].copy()
+        raise RuntimeError("no contact recorded by the last surface query")
 
     def signed_clearance(self, q: np.ndarray) -> float:
         """Signed distance (m) from the robot at q to the nearest cloud point, negative when a point lies
@@ -300,7 +295,9 @@ class CloudCollision:
         below ``cutoff``, a lower bound above it. For isolated configurations: start, goal, a path's start."""
         near = self._candidates(q, self.cutoff)
         exact = float(self.robot.geometry.distance(q, near).min()) if len(near) else np.inf
-        return exact if exact < self.cutoff else max(min(exact, self.surface_distance(q)), self.cutoff)
+        if exact < self.cutoff:
+            return exact
+        return max(min(exact, float(self._place(q, 4.0 * self.cutoff).min())), self.cutoff)  # sphere bounds
 
     def seed_valid(self, q: np.ndarray) -> bool:
         """For a sampling planner's seed: no representative point touches the robot at q. Exact (``valid``)

@@ -82,6 +82,21 @@ class Obstacle:
         return np.linalg.norm(np.maximum(q, 0), axis=1) + np.minimum(q.max(1), 0)
 
 
+def _obb_tree(shape):
+    """A mesh (coal BVH) as an OBB tree of the same triangles; any other shape unchanged."""
+    if not isinstance(shape, coal.BVHModelBase):
+        return shape
+    vertices = np.asarray(shape.vertices(), dtype=np.float64)
+    triangles = [shape.tri_indices(i) for i in range(shape.num_tris)]
+    triangles = np.array([[t[0], t[1], t[2]] for t in triangles], dtype=np.int64).reshape(-1, 3)
+    tree = coal.BVHModelOBB()
+    tree.beginModel(len(triangles), len(vertices))
+    tree.addVertices(vertices)
+    tree.addTriangles(triangles)
+    tree.endModel()
+    return tree
+
+
 class ExactGeometry:
     """Exact distances for one robot; built once, reused for every query."""
 
@@ -111,6 +126,9 @@ class ExactGeometry:
                 self.hulls.append(shape.convex)
             else:
                 self.hulls.append(shape)
+        # per collision object as an OBB tree (meshes converted; primitives as they are): coal collides BVHs
+        # of one kind only, and the cloud's is an OBB tree (``planner.cloud``)
+        self.obb_trees = [_obb_tree(geom.geometry) for geom in robot.collision_model.geometryObjects]
 
     def _remove_adjacent_pairs(self, gm: pin.GeometryModel) -> None:
         """Objects on the same or on directly connected joints always touch; never check them."""

@@ -13,7 +13,7 @@ import trimesh
 
 from . import validate
 from .errors import RobotError
-from .kinematics import Chain, TorchFK, chain_from_pinocchio, fk_casadi, joints_casadi
+from .kinematics import Chain, TorchFK, batch_kinematics, chain_from_pinocchio, fk_casadi, joints_casadi
 from .resources import example_robot_data_share
 
 
@@ -175,6 +175,11 @@ class Robot:
         q = self.check_q(q)
         pin.framesForwardKinematics(self.model, self.data, q)
         return np.array([self.data.oMf[b.frame_id].homogeneous for b in self.bodies_info])
+
+    def batch_kinematics(self, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """At configurations Q (B, n): world-from-body transforms (B, K, 4, 4), world joint axes (B, n, 3) and
+        joint origins (B, n, 3) (``kinematics.batch_kinematics``; equal to Pinocchio's, tests hold them)."""
+        return batch_kinematics(self.chain, Q)
 
     def frame_pose(self, q, frame: str | None = None) -> np.ndarray:
         """(4, 4) world-from-frame transform (default: the tool frame)."""

@@ -151,10 +151,7 @@ class TrajectoryRows:
         """Rows (R,) and the Jacobian's nonzeros in ``sparsity`` order (nnz,) at X."""
         model, n = self.model, self.robot.n
         configs = self.configurations(X)
-        U = len(configs)
-        poses, axes, origins = np.empty((U, self.robot.K, 4, 4)), np.empty((U, n, 3)), np.empty((U, n, 3))
-        for u, q in enumerate(configs):
-            poses[u], axes[u], origins[u] = model._poses(q, with_joints=True)
+        poses, axes, origins = self.robot.batch_kinematics(configs)
         w_x_o = np.cross(axes, origins)
         revolute = np.asarray(self.robot.chain.revolute, float)
         term_slot = self.slot[self.row_of]

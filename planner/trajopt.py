@@ -266,7 +266,7 @@ class TrajectoryOptimiser:
     def _select_points(self, configs: np.ndarray, eps: np.ndarray, active: dict) -> float:
         """Grow ``active`` with the closest points of each (location, body); the worst shortfall of all points."""
         s = self.settings
-        poses = np.stack([self.model._poses(q)[0] for q in configs])
+        poses = self.robot.batch_kinematics(configs)[0]
         loc, body, point, d = _networks(self.model).near_pairs(poses, self.cloud, self._cutoff, self._tree)
         np.minimum.at(self.last_min, loc, d)
         worst = float(np.max(eps[loc] - d, initial=0.0))

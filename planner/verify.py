@@ -196,7 +196,7 @@ class PathChecker:
                     margin *= 0.5
                     out.checks += 1
                 if margin < certify_below:
-                    d, witness = cloud.nearest_point(q)
+                    d, witness = cloud.nearest_point(q, need + 2.0 * margin)  # that margin's query found a point
                     out.cloud_clearance = min(out.cloud_clearance, d)
                     out.cloud_witnesses.append(witness)
                     return (

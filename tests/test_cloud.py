@@ -39,7 +39,33 @@ def test_reduced_cloud_keeps_a_certified_bound(robot, shelf):
     collision = CloudCollision(robot, cloud, max_points=len(cloud) // 4)
     assert collision.slack > 0 and len(collision.points) <= len(cloud) // 4
     for q in robot.random_configurations(20, np.random.default_rng(2)):
-        assert collision.surface_distance(q) <= float(np.abs(robot.geometry.distance(q, cloud)).min()) + 1e-9
+        exact = float(np.abs(robot.geometry.distance(q, cloud)).min())  # surface distance, every original point
+        if exact < 0.05:
+            d, _ = collision.nearest_point(q, 0.05)
+            assert d <= exact + 1e-9  # a lower bound on every original point, not only the representatives
+        assert collision.surface_clear(q, exact - 1e-6 - collision.slack) or exact < collision.slack
+
+
+def test_nearest_point_bisects_margin_queries_to_the_exact_distance(robot, shelf):
+    cloud = shelf.scene.pointcloud(1500.0, seed=5)
+    collision = CloudCollision(robot, cloud)
+    found = 0
+    near_goal = shelf.goal + np.random.default_rng(3).normal(0.0, 0.1, (30, robot.n))  # the shelf within reach
+    for q in np.vstack([shelf.goal, np.clip(near_goal, robot.lower, robot.upper)]):
+        surface = robot.geometry.distance(q, cloud)
+        exact = float(surface.min())
+        if exact <= 0:  # a point inside: primitive objects are solid to coal, meshes hollow (both fine on paths)
+            continue
+        hit = collision.nearest_point(q, 0.03)
+        if exact > 0.03:
+            assert hit is None
+            continue
+        found += 1
+        d, point = hit
+        assert exact - 2e-4 <= d <= exact + 1e-9  # within the bisection's tolerance, never above
+        p_index = int(np.argmin(np.linalg.norm(cloud - point, axis=1)))
+        assert np.allclose(cloud[p_index], point) and surface[p_index] <= d + 2e-4  # a real point that near
+    assert found >= 5
 
 
 def test_voxel_downsample_slack_bounds_every_point():

@@ -1,4 +1,4 @@
-"""Both FKs (CasADi, batched torch) against Pinocchio's own FK, float64, for two different arms."""
+"""The FKs (CasADi, batched torch, batched NumPy) against Pinocchio's own FK, float64, for two different arms."""
 
 import numpy as np
 import pinocchio as pin
@@ -21,10 +21,18 @@ def test_fk_matches_pinocchio(name, rng, request):
     torch_poses = robot.fk_torch(torch.as_tensor(Q, dtype=torch.float64)).numpy()
     fk = robot.fk_casadi
     casadi_poses = np.array([[np.array(T) for T in fk(q)] for q in Q])
-    for got in (torch_poses, casadi_poses, np.array([robot.body_poses(q) for q in Q])):
+    numpy_poses, axes, origins = robot.batch_kinematics(Q)
+    for got in (torch_poses, casadi_poses, numpy_poses, np.array([robot.body_poses(q) for q in Q])):
         assert got.shape == (50, robot.K, 4, 4)
         assert np.abs(got[..., :3, 3] - expected[..., :3, 3]).max() < 1e-10
         assert np.abs(got[..., :3, :3] - expected[..., :3, :3]).max() < 1e-10
+    data = robot.model.createData()
+    for q, a, o in zip(Q, axes, origins):  # joint axes and origins in the world, as the Jacobian rows use them
+        pin.forwardKinematics(robot.model, data, q)
+        for j in range(robot.n):
+            M = data.oMi[j + 1]
+            assert np.allclose(o[j], M.translation, atol=1e-10)
+            assert np.allclose(a[j], M.rotation @ robot.chain.axes[j], atol=1e-10)
 
 
 def test_panda_layout(panda):
