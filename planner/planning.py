@@ -35,12 +35,12 @@ class PlanOptions:
     fallback_to_seed: bool = True  # return the exact-verified seed path if optimisation cannot verify
     time_limit: float = 10.0  # s: no new seed or re-solve starts after this
     cloud_radius: float | None = None  # m, r of the cloud certificate; None: estimated from the cloud's spacing
-    cloud_cell: float = 0.015  # m, voxel cell of the cloud the learned rows see (the exact check sees every point)
-    cloud_clearance: float = 0.015  # m, learned clearance asked beyond r in the path's interior
-    cloud_ramp: float = 0.025  # m per waypoint: the learned clearance's growth away from the endpoints, with a
-    # cloud (the certificate's rho grows up to 0.03 m/rad x 0.35 rad steps = 1.05 cm per waypoint; the trajopt
-    # default 1 cm left paths creeping along r near the goal on the tuning problems, 2.5 cm did not)
-    cloud_floor: float = 0.005  # m beyond r: the learned clearance asked wherever the seed ran closer
+    # the four below were tuned on MBM problems 0001-0003 (surface clouds and the rig; docs/README figures on 0004-0010)
+    cloud_cell: float = 0.025  # m, voxel cell of the cloud the learned rows see (the exact check sees every point)
+    cloud_clearance: float = 0.01  # m, learned clearance asked beyond r in the path's interior
+    cloud_ramp: float = 0.015  # m per waypoint: the learned clearance's growth away from the endpoints, with a
+    # cloud (the certificate's rho grows up to 0.03 m/rad x 0.35 rad steps = 1.05 cm per waypoint)
+    cloud_floor: float = 0.003  # m beyond r: the learned clearance asked wherever the seed ran closer
     self_filter: bool = True  # remove the cloud points on the robot at the start configuration
     self_filter_padding: float = 0.02  # m
 

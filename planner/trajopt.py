@@ -57,7 +57,8 @@ class TrajOptSettings:
     floor: float | None = 0.005  # m: eps at a location never exceeds the initial trajectory's distance there
     # (less ``slack``) or this, whichever is larger; None: always the full eps (tight scenes start infeasible)
     shortfall: float = 1e-3  # m: a round is accepted when no point falls further than this below eps
-    accept_shortfall: float = 0.005  # m: a rejected round this close is still offered to the exact check
+    accept_shortfall: float = 0.015  # m: a rejected round this close is still offered to the exact check (the
+    # exact check is the judge; 5 mm made clouds run every round to its end, measured on MBM 0001-0003)
     min_gain: float = 0.03  # stop when an accepted round lowers the cost by less than this fraction
     max_time: float = 4.0  # s: no new round starts after this
     trust_region: float = 0.15  # rad per joint and waypoint, the first round's region (see ``solve``)
