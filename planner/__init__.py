@@ -8,20 +8,21 @@
 
 from importlib.metadata import PackageNotFoundError, version
 
-from .camera import DepthCamera, camera_rig, capture_cloud
-from .cloud import CloudCollision, estimate_radius, filter_robot, voxel_downsample
-from .cloudio import load_cloud, save_cloud
+from .cache import clear_caches
 from .errors import InputError, ModelError, PlannerError, ProblemError, RobotError
-from .geometry import Obstacle
-from .ik import IKResult, IKSettings, Pose, ik
-from .model import CollisionModel, load_model
-from .planning import PlanOptions, solve
-from .result import PlanResult
-from .robot import Robot
-from .scene import Problem, Scene, load_mbm_problem, load_problems, load_scene
-from .seed import SeedSettings
-from .trajopt import TrajectoryOptimiser, TrajOptSettings
-from .verify import PathChecker
+from .learned.model import CollisionModel, load_model
+from .planning.ik import IKResult, IKSettings, Pose, ik
+from .planning.result import PlanResult
+from .planning.seed import SeedSettings
+from .planning.solver import PlanOptions, solve
+from .planning.trajopt import TrajectoryOptimiser, TrajOptSettings
+from .planning.verify import PathChecker
+from .robot.arm import Robot
+from .world.camera import DepthCamera, camera_rig, capture_cloud
+from .world.cloud import CloudCollision, estimate_radius, filter_robot, voxel_downsample
+from .world.cloudio import load_cloud, save_cloud
+from .world.obstacle import Obstacle
+from .world.scene import Problem, Scene, load_mbm_problem, load_problems, load_scene
 
 try:
     __version__ = version("planner")
@@ -52,6 +53,7 @@ __all__ = [
     "TrajectoryOptimiser",
     "camera_rig",
     "capture_cloud",
+    "clear_caches",
     "estimate_radius",
     "filter_robot",
     "ik",

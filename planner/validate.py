@@ -66,3 +66,18 @@ def within_limits(q: np.ndarray, lower: np.ndarray, upper: np.ndarray, name: str
 
 def _fmt(shape: tuple[int | None, ...]) -> str:
     return "(" + ", ".join("N" if s is None else str(s) for s in shape) + ("," if len(shape) == 1 else "") + ")"
+
+
+def choice(value, valid: tuple[str, ...], name: str) -> str:
+    """``value`` if it is one of ``valid`` (the ``Literal`` an option is typed with); an ``InputError`` naming
+    the option, what was given and what is valid otherwise."""
+    if value not in valid:
+        raise InputError(f"{name} must be one of {', '.join(repr(v) for v in valid)}; got {value!r}")
+    return value
+
+
+def positive(value, name: str, unit: str = "") -> float:
+    """``value`` as a float if finite and > 0; an ``InputError`` saying what was given otherwise."""
+    if not (isinstance(value, (int, float)) and np.isfinite(value) and value > 0):
+        raise InputError(f"{name} must be a finite number > 0{' ' + unit if unit else ''}; got {value!r}")
+    return float(value)

@@ -14,11 +14,11 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from planner.geometry import Obstacle
+from planner.scene import Problem, Scene, save_problems
 from scipy.spatial.transform import Rotation
 
-from planner.geometry import Obstacle
 from planner.robot import Robot
-from planner.scene import Problem, Scene, save_problems
 
 SEED = 20250101
 PAIRS = 50

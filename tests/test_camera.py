@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from planner.camera import DepthCamera, camera_rig, capture_cloud, ray_primitive, ray_triangles
 from planner.errors import InputError
-from planner.geometry import Obstacle
+from planner.world.camera import DepthCamera, camera_rig, capture_cloud, ray_primitive, ray_triangles
+from planner.world.obstacle import Obstacle
 
 READY = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
 

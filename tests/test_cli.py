@@ -7,14 +7,14 @@ from pathlib import Path
 
 import pytest
 
-from planner.cli import build_parser
+from planner.tools.cli import build_parser
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def run(*args, timeout=300):
     return subprocess.run(
-        [sys.executable, "-m", "planner.cli", *args], capture_output=True, text=True, timeout=timeout, cwd=ROOT
+        [sys.executable, "-m", "planner.tools.cli", *args], capture_output=True, text=True, timeout=timeout, cwd=ROOT
     )
 
 
@@ -76,7 +76,7 @@ def test_plan_json_summary(tmp_path):
 def test_plan_from_a_cloud_file_and_a_moveit_request(tmp_path):
     import planner
     from planner.bench.cloud import rig_cloud
-    from planner.scene import load_mbm_family, mbm_root
+    from planner.world.scene import load_mbm_family, mbm_root
 
     problem = load_mbm_family("box_panda")[1]
     cloud_path = tmp_path / "cloud.pcd"

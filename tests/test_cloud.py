@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 import planner
-from planner.cloud import CloudCollision, estimate_radius, filter_robot, voxel_downsample, winding_number
-from planner.scene import Scene, load_mbm_family
+from planner.world.cloud import CloudCollision, estimate_radius, filter_robot, voxel_downsample, winding_number
+from planner.world.scene import Scene, load_mbm_family
 
 READY = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
 
@@ -170,7 +170,7 @@ def test_cloud_input_errors():
 
 
 def test_points_beyond_reach_never_come_near(robot):
-    from planner.cloud import within_reach
+    from planner.world.cloud import within_reach
 
     points = np.random.default_rng(0).uniform(-2.0, 2.0, (20000, 3))
     keep = within_reach(robot, points, 0.05)

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 from pypcd4 import Encoding, PointCloud
 
-from planner import cloudio
-from planner.cloudio import SUFFIXES, load_cloud, load_cloud_with_stats, save_cloud
 from planner.errors import InputError, ProblemError
+from planner.world import cloudio
+from planner.world.cloudio import SUFFIXES, load_cloud, load_cloud_with_stats, save_cloud
 
 
 @pytest.fixture
@@ -77,7 +77,7 @@ def test_non_finite_points_are_dropped_and_counted(tmp_path, points, suffix, cap
     assert stats == {"path": str(path), "points": 497, "dropped_nonfinite": 3}
     keep = np.isfinite(points).all(axis=1)
     assert np.allclose(loaded, points[keep], atol=1e-6)
-    with caplog.at_level(logging.INFO, logger="planner.cloudio"):
+    with caplog.at_level(logging.INFO, logger="planner.world.cloudio"):
         load_cloud(path)
     assert "dropped 3 non-finite" in caplog.text and path.name in caplog.text
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import planner
-from planner.geometry import Obstacle
+from planner.world.obstacle import Obstacle
 
 READY = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
 
@@ -108,8 +108,8 @@ def test_robot_errors(tmp_path):
 def test_scene_collision_matches_the_python_reference(panda, rng):
     """The C++ scene model: clearance is a lower bound of the pairwise mesh clearance and exact near
     contact; the boolean check agrees with self-collision plus clearance <= 0."""
-    from planner.collision import SceneCollision
-    from planner.scene import load_mbm_family, mbm_root
+    from planner.world.collision import SceneCollision
+    from planner.world.scene import load_mbm_family, mbm_root
 
     scene = load_mbm_family(mbm_root() / "bookshelf_small_panda")[0].scene
     fast = SceneCollision(panda, scene.obstacles)

@@ -6,9 +6,9 @@ import pytest
 
 import planner
 from planner.bench.ik import bench_ik, clik, goal_configurations
-from planner.ik import IKSettings, IKSolver, Pose, as_pose, format_solutions, ik
+from planner.planning.ik import IKSettings, IKSolver, Pose, as_pose, format_solutions, ik
 from planner.resources import problems_dir
-from planner.scene import load_problems
+from planner.world.scene import load_problems
 
 
 @pytest.fixture(scope="module")

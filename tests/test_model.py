@@ -6,12 +6,13 @@ import pytest
 import torch
 
 import planner
-from planner.model import CollisionModel
-from planner.sdf.network import LinkSDF
-from planner.sdf.train import body_frames
+from planner.learned.model import BACKENDS, CollisionModel
+from planner.learned.sdf.activations import ACTIVATIONS
+from planner.learned.sdf.network import LinkSDF
+from planner.learned.sdf.train import body_frames
 
 
-@pytest.fixture(scope="module", params=[("relu", "numpy"), ("relu", "torch"), ("silu", "torch")], ids=str)
+@pytest.fixture(scope="module", params=[(a, b) for a in ACTIVATIONS for b in BACKENDS], ids=str)
 def random_model(request, panda):
     """An untrained network: derivative identities hold for any weights, on either backend."""
     act, backend = request.param
@@ -166,7 +167,7 @@ def test_model_files_are_plain_arrays():
 
 def test_analytic_rows_jacobian_matches_casadi_ad(random_model, panda, rng):
     """The trajectory optimiser's analytic row Jacobian (body_rows) equals CasADi's AD of the twin."""
-    from planner.symbolic import symbolic_model
+    from planner.learned.symbolic import symbolic_model
 
     sym = symbolic_model(random_model)
     q = ca.MX.sym("q", panda.n)
@@ -184,3 +185,38 @@ def test_analytic_rows_jacobian_matches_casadi_ad(random_model, panda, rng):
         s0, g0, gr = (np.array(v) for v in fs(q0))
         assert np.abs(g0 - gr).max() < 1e-9 * max(1.0, np.abs(gr).max())
         assert abs(s0.item() - float(random_model.selfcollision.score(q0)[0])) < 1e-9
+
+
+@pytest.mark.parametrize("name", list(ACTIVATIONS))
+def test_each_activation_is_one_formula_on_every_backend(name, rng):
+    """numpy, torch and casadi evaluate the same value and slope, and the slope is the derivative."""
+    act = ACTIVATIONS[name]
+    z = np.concatenate([rng.normal(scale=3.0, size=200), [-800.0, -30.0, 0.3, 30.0, 800.0]])
+    with np.errstate(over="ignore"):
+        a_np, s_np = (np.asarray(v, float) for v in act.value_and_slope(np, z))
+    a_t, s_t = (v.double().numpy() for v in act.value_and_slope(torch, torch.as_tensor(z)))
+    x = ca.MX.sym("z", len(z))
+    a_ca, s_ca = (np.array(ca.Function("f", [x], [v])(z)).ravel() for v in act.value_and_slope(ca, x))
+    for a, s in ((a_t, s_t), (a_ca, s_ca)):
+        assert np.allclose(a, a_np, rtol=1e-12, atol=1e-12) and np.allclose(s, s_np, rtol=1e-12, atol=1e-12)
+    assert np.all(np.isfinite(a_np)) and np.all(np.isfinite(s_np))
+    if name != "relu":  # a smooth activation: the slope is its derivative
+        h, zz = 1e-6, z[:200]
+        fd = (np.asarray(act(np, zz + h)) - np.asarray(act(np, zz - h))) / (2 * h)
+        assert np.allclose(fd, s_np[:200], atol=1e-6)
+    reference = {"relu": torch.relu, "silu": torch.nn.functional.silu, "softplus": torch.nn.functional.softplus}[name]
+    assert np.allclose(a_np[:200], reference(torch.as_tensor(z[:200])).numpy(), atol=1e-12)
+
+
+@pytest.mark.parametrize("name", [a for a in ACTIVATIONS if a != "relu"])
+def test_every_trainable_activation_plans_through_solve(name, panda):
+    """A model whose networks use ``name`` (the shipped weights, evaluated with that activation) goes through
+    the NumPy backend, the NLP rows and the exact check: the result is exact-verified."""
+    shipped = planner.load_model("panda")
+    net = LinkSDF.from_arrays(shipped.net.to_arrays(), name)
+    model = CollisionModel(panda, net, shipped.selfcollision)
+    assert model.backend == "numpy"
+    p = planner.load_problems(planner.resources.problems_dir() / "simple.yaml")[0]
+    result = planner.solve(p.start, p.goal, robot=model, scene=p.scene)
+    assert result.success, result.message
+    assert result.info["solves"] >= 1  # the optimiser ran on the rows of that activation

@@ -6,11 +6,12 @@ import numpy as np
 import pytest
 
 import planner
-from planner.geometry import Obstacle
+from planner.planning.result import PlanResult
+from planner.planning.verify import PathChecker
 from planner.resources import problems_dir
-from planner.result import PlanResult
-from planner.scene import Scene, load_mbm_problem, mbm_root
-from planner.verify import PathChecker, lever_arms
+from planner.robot.geometry import lever_arms
+from planner.world.obstacle import Obstacle
+from planner.world.scene import Scene, load_mbm_problem, mbm_root
 
 READY = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
 
@@ -124,9 +125,9 @@ def test_solve_bad_input():
 
 def test_waypoints_for_keeps_the_seed_within_the_step_bounds(panda):
     """A long seed gets enough waypoints that its resampled steps start the NLP feasible."""
-    from planner.planning import waypoints_for
-    from planner.seed import resample
-    from planner.trajopt import TrajOptSettings
+    from planner.planning.seed import resample
+    from planner.planning.solver import waypoints_for
+    from planner.planning.trajopt import TrajOptSettings
 
     settings = TrajOptSettings()
     far = READY + np.array([2.7, 0.6, 0.0, 0.8, 2.0, -0.5, 2.0])

@@ -46,3 +46,15 @@ def test_design_surface():
     for attr in ("sdf", "distance", "distance_and_jacobian", "is_colliding", "casadi", "distance_batch"):
         assert hasattr(model, attr)
     assert issubclass(planner.InputError, planner.PlannerError)
+
+
+def test_one_shared_robot_per_name_and_caches_the_caller_can_drop():
+    from planner.learned.model import shared_model
+    from planner.robot.arm import shared_robot
+
+    robot = shared_robot("panda")
+    assert shared_model("panda").robot is robot  # the planner, scenes, IK and models share one instance
+    assert planner.load_problems(planner.resources.problems_dir() / "simple.yaml")[0].robot == "panda"
+    planner.clear_caches()
+    assert shared_robot("panda") is not robot  # dropped: the next call builds a new one
+    assert shared_model("panda").robot is shared_robot("panda")

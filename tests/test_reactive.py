@@ -7,9 +7,12 @@ import numpy as np
 import pytest
 import torch
 
+from planner.bench.reactive import run_scenario_cli
 from planner.errors import InputError
-from planner.geometry import Obstacle
-from planner.model import CollisionModel, load_model
+from planner.learned.model import CollisionModel, load_model
+from planner.learned.sdf.network import LinkSDF
+from planner.learned.sdf.train import body_frames
+from planner.learned.selfcollision import SelfCollisionModel, penalty_coefficients
 from planner.reactive import (
     ArmConfiguration,
     ClosestPointObstacles,
@@ -26,15 +29,12 @@ from planner.reactive import (
     build_servo,
     make_scenario,
     manipulability_and_gradient,
-    run_scenario_cli,
     simulate,
 )
 from planner.reactive.neo import geometry_bodies
 from planner.reactive.neoss import LearnedObstacles, SelfPenalty
 from planner.resources import models_dir
-from planner.sdf.network import LinkSDF
-from planner.sdf.train import body_frames
-from planner.selfcollision import SelfCollisionModel, penalty_coefficients
+from planner.world.obstacle import Obstacle
 
 SHORT = ScenarioSettings(duration=0.3)
 
@@ -174,7 +174,7 @@ def test_learned_row_is_the_gradient_of_D(panda, model, rng):
             conf.update(x)
             T = torch.as_tensor(conf.body_poses, dtype=torch.float64)
             with torch.no_grad():
-                d = model.net(model._body_points(T, torch.as_tensor(p[None], dtype=torch.float64)))
+                d = model.net(model.points_in_body_frames(T, torch.as_tensor(p[None], dtype=torch.float64)))
             return np.array([float(d[k, 0]) + model.self_penalty(x)])
 
         assert d_body(q)[0] == pytest.approx(D, abs=1e-9)
@@ -203,7 +203,7 @@ def test_worst_points_match_a_full_evaluation(panda, rng):
         worst = limit.worst_points(conf, points, labels)
         T = torch.as_tensor(conf.body_poses, dtype=model.dtype)
         with torch.no_grad():
-            d = model.net(model._body_points(T, torch.as_tensor(points, dtype=model.dtype))).numpy()
+            d = model.net(model.points_in_body_frames(T, torch.as_tensor(points, dtype=model.dtype))).numpy()
         d = d + model.self_penalty(q)  # worst.D is the unified D = Gamma + P(S(q))
         found: dict[tuple[int, int], float] = {}
         for k, p, D in zip(worst.bodies, worst.points, worst.D):

@@ -8,10 +8,10 @@ import pytest
 import yaml
 
 from planner.errors import ProblemError
-from planner.geometry import Obstacle
 from planner.resources import problems_dir
-from planner.robot import Robot
-from planner.scene import (
+from planner.robot.arm import Robot
+from planner.world.obstacle import Obstacle
+from planner.world.scene import (
     Problem,
     Scene,
     load_any,

@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 
 import planner
-from planner.sdf.data import SdfDataSettings, generate
-from planner.sdf.evaluate import evaluate_sdf
-from planner.sdf.pipeline import train_sdf_model
-from planner.sdf.reconstruct import reconstruct
-from planner.sdf.train import SdfTrainSettings
+from planner.learned.sdf.data import SdfDataSettings, generate
+from planner.learned.sdf.evaluate import evaluate_sdf
+from planner.learned.sdf.pipeline import train_sdf_model
+from planner.learned.sdf.reconstruct import reconstruct
+from planner.learned.sdf.train import SdfTrainSettings
 
 
 @pytest.fixture(scope="module")

@@ -6,8 +6,7 @@ import numpy as np
 import pytest
 
 from planner.errors import InputError, ModelError
-from planner.resources import models_dir
-from planner.selfcollision import (
+from planner.learned.selfcollision import (
     COLLIDING,
     FREE,
     SC_ARRAYS,
@@ -19,6 +18,7 @@ from planner.selfcollision import (
     normalise,
     train_selfcollision,
 )
+from planner.resources import models_dir
 
 SETTINGS = SelfCollisionSettings.small(3000, seed=7)
 

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 import planner
-from planner.trajopt import TrajectoryOptimiser, TrajOptSettings, _location_configs, _smooth_terms
+from planner.planning.trajopt import TrajectoryOptimiser, TrajOptSettings, _location_configs, _smooth_terms
 
 
 @pytest.fixture(scope="module")
@@ -35,7 +35,7 @@ def test_numpy_rows_equal_twin_rows(problem, rng, temperature):
     settings = TrajOptSettings(waypoints=8, margin=0.15, self_band=20.0, temperature=temperature)
     Q = _trajectory(p, settings.waypoints, rng)
     opt = TrajectoryOptimiser(model, p.start, p.goal, cloud, settings)
-    active, _ = opt.select(Q)
+    active = opt.select(Q)[0]
     assert any(k < 0 for _, k in active) and any(k >= 0 for _, k in active)  # both kinds of row take part
     fast = opt.build(Q, active)
     twin = TrajectoryOptimiser(
@@ -109,7 +109,7 @@ def test_batched_selection_equals_per_location_reference(problem, rng):
     settings = TrajOptSettings(waypoints=8, margin=0.25)
     Q = _trajectory(p, settings.waypoints, rng)
     opt = TrajectoryOptimiser(model, p.start, p.goal, cloud, settings)
-    active, worst = opt.select(Q)
+    active, worst, _ = opt.select(Q)
     reference = model.to(dtype=torch.float64, backend="torch")
     taus, configs = _location_configs(Q, settings.midpoints)
     eps = opt.eps(taus)

@@ -19,10 +19,10 @@ import viser
 
 import planner
 from planner.errors import InputError
-from planner.geometry import Obstacle
-from planner.render import D_LIMITS, cloud_colors, render_png
-from planner.result import PlanResult, time_parametrise
-from planner.viewer import show, view_cli, visual_parts
+from planner.planning.result import PlanResult, time_parametrise
+from planner.tools.render import D_LIMITS, cloud_colors, render_png
+from planner.tools.viewer import show, view_cli, visual_parts
+from planner.world.obstacle import Obstacle
 
 CHROMIUM = Path("/usr/bin/chromium")
 Q = np.array([0.3, -0.5, 0.0, -2.2, 0.0, 1.8, 0.8])
@@ -262,7 +262,7 @@ RENDERED = "window.__viserTestpoints"
 )
 def test_browser_renders_the_scene(panda, scene, tmp_path):
     cloud = scene.pointcloud(count=500)
-    planner.viewer._load_visual_parts.cache_clear()  # time a cold start: visual meshes read from their files
+    planner.tools.viewer._visual_parts.clear()  # time a cold start: visual meshes read from their files
     start = time.perf_counter()
     plan = _plan(panda)
     viewer = show(panda, Q, scene=scene, pointcloud=cloud, plan=plan, model=ExactModel(panda), port=0)

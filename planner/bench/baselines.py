@@ -15,9 +15,9 @@ import numpy as np
 import torch
 from scipy.optimize import minimize
 
-from ..result import path_cost
-from ..seed import SeedSettings, plan_joint_path, resample
-from ..verify import PathChecker
+from ..planning.result import path_cost
+from ..planning.seed import SeedSettings, plan_joint_path, resample
+from ..planning.verify import PathChecker
 
 
 def _valid(checker: PathChecker):

@@ -18,11 +18,12 @@ import numpy as np
 from scipy.spatial import cKDTree
 from tqdm.auto import tqdm
 
-from ..camera import DepthCamera, capture_cloud
-from ..cloud import CloudCollision
-from ..planning import _cached_model, solve
-from ..scene import Problem, load_mbm_family, mbm_families
-from ..verify import PathChecker
+from ..learned.model import shared_model
+from ..planning.solver import solve
+from ..planning.verify import PathChecker
+from ..world.camera import DepthCamera, capture_cloud
+from ..world.cloud import CloudCollision
+from ..world.scene import Problem, load_mbm_family, mbm_families
 from .common import machine
 
 SOURCES = ("primitives", "surface2k", "surface20k", "rig")
@@ -44,7 +45,7 @@ def workspace_rig(width: int = 200, height: int = 150, noise: float = 0.0005) ->
 def rig_cloud(problem: Problem, seed: int = 0) -> np.ndarray:
     """The workspace rig's cloud of the problem's scene, the robot at its start in view."""
     cameras = workspace_rig()
-    robot = _cached_model(problem.robot).robot
+    robot = shared_model(problem.robot).robot
     return capture_cloud(cameras, problem.scene.obstacles, robot, problem.start, seed=seed)
 
 
@@ -61,7 +62,7 @@ def make_cloud(problem: Problem, source: str, seed: int) -> np.ndarray:
 def _judge(problem: Problem, q: np.ndarray, cloud: np.ndarray | None) -> dict:
     """The exact check of the returned path against the true primitives; for a contact, whether a cloud point
     lay within 1 cm of the contact (a seen surface) or not."""
-    check = PathChecker(_cached_model(problem.robot).robot, problem.scene.obstacles).verify(q, every_failure=False)
+    check = PathChecker(shared_model(problem.robot).robot, problem.scene.obstacles).verify(q, every_failure=False)
     out = {"contact": not check.ok, "true_clearance_m": None if not check.ok else float(check.min_clearance)}
     if not check.ok and cloud is not None and len(cloud) and check.witnesses:
         d, _ = cKDTree(cloud).query(check.witnesses[0][0])
@@ -82,7 +83,7 @@ def bench_cloud(
     fams = families or tuple(mbm_families())
     jobs = [(f, i, p) for f in fams for i, p in enumerate(load_mbm_family(f)) if first <= i < first + per_family]
     for family, index, problem in tqdm(jobs, desc="bench cloud", disable=not progress):
-        true_goal = problem.scene.clearance(_cached_model(problem.robot).robot, problem.goal)
+        true_goal = problem.scene.clearance(shared_model(problem.robot).robot, problem.goal)
         for source in sources:
             cloud = None if source == "primitives" else make_cloud(problem, source, seed=1000 + index)
             t = time.perf_counter()
@@ -146,7 +147,7 @@ def bench_scaling(sizes: tuple[int, ...] = (10_000, 100_000, 1_000_000), checks:
     """Exact validity checks per second (uniform configurations) and time to plan, per cloud size, on the
     first bookshelf_small problem sampled at the density that gives each size."""
     problem = load_mbm_family("bookshelf_small_panda")[0]
-    robot = _cached_model(problem.robot).robot
+    robot = shared_model(problem.robot).robot
     Q = robot.random_configurations(checks, np.random.default_rng(0))
     rows = []
     for size in sizes:

@@ -15,7 +15,7 @@ import numpy as np
 import torch
 from threadpoolctl import threadpool_limits
 
-from ..model import load_model
+from ..learned.model import load_model
 from .common import machine, median_ms
 
 POINTS = (1, 100, 1000, 10000)

@@ -17,12 +17,12 @@ import pinocchio as pin
 import torch
 from tqdm.auto import tqdm
 
-from ..ik import IKSettings, IKSolver
-from ..model import CollisionModel, load_model
+from ..learned.model import CollisionModel, load_model
+from ..planning.ik import IKSettings, IKSolver
+from ..planning.verify import PathChecker
 from ..resources import problems_dir
-from ..robot import Robot
-from ..scene import Scene, load_problems
-from ..verify import PathChecker
+from ..robot.arm import Robot
+from ..world.scene import Scene, load_problems
 from .common import machine
 
 READY = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])  # rad, the Panda's usual ready pose

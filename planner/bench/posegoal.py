@@ -5,16 +5,17 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from ..planning import _cached_model, solve
+from ..learned.model import shared_model
+from ..planning.solver import solve
 from ..resources import problems_dir
-from ..scene import load_problems
+from ..world.scene import load_problems
 from .common import machine
 
 
 def bench_pose_goals(problems: int = 10) -> dict:
     """Success and time of ``solve`` with the goal as joint configuration and as its tool pose (4x4)."""
     torch.set_num_threads(1)
-    model = _cached_model("panda")
+    model = shared_model("panda")
     rows = {}
     for scene in ("simple", "complex"):
         joint, pose = [], []

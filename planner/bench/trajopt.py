@@ -15,10 +15,11 @@ import torch
 from tqdm.auto import tqdm
 
 from ..errors import PlannerError
-from ..planning import PlanOptions, _cached_model, repair_settings, solve
+from ..learned.model import shared_model
+from ..planning.solver import PlanOptions, repair_settings, solve
+from ..planning.verify import PathChecker
 from ..resources import problems_dir
-from ..scene import load_mbm_family, load_problems, mbm_families
-from ..verify import PathChecker
+from ..world.scene import load_mbm_family, load_problems, mbm_families
 from .baselines import comparable_cost, paper_route, path_metrics, sampling_planner
 from .common import machine
 
@@ -65,7 +66,7 @@ def bench_trajopt(
     planners = ("ours",) + tuple(p for p in planners if p != "ours")  # ours decides which problems are valid
     options = PlanOptions(seed_validity=seed_validity)
     torch.set_num_threads(1)
-    model = _cached_model("panda")
+    model = shared_model("panda")
     robot = model.robot
     results: dict[str, dict[str, list]] = {p: {} for p in planners}
     invalid: dict[str, list[str]] = {}
@@ -136,11 +137,11 @@ def bench_injected_selfcollision(trajectories: int = 20, seed: int = 0, samples:
     exactly for self-collision; where it still collides, ``solve``'s repair (a score margin at the
     failing positions, one re-solve) is applied and checked again (``free_after_repair``).
     """
-    from ..seed import resample
-    from ..trajopt import TrajectoryOptimiser, TrajOptSettings
-    from ..verify import PathChecker
+    from ..planning.seed import resample
+    from ..planning.trajopt import TrajectoryOptimiser, TrajOptSettings
+    from ..planning.verify import PathChecker
 
-    model = _cached_model("panda")
+    model = shared_model("panda")
     robot = model.robot
     rng = np.random.default_rng(seed)
     checker = PathChecker(robot)

@@ -3,10 +3,9 @@
 Both controllers are one QP (``ReactiveController``) built once and assembled from small terms: the
 pose servo and manipulability objective (``tasks``), joint-limit and obstacle velocity dampers
 (``limits``, ``neo``, ``neoss``). ``sim`` draws and simulates moving-sphere scenarios, judged by the
-exact geometry; ``bench`` compares the controllers.
+exact geometry; ``planner.bench.reactive`` compares the controllers.
 """
 
-from .bench import CONTROLLERS, bench_reactive, plot_distance, run_scenario_cli
 from .configuration import ArmConfiguration
 from .controller import ControllerSettings, QPData, QPSolver, ReactiveController, StepResult, build_servo
 from .limits import Constraint, DamperSettings, JointLimitDamper, Limit, damper_constraint
@@ -17,7 +16,6 @@ from .tasks import ManipulabilityTask, PoseTask, manipulability_and_gradient
 from .world import Observation
 
 __all__ = [
-    "CONTROLLERS",
     "ArmConfiguration",
     "ClosestPointObstacles",
     "Constraint",
@@ -40,14 +38,11 @@ __all__ = [
     "SelfPenalty",
     "StepResult",
     "WorstPoints",
-    "bench_reactive",
     "build_neo",
     "build_neoss",
     "build_servo",
     "damper_constraint",
     "make_scenario",
     "manipulability_and_gradient",
-    "plot_distance",
-    "run_scenario_cli",
     "simulate",
 ]

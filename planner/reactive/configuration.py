@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from ..robot import Robot
+from ..robot.arm import Robot
 
 
 def skew(v: np.ndarray) -> np.ndarray:

@@ -19,7 +19,7 @@ import casadi as ca
 import numpy as np
 
 from ..errors import PlannerError
-from ..robot import Robot
+from ..robot.arm import Robot
 from .configuration import ArmConfiguration
 from .limits import DamperSettings, JointLimitDamper, Limit
 from .tasks import ManipulabilityTask, PoseTask

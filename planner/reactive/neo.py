@@ -13,7 +13,7 @@ import coal
 import numpy as np
 import pinocchio as pin
 
-from ..robot import Robot
+from ..robot.arm import Robot
 from .configuration import ArmConfiguration
 from .controller import ControllerSettings, ReactiveController
 from .limits import Constraint, DamperSettings, JointLimitDamper, damper_constraint
@@ -26,7 +26,7 @@ def geometry_bodies(robot: Robot) -> np.ndarray:
     Links behind a locked joint (the Panda's fingers) belong to their parent link's body, as in
     ``Robot``'s own grouping; the reduced model loses that tree, so it is read from the full model.
     """
-    full = robot._full_model
+    full = robot.full_model
     index = []
     for geom in robot.collision_model.geometryObjects:
         fid = full.getFrameId(robot.model.frames[geom.parentFrame].name)

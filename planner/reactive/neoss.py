@@ -18,9 +18,9 @@ import torch
 import trimesh
 from scipy.cluster.vq import kmeans2
 
-from ..model import CollisionModel
-from ..robot import Robot
-from ..sdf.network import value_and_gradient
+from ..learned.model import CollisionModel
+from ..learned.sdf.network import value_and_gradient
+from ..robot.arm import Robot
 from .configuration import ArmConfiguration
 from .controller import ControllerSettings, ReactiveController
 from .limits import Constraint, DamperSettings, JointLimitDamper, Limit, damper_constraint

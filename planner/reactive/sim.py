@@ -21,8 +21,8 @@ import pinocchio as pin
 import trimesh
 
 from ..errors import InputError
-from ..geometry import Obstacle
-from ..robot import Robot
+from ..robot.arm import Robot
+from ..world.obstacle import Obstacle
 from .controller import ReactiveController
 from .world import Observation
 

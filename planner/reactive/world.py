@@ -8,7 +8,7 @@ import numpy as np
 
 from .. import validate
 from ..errors import InputError
-from ..geometry import Obstacle
+from ..world.obstacle import Obstacle
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,648 @@
+"""Self-collision score: an RBF-kernel SVM on normalised joint configurations (SDF-SC eq. 4-9).
+
+S(q) = sum_i alpha_i y_i exp(-gamma ||x(q) - x_i||^2) + b, positive = free, with x(q) the configuration
+normalised by the joint limits. P(s) = -1 / (1 + exp(k s + b0)) maps the score into [-1, 0] so that it
+adds to the SDF: D = Gamma + P(S). The data are labelled by the robot's exact check over the SRDF pairs.
+
+Validation and test sets are plain uniform samples drawn from independent streams; only the training
+set is enriched with pairs of nearby (free, colliding) configurations bisected towards the boundary.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import time
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial import cKDTree
+from scipy.special import expit
+from tqdm.auto import tqdm
+
+from .. import validate
+from ..errors import InputError, ModelError
+from ..resources import cache_dir
+from ..robot.arm import Robot
+
+SC_ARRAYS, SC_META = "selfcollision.npz", "selfcollision.json"
+NORM_MODES = ("symmetric", "unit")  # x in [-1, 1] or in [0, 1] at the joint limits
+P_LOW, P_HIGH = -0.95, -0.001  # P(mu - sigma), P(mu + sigma)
+FREE, COLLIDING = 1, -1  # labels (the paper's convention: positive = free)
+_SPLITS = {"train": 0, "validation": 1, "test": 2, "search": 3}  # rng stream per split
+_ARRAY_KEYS = (
+    "support_vectors",
+    "dual_coef",
+    "intercept",
+    "gamma",
+    "norm_lower",
+    "norm_upper",
+    "norm_mode",
+    "mu",
+    "sigma",
+    "k",
+    "b0",
+    "threshold",
+)
+
+
+@dataclass(frozen=True)
+class SelfCollisionSettings:
+    """Data sizes, boundary sampling, hyper-parameter grid and verdict rule of one training run.
+
+    ``boundary``: number of (free, colliding) pairs added to the training set, each bisected
+    ``bisection_steps`` times with the exact check; both ends of the final bracket are kept (2 samples
+    per pair). ``search_train``/``search_keep``: the successive-halving search (see ``search``); the chosen
+    setting is then refit on the whole training set.
+    ``target_caught``: the verdict threshold is the validation score below which this fraction of the
+    colliding validation configurations falls; None uses the paper's S < mu - sigma.
+    Defaults (measured on the Panda): 200 k uniform configurations beat 100 k plus any boundary set at equal
+    support-vector count, and 3,000 pairs bisected twice add about 0.007 kept at 0.99 caught; more pairs
+    add support vectors (nearly every bisected sample becomes one) without gain. The larger validation
+    set (100 k, about 6,000 colliding) pins the quantile that sets the verdict threshold; its sampling
+    error there is about 0.0013, so a target of 0.993 keeps caught >= 0.99 on fresh data with ~99 %
+    confidence (at 0.99 the 50 k test set caught 0.989).
+    """
+
+    train: int = 200_000
+    validation: int = 100_000
+    test: int = 50_000
+    boundary: int = 3_000
+    bisection_steps: int = 2
+    norm_modes: tuple[str, ...] = ("symmetric", "unit")
+    Cs: tuple[float, ...] = (20.0, 50.0)
+    gammas: tuple[float, ...] = (0.5, 1.0, 2.0)
+    colliding_weights: tuple[float, ...] = (1.0, 2.0)  # class weight of the colliding class (free: 1)
+    search_train: tuple[int, ...] = (30_000, 100_000)  # subset size per search stage
+    search_keep: int = 4  # kernels kept after each stage
+    target_caught: float | None = 0.993
+    seed: int = 0
+
+    def __post_init__(self):
+        for name in ("train", "validation", "test"):
+            if getattr(self, name) < 10:
+                raise InputError(f"SelfCollisionSettings.{name} must be at least 10; got {getattr(self, name)}")
+        if self.boundary < 0 or self.bisection_steps < 0:
+            raise InputError(f"boundary and bisection_steps must be >= 0; got {self.boundary}, {self.bisection_steps}")
+        bad = sorted(set(self.norm_modes) - set(NORM_MODES))
+        if bad or not self.norm_modes:
+            raise InputError(f"norm_modes must be a non-empty subset of {NORM_MODES}; got {self.norm_modes}")
+        if not (self.Cs and self.gammas and self.colliding_weights):
+            raise InputError("Cs, gammas and colliding_weights must each hold at least one value")
+        if min(self.Cs) <= 0 or min(self.gammas) <= 0 or min(self.colliding_weights) <= 0:
+            raise InputError(
+                f"C, gamma and class weights must be > 0; got {self.Cs}, {self.gammas}, {self.colliding_weights}"
+            )
+        if not self.search_train or min(self.search_train) < 10 or self.search_keep < 1:
+            raise InputError(
+                f"search_train must list subset sizes >= 10 and search_keep must be >= 1; got {self.search_train}, "
+                f"{self.search_keep}"
+            )
+        if self.target_caught is not None and not 0 < self.target_caught < 1:
+            raise InputError(f"target_caught must be in (0, 1) or None; got {self.target_caught}")
+
+    @classmethod
+    def small(cls, count: int, seed: int = 0) -> SelfCollisionSettings:
+        """A quick run on ``count`` configurations per split and a one-point grid (tests, smoke runs)."""
+        return cls(
+            train=count,
+            validation=count,
+            test=count,
+            boundary=max(count // 20, 1),
+            norm_modes=("symmetric",),
+            Cs=(50.0,),
+            gammas=(1.0,),
+            colliding_weights=(1.0,),
+            search_train=(count,),
+            seed=seed,
+        )
+
+    @classmethod
+    def from_dict(cls, values: dict) -> SelfCollisionSettings:
+        """Settings from their JSON form (lists back to tuples); unknown keys are ignored."""
+        known = {f.name for f in fields(cls)}
+        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in values.items() if k in known})
+
+
+# --- data ---------------------------------------------------------------------------------------
+def _label(robot: Robot, q: np.ndarray, desc: str, progress: bool) -> np.ndarray:
+    """(B,) int8 labels of configurations (B, n) by the exact check: +1 free, -1 colliding."""
+    hits = [robot.in_self_collision(x) for x in tqdm(q, desc=desc, disable=not progress, unit="cfg", mininterval=0.5)]
+    return np.where(np.array(hits, dtype=bool), COLLIDING, FREE).astype(np.int8)
+
+
+def _cached(robot: Robot, name: str, spec: dict, make) -> dict[str, np.ndarray]:
+    """Arrays from cache_dir()/selfcollision/, keyed by ``spec`` and the robot's fingerprint; else ``make()``."""
+    key = hashlib.sha256((json.dumps(spec, sort_keys=True) + robot.fingerprint).encode()).hexdigest()[:12]
+    folder = cache_dir() / "selfcollision"
+    path = folder / f"{robot.name}-{name}-{key}.npz"
+    if path.is_file():
+        with np.load(path, allow_pickle=False) as z:
+            return {k: z[k] for k in z.files}
+    arrays = make()
+    folder.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(f".{os.getpid()}.tmp.npz")
+    np.savez(tmp, **arrays)
+    tmp.replace(path)
+    return arrays
+
+
+def uniform_split(robot: Robot, split: str, count: int, seed: int, progress: bool = True) -> dict[str, np.ndarray]:
+    """``count`` configurations uniform within the limits, labelled; one independent rng stream per split.
+
+    Returns {"q": (count, n) rad/m, "y": (count,) int8, +1 free / -1 colliding}; cached.
+    """
+
+    def make():
+        q = robot.random_configurations(count, np.random.default_rng([seed, _SPLITS[split]]))
+        return {"q": q, "y": _label(robot, q, f"label {split}", progress)}
+
+    return _cached(robot, split, {"split": split, "count": count, "seed": seed}, make)
+
+
+def boundary_pairs(
+    robot: Robot, q: np.ndarray, y: np.ndarray, count: int, steps: int, progress: bool = True
+) -> dict[str, np.ndarray]:
+    """2 * count configurations next to the self-collision boundary, from labelled uniform samples.
+
+    Each colliding configuration is paired with its nearest free neighbours (normalised coordinates;
+    first neighbours of every colliding configuration, then second ones, ... until ``count`` pairs);
+    each segment is bisected ``steps`` times with the exact check and both ends of the last bracket
+    are returned: {"q": (2 count, n), "y": (2 count,) int8}, colliding ends first.
+    """
+    colliding, free = q[y == COLLIDING], q[y == FREE]
+    if count == 0 or len(colliding) == 0 or len(free) == 0:
+        return {"q": np.empty((0, robot.n)), "y": np.empty(0, np.int8)}
+    per = min(math.ceil(count / len(colliding)), len(free))
+    x = normalise(q, robot.lower, robot.upper, "symmetric")
+    _, idx = cKDTree(x[y == FREE]).query(x[y == COLLIDING], k=per)
+    idx = idx.reshape(len(colliding), per)
+    order = np.argsort(np.arange(idx.size) % per, kind="stable")[:count]  # rank-major: all 1st neighbours first
+    a, b = colliding[order // per], free[idx.ravel()[order]]  # a colliding, b free
+    for step in range(steps):
+        mid = 0.5 * (a + b)
+        hit = _label(robot, mid, f"bisect {step + 1}/{steps}", progress)[:, None] == COLLIDING
+        a, b = np.where(hit, mid, a), np.where(hit, b, mid)
+    return {"q": np.vstack([a, b]), "y": np.r_[np.full(len(a), COLLIDING), np.full(len(b), FREE)].astype(np.int8)}
+
+
+def make_dataset(robot: Robot, settings: SelfCollisionSettings, progress: bool = True) -> dict[str, np.ndarray]:
+    """Train (uniform + boundary), validation and test (plain uniform) sets, labelled and cached.
+
+    Keys: ``train_q`` (N, n), ``train_y`` (N,) int8 (+1 free, -1 colliding), ``train_boundary`` (N,) bool
+    (True for bisected samples), ``validation_q``, ``validation_y``, ``test_q``, ``test_y``.
+    """
+    s = settings
+    train = uniform_split(robot, "train", s.train, s.seed, progress)
+    spec = {"train": s.train, "seed": s.seed, "boundary": s.boundary, "steps": s.bisection_steps}
+    near = _cached(
+        robot,
+        "boundary",
+        spec,
+        lambda: boundary_pairs(robot, train["q"], train["y"], s.boundary, s.bisection_steps, progress),
+    )
+    val = uniform_split(robot, "validation", s.validation, s.seed, progress)
+    test = uniform_split(robot, "test", s.test, s.seed, progress)
+    return {
+        "train_q": np.vstack([train["q"], near["q"]]),
+        "train_y": np.r_[train["y"], near["y"]],
+        "train_boundary": np.r_[np.zeros(len(train["y"]), bool), np.ones(len(near["y"]), bool)],
+        "validation_q": val["q"],
+        "validation_y": val["y"],
+        "test_q": test["q"],
+        "test_y": test["y"],
+    }
+
+
+def normalise(q: np.ndarray, lower: np.ndarray, upper: np.ndarray, mode: str) -> np.ndarray:
+    """Configurations (B, n) to normalised coordinates: [-1, 1] ("symmetric") or [0, 1] ("unit") at the limits."""
+    unit = (q - lower) / (upper - lower)
+    return 2.0 * unit - 1.0 if mode == "symmetric" else unit
+
+
+# --- the model ----------------------------------------------------------------------------------
+@dataclass(eq=False)
+class SelfCollisionModel:
+    """The stored SVM and its score statistics; everything is a plain array or number (float64).
+
+    ``support_vectors`` (M, n) normalised coordinates, ``dual_coef`` (M,) alpha_i y_i, ``intercept`` b,
+    ``gamma`` (1 / normalised-unit^2), ``norm_lower``/``norm_upper`` (n,) rad, ``norm_mode``; ``mu``,
+    ``sigma`` of the misclassified validation scores, ``k``/``b0`` of P(s), ``threshold`` of the verdict.
+    """
+
+    robot_name: str
+    robot_fingerprint: str
+    support_vectors: np.ndarray
+    dual_coef: np.ndarray
+    intercept: float
+    gamma: float
+    norm_lower: np.ndarray
+    norm_upper: np.ndarray
+    norm_mode: str
+    mu: float
+    sigma: float
+    k: float
+    b0: float
+    threshold: float
+    metadata: dict = field(default_factory=dict)
+    _sv_scaled_t: np.ndarray = field(init=False, repr=False)
+    _sv_bias: np.ndarray = field(init=False, repr=False)
+    _coef_sv: np.ndarray = field(init=False, repr=False)
+
+    def __post_init__(self):
+        self.support_vectors = np.ascontiguousarray(self.support_vectors, dtype=np.float64)
+        self.dual_coef = np.asarray(self.dual_coef, dtype=np.float64).ravel()
+        self.norm_lower = np.asarray(self.norm_lower, dtype=np.float64)
+        self.norm_upper = np.asarray(self.norm_upper, dtype=np.float64)
+        for name in ("intercept", "gamma", "mu", "sigma", "k", "b0", "threshold"):
+            setattr(self, name, float(getattr(self, name)))
+        self.norm_mode = str(self.norm_mode)
+        M, n = self.support_vectors.shape
+        if self.dual_coef.shape != (M,) or self.norm_lower.shape != (n,) or self.norm_upper.shape != (n,):
+            raise ModelError(
+                f"inconsistent SVM arrays: support_vectors {self.support_vectors.shape}, dual_coef "
+                f"{self.dual_coef.shape}, norm_lower {self.norm_lower.shape}, "
+                f"norm_upper {self.norm_upper.shape}"
+            )
+        if self.norm_mode not in NORM_MODES:
+            raise ModelError(f"norm_mode '{self.norm_mode}' is not one of {NORM_MODES}")
+        self._sv_scaled_t = np.ascontiguousarray(2.0 * self.gamma * self.support_vectors.T)  # (n, M)
+        self._sv_bias = -self.gamma * np.einsum("ij,ij->i", self.support_vectors, self.support_vectors)
+        # [c_i, c_i x_i] (M, 1 + n): one pass over the kernel row gives the score and its gradient sum
+        self._coef_sv = np.column_stack([self.dual_coef, self.dual_coef[:, None] * self.support_vectors])
+
+    @property
+    def n(self) -> int:
+        return self.support_vectors.shape[1]
+
+    @property
+    def dx_dq(self) -> np.ndarray:
+        """(n,) derivative of the normalised coordinates by the joint values (1/rad)."""
+        return (2.0 if self.norm_mode == "symmetric" else 1.0) / (self.norm_upper - self.norm_lower)
+
+    def _scores(self, q, gradient: bool) -> tuple[np.ndarray, np.ndarray | None]:
+        try:
+            Q = validate.configurations(q, self.n)
+        except InputError:
+            raise
+        except (TypeError, ValueError) as exc:  # not numeric at all
+            raise InputError(f"q must be numeric with shape (B, {self.n}) or ({self.n},); got {q!r:.80}") from exc
+        x = normalise(Q, self.norm_lower, self.norm_upper, self.norm_mode)
+        s = np.empty(len(x))
+        g = np.empty_like(x) if gradient else None
+        rows = max(1, 2**22 // max(len(self.dual_coef), 1))  # keep each (rows, M) kernel block near 32 MB
+        for i in range(0, len(x), rows):
+            xc = x[i : i + rows]  # K = exp(-gamma |x - x_i|^2) = exp(2 gamma x.x_i - gamma |x_i|^2 - gamma |x|^2)
+            K = xc @ self._sv_scaled_t
+            K += self._sv_bias
+            K -= self.gamma * np.einsum("ij,ij->i", xc, xc)[:, None]
+            np.exp(np.minimum(K, 0.0, out=K), out=K)
+            if gradient:  # eq. 8: dS/dx = -2 gamma sum_i c_i K_i (x - x_i)
+                sums = K @ self._coef_sv
+                s_raw = sums[:, 0]
+                g[i : i + rows] = -2.0 * self.gamma * (xc * s_raw[:, None] - sums[:, 1:])
+            else:
+                s_raw = K @ self.dual_coef
+            s[i : i + rows] = s_raw + self.intercept
+        return s, None if g is None else g * self.dx_dq
+
+    def score(self, q) -> np.ndarray:
+        """(B,) SVM score S of configurations q (B, n) or (n,) (then B = 1); positive = free."""
+        return self._scores(q, gradient=False)[0]
+
+    def score_and_gradient(self, q) -> tuple[np.ndarray, np.ndarray]:
+        """S (B,) and its analytic gradient dS/dq (B, n) (1/rad) for q (B, n) or (n,)."""
+        return self._scores(q, gradient=True)
+
+    def penalty(self, s):
+        """P(s) = -1 / (1 + exp(k s + b0)) in (-1, 0), increasing: 0 deep in the free region. Same shape as s."""
+        z = self.k * _scores_array(s) + self.b0
+        return -expit(-z)
+
+    def penalty_derivative(self, s):
+        """dP/ds = k sigma(z) sigma(-z) with z = k s + b0 (> 0). Same shape as s."""
+        z = self.k * _scores_array(s) + self.b0
+        return self.k * expit(z) * expit(-z)
+
+    def is_colliding(self, q) -> bool | np.ndarray:
+        """Self-collision verdict S < threshold: a bool for q (n,), a (B,) bool array for q (B, n)."""
+        hit = self.score(q) < self.threshold
+        return bool(hit[0]) if np.ndim(q) == 1 else hit
+
+    def check_robot(self, robot: Robot) -> None:
+        """Raise ModelError unless this model was trained for ``robot`` (same name and URDF fingerprint)."""
+        if (self.robot_name, self.robot_fingerprint) != (robot.name, robot.fingerprint):
+            raise ModelError(
+                f"self-collision model is for robot '{self.robot_name}' (fingerprint "
+                f"{self.robot_fingerprint}), not for '{robot.name}' (fingerprint {robot.fingerprint})"
+            )
+
+    def save(self, folder: str | Path) -> None:
+        """Write ``selfcollision.npz`` (the plain arrays) and ``selfcollision.json`` (metadata) into ``folder``."""
+        folder = Path(folder)
+        folder.mkdir(parents=True, exist_ok=True)
+        np.savez(folder / SC_ARRAYS, **{k: np.asarray(getattr(self, k)) for k in _ARRAY_KEYS})
+        meta = {
+            "robot": self.robot_name,
+            "fingerprint": self.robot_fingerprint,
+            "support_vectors": len(self.dual_coef),
+            **self.metadata,
+        }
+        (folder / SC_META).write_text(json.dumps(meta, indent=2))
+
+    @classmethod
+    def load(cls, folder: str | Path, robot: Robot) -> SelfCollisionModel:
+        """Read a saved model without pickle; refuse one made for another robot (ModelError)."""
+        folder = Path(folder)
+        try:
+            meta = json.loads((folder / SC_META).read_text())
+            with np.load(folder / SC_ARRAYS, allow_pickle=False) as z:
+                arrays = {k: z[k] for k in _ARRAY_KEYS}
+        except (OSError, ValueError, KeyError) as exc:
+            raise ModelError(f"cannot read self-collision model {folder / SC_ARRAYS} + {SC_META}: {exc}") from exc
+        model = cls(
+            meta.get("robot", "?"),
+            meta.get("fingerprint", "?"),
+            metadata=meta,
+            **{k: v.item() if v.ndim == 0 else v for k, v in arrays.items()},
+        )
+        model.check_robot(robot)
+        if model.n != robot.n:
+            raise ModelError(f"self-collision model has {model.n} joints; robot '{robot.name}' has {robot.n}")
+        return model
+
+
+def _scores_array(s):
+    try:
+        return np.asarray(s, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"scores must be numeric; got {type(s).__name__}") from exc
+
+
+def penalty_coefficients(mu: float, sigma: float) -> tuple[float, float]:
+    """(k, b0) with P(mu - sigma) = -0.95 and P(mu + sigma) = -0.001 (closed form, eq. 9)."""
+    if not sigma > 0:
+        raise ModelError(f"sigma of the misclassified validation scores must be > 0 to set P(s); got {sigma}")
+    z_low, z_high = math.log(-1 / P_LOW - 1), math.log(-1 / P_HIGH - 1)  # z = k s + b0 at the two points
+    k = (z_high - z_low) / (2 * sigma)
+    return k, z_low - k * (mu - sigma)
+
+
+def _caught_threshold(scores: np.ndarray, labels: np.ndarray, target: float) -> float:
+    """Smallest threshold t with fraction(S < t) >= target over the colliding configurations (midpoint)."""
+    s = np.sort(scores[labels == COLLIDING])
+    j = math.ceil(target * len(s)) - 1
+    return float(0.5 * (s[j] + s[j + 1])) if j + 1 < len(s) else float(np.nextafter(s[j], np.inf))
+
+
+def _rates(scores: np.ndarray, labels: np.ndarray, threshold: float) -> dict[str, float]:
+    """accuracy, caught (colliding with S < t) and kept (free with S >= t) at threshold t."""
+    said = np.where(scores < threshold, COLLIDING, FREE)
+    colliding = labels == COLLIDING
+    return {
+        "threshold": float(threshold),
+        "accuracy": float(np.mean(said == labels)),
+        "caught": float(np.mean(said[colliding] == COLLIDING)) if colliding.any() else float("nan"),
+        "kept": float(np.mean(said[~colliding] == FREE)) if (~colliding).any() else float("nan"),
+    }
+
+
+def _table(scores: np.ndarray, labels: np.ndarray, model: SelfCollisionModel) -> dict:
+    return {
+        "configurations": len(labels),
+        "colliding": int(np.sum(labels == COLLIDING)),
+        "verdict": _rates(scores, labels, model.threshold),
+        "mu_sigma": _rates(scores, labels, model.mu - model.sigma),
+        "zero": _rates(scores, labels, 0.0),
+    }
+
+
+def evaluate(robot: Robot, model: SelfCollisionModel, q, labels) -> dict:
+    """Accuracy, caught and kept of ``model`` on configurations q (B, n) with labels (B,) (+1 free, -1 colliding).
+
+    Reported at the verdict threshold, at mu - sigma and at S = 0.
+    """
+    model.check_robot(robot)
+    Q = validate.configurations(q, robot.n)
+    y = validate.finite_array(labels, "labels", (len(Q),))
+    if not np.all(np.isin(y, (FREE, COLLIDING))):
+        raise InputError(f"labels must be +1 (free) or -1 (colliding); got values {np.unique(y)[:5]}")
+    return _table(model.score(Q), y.astype(np.int8), model)
+
+
+def evaluate_selfcollision(
+    robot: Robot, model: SelfCollisionModel, settings: SelfCollisionSettings | None = None, progress: bool = True
+) -> dict:
+    """The table on the plain uniform test set (regenerated from the settings, cached).
+
+    ``settings`` default to those stored in the model's metadata (else the defaults).
+    """
+    if settings is None:
+        settings = SelfCollisionSettings.from_dict(model.metadata.get("settings", {}))
+    test = uniform_split(robot, "test", settings.test, settings.seed, progress)
+    return {
+        "test": evaluate(robot, model, test["q"], test["y"]),
+        "seed": settings.seed,
+        "support_vectors": len(model.dual_coef),
+        "threshold_rule": model.metadata.get("threshold_rule", ""),
+    }
+
+
+# --- training -----------------------------------------------------------------------------------
+def _fit(x: np.ndarray, y: np.ndarray, C: float, gamma: float, weight: float):
+    from sklearn.svm import SVC
+
+    return SVC(kernel="rbf", C=C, gamma=gamma, class_weight={COLLIDING: weight, FREE: 1.0}, cache_size=2000).fit(x, y)
+
+
+def _from_svc(svc, robot: Robot, mode: str, metadata: dict | None = None) -> SelfCollisionModel:
+    """A model with the SVM's arrays and placeholder statistics (mu 0, sigma 1, threshold 0)."""
+    k, b0 = penalty_coefficients(0.0, 1.0)
+    return SelfCollisionModel(
+        robot.name,
+        robot.fingerprint,
+        svc.support_vectors_,
+        svc.dual_coef_[0],
+        float(svc.intercept_[0]),
+        float(svc.gamma),
+        robot.lower,
+        robot.upper,
+        mode,
+        0.0,
+        1.0,
+        k,
+        b0,
+        0.0,
+        metadata or {},
+    )
+
+
+def search(
+    robot: Robot, data: dict[str, np.ndarray], settings: SelfCollisionSettings, progress: bool = True
+) -> list[dict]:
+    """Successive-halving grid search on growing training subsets, scored on the validation set.
+
+    Stage i fits the surviving kernels on the first ``search_train[i]`` configurations of one shuffle of
+    the training set (boundary samples included); the best ``search_keep`` go on to the next stage. Rows
+    of every stage are returned, last stage first, best first within a stage: ``rows[0]`` is the choice.
+    Ranking: validation accuracy at S = 0, then fewer support vectors; the verdict threshold is calibrated
+    afterwards. Kept at the ``target_caught`` threshold is listed but not ranked on, and small subsets
+    cannot tell gamma 0.5 from 1 (Panda, 30 k: accuracy equal to 1e-5), yet on the full set gamma 1 keeps
+    0.939 against 0.919 at 0.99 caught: hence the larger last stage.
+    [0, 1] coordinates with gamma g are the same kernel as [-1, 1] with g / 4: such duplicates are fitted once.
+    """
+    s = settings
+    order = np.random.default_rng([s.seed, _SPLITS["search"]]).permutation(len(data["train_y"]))
+    grid = [(m, C, g, w) for m in s.norm_modes for C in s.Cs for g in s.gammas for w in s.colliding_weights]
+    survivors = {}  # effective kernel -> its first grid point
+    for point in grid:
+        mode, C, gamma, weight = point
+        survivors.setdefault((C, gamma / 4 if mode == "unit" else gamma, weight), point)
+    duplicates = [(p, (p[1], p[2] / 4 if p[0] == "unit" else p[2], p[3])) for p in grid if p not in survivors.values()]
+    stages = []
+    for stage, size in enumerate(s.search_train):
+        pick = order[:size]
+        rows = {}
+        for key, (mode, C, gamma, weight) in tqdm(
+            survivors.items(), desc=f"SVM search {stage + 1}/{len(s.search_train)}", disable=not progress
+        ):
+            t0 = time.perf_counter()
+            x = normalise(data["train_q"][pick], robot.lower, robot.upper, mode)
+            model = _from_svc(_fit(x, data["train_y"][pick], C, gamma, weight), robot, mode)
+            fit_s = time.perf_counter() - t0
+            scores, y = model.score(data["validation_q"]), data["validation_y"]
+            rows[key] = {
+                "stage": stage + 1,
+                "train_size": len(pick),
+                "norm_mode": mode,
+                "C": C,
+                "gamma": gamma,
+                "colliding_weight": weight,
+                "support_vectors": len(model.dual_coef),
+                "fit_s": round(fit_s, 2),
+                **{f"val_{k}_S0": v for k, v in _rates(scores, y, 0.0).items() if k != "threshold"},
+            }
+            if s.target_caught is not None:
+                t = _caught_threshold(scores, y, s.target_caught)
+                rows[key] |= {"val_threshold_at_target": t, "val_kept_at_target": _rates(scores, y, t)["kept"]}
+        if stage == 0:  # the same kernel in the other coordinates: the same result, listed for the record
+            for point, key in duplicates:
+                rows[point] = rows[key] | dict(zip(("norm_mode", "C", "gamma", "colliding_weight"), point))
+        ranked = sorted(rows.items(), key=lambda item: (-item[1]["val_accuracy_S0"], item[1]["support_vectors"]))
+        stages.append([row for _, row in ranked])
+        best = [key for key, _ in ranked if key in survivors][: s.search_keep]
+        survivors = {key: survivors[key] for key in best}
+    return [row for rows in reversed(stages) for row in rows]
+
+
+def train_selfcollision(
+    robot: Robot, settings: SelfCollisionSettings | None = None, progress: bool = True
+) -> SelfCollisionModel:
+    """Data, grid search, final fit on the whole training set, score statistics, P(s) and the table."""
+    s = settings or SelfCollisionSettings()
+    t_start = time.perf_counter()
+    data = make_dataset(robot, s, progress)
+    t_data = time.perf_counter()
+    table = search(robot, data, s, progress)
+    best = table[0]
+    t_search = time.perf_counter()
+    x = normalise(data["train_q"], robot.lower, robot.upper, best["norm_mode"])
+    model = _from_svc(
+        _fit(x, data["train_y"], best["C"], best["gamma"], best["colliding_weight"]), robot, best["norm_mode"]
+    )
+    t_fit = time.perf_counter()
+    val_s, val_y = model.score(data["validation_q"]), data["validation_y"]
+    wrong = np.where(val_s < 0, COLLIDING, FREE) != val_y
+    if wrong.sum() < 2:
+        raise ModelError(f"only {int(wrong.sum())} misclassified validation configurations: cannot set mu, sigma")
+    model.mu, model.sigma = float(val_s[wrong].mean()), float(val_s[wrong].std())
+    model.k, model.b0 = penalty_coefficients(model.mu, model.sigma)
+    if s.target_caught is None:
+        model.threshold, rule = model.mu - model.sigma, "S < mu - sigma (paper)"
+    else:
+        model.threshold = _caught_threshold(val_s, val_y, s.target_caught)
+        paper = _rates(val_s, val_y, model.mu - model.sigma)["caught"]
+        rule = (
+            f"S < t, t chosen on the validation set so that {s.target_caught} of its colliding configurations "
+            f"fall below it (the paper's mu - sigma = {model.mu - model.sigma:.4g} catches {paper:.3f} of them)"
+        )
+    accuracy = {
+        "train": _table(model.score(data["train_q"]), data["train_y"], model),
+        "validation": _table(val_s, val_y, model),
+        "test": _table(model.score(data["test_q"]), data["test_y"], model),
+    }
+    model.metadata = {
+        "kind": "rbf-svm self-collision score, positive = free",
+        "settings": asdict(s),
+        "seed": s.seed,
+        "data": {
+            "train_uniform": int(np.sum(~data["train_boundary"])),
+            "train_boundary": int(data["train_boundary"].sum()),
+            "train_colliding": int(np.sum(data["train_y"] == COLLIDING)),
+            "validation": len(val_y),
+            "test": len(data["test_y"]),
+            "labels": "exact check over the SRDF pairs (Pinocchio + coal)",
+            "validation_and_test": "plain uniform within the joint limits, independent rng streams",
+        },
+        "hyperparameters": {k: best[k] for k in ("norm_mode", "C", "gamma", "colliding_weight")},
+        "search": table,
+        "search_rule": f"successive halving: the grid fitted on {s.search_train[0]} training configurations, the "
+        f"best {s.search_keep} kernels again on the next subset sizes {list(s.search_train[1:])}; ranked by "
+        "validation accuracy at S = 0 (then fewer support vectors); the best refitted on the whole training set. "
+        "[0, 1] coordinates with gamma g are the [-1, 1] kernel with gamma g / 4: fitted once, listed twice",
+        "statistics": {
+            "mu": model.mu,
+            "sigma": model.sigma,
+            "k": model.k,
+            "b0": model.b0,
+            "threshold": model.threshold,
+            "P_at_threshold": float(model.penalty(model.threshold)),
+        },
+        "threshold_rule": rule,
+        "accuracy": accuracy,
+        "timing_s": {
+            "data": round(t_data - t_start, 1),
+            "search": round(t_search - t_data, 1),
+            "fit": round(t_fit - t_search, 1),
+            "total": round(time.perf_counter() - t_start, 1),
+        },
+        "score": "S(q) = sum_i dual_coef_i exp(-gamma ||x(q) - x_i||^2) + intercept; x = 2 (q - norm_lower) / "
+        "(norm_upper - norm_lower) - 1 (symmetric) or (q - norm_lower) / (norm_upper - norm_lower) (unit)",
+    }
+    return model
+
+
+def plot_scores(model: SelfCollisionModel, q, labels, path: str | Path) -> Path:
+    """Histogram of S for free vs colliding configurations (paper Fig. 5a), with the thresholds; a PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    s, y = model.score(q), np.asarray(labels)
+    bins = np.linspace(np.quantile(s, 0.001), np.quantile(s, 0.999), 120)
+    fig, ax = plt.subplots(figsize=(7, 4))
+    ax.hist(s[y == FREE], bins, density=True, alpha=0.6, label=f"free ({np.sum(y == FREE)})", color="tab:blue")
+    ax.hist(
+        s[y == COLLIDING], bins, density=True, alpha=0.6, label=f"colliding ({np.sum(y == COLLIDING)})", color="tab:red"
+    )
+    for value, name, style in (
+        (model.threshold, "verdict threshold", "-"),
+        (model.mu - model.sigma, "mu - sigma", "--"),
+        (model.mu + model.sigma, "mu + sigma", ":"),
+        (0.0, "S = 0", "-."),
+    ):
+        ax.axvline(value, color="k", linestyle=style, linewidth=1, label=f"{name} ({value:.2f})")
+    ax.set_xlabel("SVM score S(q)  (positive = free)")
+    ax.set_ylabel("density")
+    ax.set_title(f"{model.robot_name}: self-collision scores on {len(y)} uniform test configurations")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path

@@ -1,0 +1,1 @@
+"""Planning: OMPL seeds, trajectory optimisation, exact verification, IK, results."""

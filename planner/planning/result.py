@@ -1,0 +1,147 @@
+"""``PlanResult``: what ``planner.solve`` returns, and how it is written (JSON, CSV, .npz)."""
+
+from __future__ import annotations
+
+import csv
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError
+
+STATUSES = (
+    "success",
+    "invalid_start",
+    "invalid_goal",
+    "seed_failed",
+    "solver_failed",
+    "verification_failed",
+    "ik_failed",
+)
+
+
+@dataclass
+class PlanResult:
+    """A plan and its verdict. ``success`` is true only when the exact geometry checked the whole path."""
+
+    success: bool
+    status: str  # one of STATUSES
+    q: np.ndarray  # (M, n) rad, waypoints from start to goal (empty when planning failed)
+    t: np.ndarray  # (M,) s, time from start of each waypoint (velocity limits respected)
+    joint_names: list[str]
+    min_clearance: float  # m, exact clearance along the checked path (nan if not checked)
+    cost: float  # eq. 10 cost: sum over steps and bodies of squared body-origin displacement, m^2
+    timings: dict[str, float] = field(default_factory=dict)  # s: seed, optimise, verify, total
+    message: str = ""  # human-readable detail of the status
+    info: dict = field(default_factory=dict)  # counts: checks, solver iterations, source of the path
+
+    def __post_init__(self):
+        if self.status not in STATUSES:
+            raise InputError(f"status '{self.status}' is not one of {STATUSES}")
+
+    @classmethod
+    def failure(
+        cls, status: str, message: str, joint_names: list[str], timings: dict | None = None, info: dict | None = None
+    ) -> PlanResult:
+        """A result without a path: ``success`` false, no waypoints, clearance and cost not defined."""
+        n = len(joint_names)
+        return cls(
+            success=False,
+            status=status,
+            q=np.zeros((0, n)),
+            t=np.zeros(0),
+            joint_names=list(joint_names),
+            min_clearance=np.nan,
+            cost=np.nan,
+            timings=dict(timings or {}),
+            message=message,
+            info=dict(info or {}),
+        )
+
+    def to_dict(self) -> dict:
+        """JSON shaped like a ROS trajectory_msgs/JointTrajectory plus the result fields."""
+        return {
+            "joint_names": list(self.joint_names),
+            "points": [
+                {"positions": [float(v) for v in q], "time_from_start": float(t)} for q, t in zip(self.q, self.t)
+            ],
+            "success": bool(self.success),
+            "status": self.status,
+            "message": self.message,
+            "min_clearance": _num(self.min_clearance),
+            "cost": _num(self.cost),
+            "timings": {k: float(v) for k, v in self.timings.items()},
+            "info": self.info,
+        }
+
+    def save(self, path: str | Path) -> Path:
+        """Write ``.json``, ``.csv`` (t, q1..qn) or ``.npz`` by the file's suffix."""
+        path = Path(path)
+        suffix = path.suffix.lower()
+        if suffix not in (".json", ".csv", ".npz"):
+            raise InputError(f"plan file '{path}' must end in .json, .csv or .npz")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        if suffix == ".json":
+            path.write_text(json.dumps(self.to_dict(), indent=1))
+        elif suffix == ".csv":
+            with path.open("w", newline="") as f:
+                writer = csv.writer(f)
+                writer.writerow(["t", *self.joint_names])
+                writer.writerows([[float(t), *map(float, q)] for t, q in zip(self.t, self.q)])
+        else:
+            np.savez(
+                path,
+                q=self.q,
+                t=self.t,
+                joint_names=np.array(self.joint_names),
+                success=self.success,
+                status=np.array(self.status),
+                min_clearance=self.min_clearance,
+                cost=self.cost,
+            )
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path) -> PlanResult:
+        """Read a plan written by ``save`` as JSON."""
+        data = json.loads(Path(path).read_text())
+        q = np.array([p["positions"] for p in data["points"]], dtype=float).reshape(-1, len(data["joint_names"]))
+        t = np.array([p["time_from_start"] for p in data["points"]], dtype=float)
+        return cls(
+            data["success"],
+            data["status"],
+            q,
+            t,
+            data["joint_names"],
+            _den(data["min_clearance"]),
+            _den(data["cost"]),
+            data.get("timings", {}),
+            data.get("message", ""),
+            data.get("info", {}),
+        )
+
+
+def _num(x: float):
+    return None if x is None or not np.isfinite(x) else float(x)
+
+
+def _den(x):
+    return float("nan") if x is None else float(x)
+
+
+def time_parametrise(q: np.ndarray, velocity_limits: np.ndarray, scale: float = 0.5) -> np.ndarray:
+    """(M,) times: each segment takes as long as its slowest joint needs at ``scale`` x its velocity limit."""
+    if len(q) == 0:
+        return np.zeros(0)
+    steps = np.abs(np.diff(q, axis=0)) / (scale * velocity_limits)
+    return np.concatenate([[0.0], np.cumsum(steps.max(axis=1))])
+
+
+def path_cost(robot, q: np.ndarray) -> float:
+    """Eq. 10 cost of a path (M, n): sum over consecutive waypoints and bodies of |body origin step|^2."""
+    if len(q) < 2:
+        return 0.0
+    origins = np.array([robot.body_poses(x)[:, :3, 3] for x in q])
+    return float(np.sum(np.diff(origins, axis=0) ** 2))

@@ -1,0 +1,258 @@
+"""The trajectory optimiser's constraint rows and their Jacobian in NumPy, handed to IPOPT as one callback.
+
+The same arithmetic as the CasADi twin's ``SymbolicModel.body_rows`` and ``score_and_gradient``
+(tests hold them equal), evaluated in a few batched array operations per body instead of a CasADi
+graph of one small node group per (location, body): on the shelf problems with ~1,000 rows the graph
+cost 5 ms per evaluation and 16 ms per Jacobian, and 0.2-0.7 s to build per NLP (measured).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import casadi as ca
+import numpy as np
+
+from ..cache import Cache
+from ..learned.sdf.activations import mlp
+from ..learned.sdf.network import SPHERE_EPS
+from ..robot.kinematics import point_jacobian
+
+
+class BodyNetworks:
+    """A ``LinkSDF``'s per-body networks in float64 NumPy, for points in each body's own frame."""
+
+    def __init__(self, model):
+        arrays = model.net.to_arrays()
+        count = model.net.layers + 1
+        self.act = model.net.act
+        self.W = [arrays[f"W{i}"].astype(np.float64) for i in range(count)]  # (K, a, b)
+        self.b = [arrays[f"b{i}"].astype(np.float64).reshape(len(self.W[i]), 1, -1) for i in range(count)]
+        self.centre = arrays["centre"].astype(np.float64)
+        self.radius = arrays["radius"].astype(np.float64)
+        self.scale = arrays["scale"].astype(np.float64)
+
+    def distance(self, k: int, p_body: np.ndarray) -> np.ndarray:
+        """Distance (m,) of body k to body-frame points (m, 3)."""
+        return self.distance_and_gradient(k, p_body, grad=False)[0]
+
+    def near_pairs(self, poses: np.ndarray, P: np.ndarray, cutoff: float, tree=None):
+        """All (location, body, point, distance) with the point within ``cutoff`` of the body's bounding
+        sphere, for poses (L, K, 4, 4) and world points P (N, 3). Candidates come from a k-d tree over P
+        (``scipy.spatial.cKDTree``, built here if not given): the pairs near the arm are a few percent of
+        all L K N, which a dense screening product paid for in full (measured: 25 ms of 52 per call)."""
+        from scipy.spatial import cKDTree
+
+        L, K = poses.shape[:2]
+        R, t = poses[..., :3, :3], poses[..., :3, 3]
+        centres = (np.einsum("lkij,kj->lki", R, self.centre) + t).reshape(-1, 3)  # (L K, 3)
+        tree = cKDTree(P) if tree is None else tree
+        hits = tree.query_ball_point(centres, np.tile(self.radius, L) + cutoff)
+        counts = np.fromiter((len(h) for h in hits), dtype=np.intp, count=len(hits))
+        lk = np.repeat(np.arange(L * K), counts)
+        point = np.fromiter((i for h in hits for i in h), dtype=np.intp, count=int(counts.sum()))
+        loc, body = lk // K, lk % K
+        dist = np.empty(len(point))
+        for k in np.unique(body):
+            sel = np.flatnonzero(body == k)
+            p_body = np.einsum("mji,mj->mi", R[loc[sel], k], P[point[sel]] - t[loc[sel], k])
+            dist[sel] = self.distance(k, p_body)
+        return loc, body, point, dist
+
+    def distance_and_gradient(self, k: int, p_body: np.ndarray, grad: bool = True):
+        """Distance (m,) of body k to body-frame points (m, 3) and, if ``grad``, its gradient w.r.t. the points
+        (m, 3) (``activations.mlp``; the network's input scaling cancels its output scaling)."""
+        rel = p_body - self.centre[k]
+        norm = np.sqrt(np.einsum("ij,ij->i", rel, rel) + SPHERE_EPS**2)
+        weights, biases = [W[k] for W in self.W], [b[k] for b in self.b]
+        with np.errstate(over="ignore"):
+            res, g = mlp(rel / self.scale[k], weights, biases, self.act, np, grad)
+        d = norm - self.radius[k] + self.scale[k] * res
+        return d, None if g is None else g + rel / norm[:, None]
+
+
+class TrajectoryRows:
+    """Rows d(q(tau)) >= eps for active (location, body, points) groups and S(q(tau)) >= s_min rows.
+
+    ``entries``: (location, body, point indices) with body -1 for a location's S row. A group's row
+    is the soft minimum of its points' distances, -t log sum exp(-d_i / t) with t = ``temperature``:
+    smooth, never above the smallest d_i (so the row is conservative), and within t log(m) of it. One
+    row per group keeps IPOPT's systems small (the per-point rows it replaces were 8x as many).
+    ``temperature=None``: one row per point instead. Rows come in the twin's order
+    (``TrajectoryOptimiser._twin_rows``): by location, bodies ascending, the S row last.
+    A location tau sits between waypoints floor(tau) and floor(tau) + 1 with weight tau - floor(tau);
+    the Jacobian is taken in X, the interior waypoints (T - 2, n) flattened, with its sparsity fixed
+    at construction (each row touches the n joints of at most two waypoints).
+    """
+
+    def __init__(self, model, start, goal, T: int, taus, entries, cloud: np.ndarray, temperature: float | None = None):
+        self.model, self.robot = model, model.robot
+        self.start, self.goal, self.T = np.asarray(start, float), np.asarray(goal, float), T
+        self.nets = body_networks(model)
+        self.temperature = temperature
+        n, K = self.robot.n, self.robot.K
+        taus = np.asarray(taus, float)
+        terms, row_loc, row_body = [], [], []  # terms: (row, location, body, point)
+        for i, k, idx in sorted(entries, key=lambda e: (e[0], e[1] if e[1] >= 0 else K)):
+            points = [0] if k < 0 else list(np.asarray(idx, int))
+            groups = [points] if k < 0 or temperature is not None else [[p] for p in points]
+            for group in groups:
+                terms += [(len(row_loc), i, k, p) for p in group]
+                row_loc.append(i)
+                row_body.append(k)
+        self.row_of = np.array([t[0] for t in terms], dtype=int)
+        self.loc = np.array(row_loc, dtype=int)  # per row
+        self.body = np.array(row_body, dtype=int)
+        self.term_body = np.array([t[2] for t in terms], dtype=int)
+        self.points = cloud[[t[3] for t in terms]] if len(cloud) and terms else np.zeros((len(terms), 3))
+        self.starts = np.flatnonzero(np.r_[True, np.diff(self.row_of) != 0]) if terms else np.zeros(0, int)
+        self.self_rows = np.flatnonzero(self.body < 0)
+        self.self_terms = self.starts[self.self_rows]
+        self.n_self = len(self.self_rows)
+        self.n_collision = len(row_loc) - self.n_self
+        self.used = np.unique(self.loc)  # the locations any row needs, and each row's index into them
+        self.slot = np.searchsorted(self.used, self.loc)
+        lo = np.floor(taus[self.used]).astype(int)
+        self.lo, self.w = lo, taus[self.used] - lo
+        self.hi = np.minimum(lo + 1, T - 1)
+        self.by_body = {k: np.flatnonzero(self.term_body == k) for k in np.unique(self.term_body) if k >= 0}
+        # sparsity in triplet order: every row's lo block, then every row's hi block
+        r_lo, r_hi = self.lo[self.slot], self.hi[self.slot]
+        w_row = self.w[self.slot]
+        self._lo_rows = np.flatnonzero((r_lo >= 1) & (r_lo <= T - 2))
+        self._hi_rows = np.flatnonzero((w_row > 0) & (r_hi >= 1) & (r_hi <= T - 2))
+        rr, cc = [], []
+        for sel, wp in ((self._lo_rows, r_lo), (self._hi_rows, r_hi)):
+            rr.append(np.repeat(sel, n))
+            cc.append(((wp[sel] - 1)[:, None] * n + np.arange(n)).ravel())
+        rr, cc = np.concatenate(rr).astype(int), np.concatenate(cc).astype(int)
+        self.sparsity, mapping = ca.Sparsity.triplet(self.size, n * (T - 2), rr.tolist(), cc.tolist(), True)
+        self._order = np.argsort(np.asarray(mapping))  # triplet position of each nonzero (CCS order)
+
+    @property
+    def size(self) -> int:
+        return len(self.loc)
+
+    def configurations(self, X: np.ndarray) -> np.ndarray:
+        """(U, n) configurations at the used locations for interior waypoints X (n (T - 2),)."""
+        Q = np.vstack([self.start, np.asarray(X, float).reshape(self.T - 2, -1), self.goal])
+        return (1 - self.w)[:, None] * Q[self.lo] + self.w[:, None] * Q[self.hi]
+
+    def evaluate(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Rows (R,) and the Jacobian's nonzeros in ``sparsity`` order (nnz,) at X."""
+        model, n = self.model, self.robot.n
+        configs = self.configurations(X)
+        poses, axes, origins = self.robot.batch_kinematics(configs)
+        revolute = self.robot.chain.revolute
+        term_slot = self.slot[self.row_of]
+        d, J = np.empty(len(self.row_of)), np.empty((len(self.row_of), n))
+        for k, terms in self.by_body.items():
+            u, P = term_slot[terms], self.points[terms]
+            R, t = poses[u, k, :3, :3], poses[u, k, :3, 3]
+            dk, g_body = self.nets.distance_and_gradient(k, np.einsum("mji,mj->mi", R, P - t))
+            g = np.einsum("mij,mj->mi", R, g_body)  # world gradient of d in the point
+            d[terms] = dk
+            J[terms] = point_jacobian(g, P, axes[u], origins[u], revolute, model.ancestors[k])
+        if self.n_self:
+            d[self.self_terms], J[self.self_terms] = model.selfcollision.score_and_gradient(
+                configs[self.slot[self.self_rows]]
+            )
+        g_rows, J_q = self._reduce(d, J)
+        w_row = self.w[self.slot]
+        values = np.concatenate(
+            [
+                ((1 - w_row[self._lo_rows])[:, None] * J_q[self._lo_rows]).ravel(),
+                (w_row[self._hi_rows][:, None] * J_q[self._hi_rows]).ravel(),
+            ]
+        )
+        return g_rows, values[self._order]
+
+    def _reduce(self, d: np.ndarray, J: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per-row soft minimum of the terms and its Jacobian (softmax-weighted term Jacobians)."""
+        if self.temperature is None or len(d) == self.size:
+            return d, J
+        t, starts = self.temperature, self.starts
+        low = np.minimum.reduceat(d, starts)
+        e = np.exp(-(d - low[self.row_of]) / t)
+        total = np.add.reduceat(e, starts)
+        weight = e / total[self.row_of]
+        return low - t * np.log(total), np.add.reduceat(weight[:, None] * J, starts, axis=0)
+
+
+body_networks: Cache[object, BodyNetworks] = Cache(BodyNetworks, "NumPy networks by model")
+"""``body_networks(model)``: the model's networks in NumPy, converted once per model."""
+
+
+class NumericRows(ca.Callback):
+    """Constraint rows g(x) with an explicit Jacobian of fixed sparsity, both from one Python evaluation.
+
+    ``evaluate(x) -> (g (m,), J as a DM of ``sparsity``)``; the last point is remembered, since IPOPT
+    asks for the rows and their Jacobian at the same x.
+    """
+
+    def __init__(self, name: str, nx: int, sparsity: ca.Sparsity, evaluate: Callable):
+        ca.Callback.__init__(self)
+        self._nx, self._sparsity, self._evaluate = nx, sparsity, evaluate
+        self._x: np.ndarray | None = None
+        self._g = self._J = None
+        self._jac = _Jacobian(f"{name}_jac", self)
+        self.construct(name, {"enable_fd": False})
+
+    def at(self, x) -> tuple[ca.DM, ca.DM]:
+        x = np.asarray(x, float).ravel()
+        if self._x is None or not np.array_equal(x, self._x):
+            g, J = self._evaluate(x)
+            self._x, self._g, self._J = x.copy(), ca.DM(g), J
+        return self._g, self._J
+
+    def get_n_in(self) -> int:
+        return 1
+
+    def get_n_out(self) -> int:
+        return 1
+
+    def get_sparsity_in(self, i: int) -> ca.Sparsity:
+        return ca.Sparsity.dense(self._nx, 1)
+
+    def get_sparsity_out(self, i: int) -> ca.Sparsity:
+        return ca.Sparsity.dense(self._sparsity.size1(), 1)
+
+    def eval(self, arg):
+        return [self.at(arg[0])[0]]
+
+    def has_jacobian(self) -> bool:
+        return True
+
+    def has_jac_sparsity(self, oind: int, iind: int) -> bool:
+        return True
+
+    def get_jac_sparsity(self, oind: int, iind: int, symmetric: bool) -> ca.Sparsity:
+        return self._sparsity
+
+    def get_jacobian(self, name, inames, onames, opts):
+        x, out = ca.MX.sym("x", self._nx), ca.MX.sym("out", self._sparsity.size1())
+        return ca.Function(name, [x, out], [self._jac(x)], inames, onames, opts)
+
+
+class _Jacobian(ca.Callback):
+    """The Jacobian output of a ``NumericRows``."""
+
+    def __init__(self, name: str, rows: NumericRows):
+        ca.Callback.__init__(self)
+        self._rows = rows
+        self.construct(name, {})
+
+    def get_n_in(self) -> int:
+        return 1
+
+    def get_n_out(self) -> int:
+        return 1
+
+    def get_sparsity_in(self, i: int) -> ca.Sparsity:
+        return ca.Sparsity.dense(self._rows._nx, 1)
+
+    def get_sparsity_out(self, i: int) -> ca.Sparsity:
+        return self._rows._sparsity
+
+    def eval(self, arg):
+        return [self._rows.at(arg[0])[1]]

@@ -1,0 +1,386 @@
+"""``planner.solve``: seed (OMPL), optimise (IPOPT on the learned distance), verify (exact geometry)."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .. import validate
+from ..errors import InputError
+from ..learned.model import CollisionModel, shared_model
+from ..world.cloud import estimate_radius, filter_robot, voxel_downsample, within_reach
+from ..world.scene import Scene, surface_area
+from .result import PlanResult, path_cost, time_parametrise
+from .seed import SeedSettings, plan_joint_path, resample
+from .trajopt import TrajectoryOptimiser, TrajOptSettings
+from .verify import PathChecker, Verification
+
+REACH_MARGIN = 0.1  # m: cloud points kept beyond the robot's reach (> r + every margin a check or repair uses)
+
+
+@dataclass(frozen=True)
+class PlanOptions:
+    trajopt: TrajOptSettings = field(default_factory=TrajOptSettings)
+    seed: SeedSettings = field(default_factory=SeedSettings)
+    seed_validity: str = "exact"  # "exact" (coal / libigl) or "learned" (D > seed_clearance)
+    seed_clearance: float = 0.0  # m, extra clearance the seed's states must keep (learned validity)
+    seed_attempts: int = 3  # new OMPL seeds after a failed seed or a failed optimisation
+    refine_attempts: int = 4  # repairs after a failed verification: re-solves constrained where it failed
+    cloud_density: float = 1500.0  # points per m^2 sampled from a scene when no cloud is given
+    verify_resolution: float = 0.01  # m of body motion between exact self-collision checks
+    fallback_to_seed: bool = True  # return the exact-verified seed path if optimisation cannot verify
+    time_limit: float = 10.0  # s: no new seed or re-solve starts after this
+    cloud_radius: float | None = None  # m, r of the cloud certificate; None: estimated from the cloud's spacing
+    cloud_cell: float = 0.015  # m, voxel cell of the cloud the learned rows see (the exact check sees every point)
+    cloud_clearance: float = 0.015  # m, learned clearance asked beyond r in the path's interior
+    cloud_ramp: float = 0.025  # m per waypoint: the learned clearance's growth away from the endpoints, with a
+    # cloud (the certificate's rho grows up to 0.03 m/rad x 0.35 rad steps = 1.05 cm per waypoint; the trajopt
+    # default 1 cm left paths creeping along r near the goal on the tuning problems, 2.5 cm did not). Looser
+    # values (2.5 cm cells, r + 1 cm, 1.5 cm, floor r + 3 mm) planned 10-20 % faster on MBM 0001-0003 but let
+    # 1 of 45 surface-cloud paths on 0004-0010 touch a true surface between samples: kept conservative
+    cloud_floor: float = 0.005  # m beyond r: the learned clearance asked wherever the seed ran closer
+    self_filter: bool = True  # remove the cloud points on the robot at the start configuration
+    self_filter_padding: float = 0.02  # m
+
+    def __post_init__(self):
+        if self.seed_validity not in ("exact", "learned"):
+            raise InputError(f"seed_validity must be 'exact' or 'learned'; got {self.seed_validity!r}")
+        if self.cloud_radius is not None and not (np.isfinite(self.cloud_radius) and self.cloud_radius >= 0):
+            raise InputError(f"cloud_radius must be None (estimate) or a length >= 0 in m; got {self.cloud_radius}")
+        for name in ("cloud_cell", "cloud_clearance", "cloud_ramp", "cloud_floor", "self_filter_padding"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value >= (0 if name != "cloud_cell" else 1e-4)):
+                raise InputError(
+                    f"{name} must be a finite length in m (cloud_cell >= 0.1 mm, others >= 0); got {value}"
+                )
+
+
+def solve(
+    start,
+    goal,
+    pointcloud=None,
+    *,
+    robot: str | CollisionModel = "panda",
+    scene: Scene | None = None,
+    options: PlanOptions | None = None,
+) -> PlanResult:
+    """Plan from start (n,) to goal around ``pointcloud`` (N, 3) and/or the primitives of ``scene``.
+
+    ``goal``: a joint configuration (n,), a 4x4 world-from-tool transform, or a ``planner.Pose``; pose
+    goals go through collision-aware IK and the solutions are planned to in order until one verifies.
+    ``success`` is true only when the exact geometry certified the whole returned path.
+    """
+    options = options or PlanOptions()
+    model = robot if isinstance(robot, CollisionModel) else shared_model(robot)
+    from .ik import Pose, as_pose, ik
+
+    if not (isinstance(goal, Pose) or np.shape(goal) == (4, 4)):
+        return _solve_joint(model, start, goal, pointcloud, scene, options)
+    t_start = time.perf_counter()
+    start = validate.configuration(start, model.robot.n, "start")
+    found = ik(model, as_pose(goal), pointcloud, scene=scene, start=start)
+    if not found.success:
+        pos, rot = found.best_residual
+        return PlanResult.failure(
+            "ik_failed",
+            f"no verified IK solution: best residual {pos * 1e3:.2f} mm, {rot:.4f} rad",
+            model.robot.joint_names,
+            timings={"ik": found.timings.get("total", 0.0), "total": time.perf_counter() - t_start},
+        )
+    result = None
+    for i, q_goal in enumerate(found.solutions):
+        result = _solve_joint(model, start, q_goal, pointcloud, scene, options)
+        result.info["ik_solution"] = i
+        if result.success:
+            break
+    result.timings["ik"] = found.timings.get("total", 0.0)
+    result.timings["total"] = time.perf_counter() - t_start
+    return result
+
+
+def _solve_joint(model: CollisionModel, start, goal, pointcloud, scene: Scene | None, options: PlanOptions):
+    """``solve`` for a joint-space goal: inputs checked, the cloud prepared, the endpoints judged, then up to
+    ``seed_attempts`` seeds, each optimised and repaired (``_Attempts``)."""
+    t_start = time.perf_counter()
+    rob = model.robot
+    start = validate.configuration(start, rob.n, "start")
+    goal = validate.configuration(goal, rob.n, "goal")
+    cloud = validate.cloud(pointcloud, "pointcloud")
+    info: dict = {"seeds": 0, "solves": 0, "iterations": 0, "exact_checks": 0}
+    cloud, radius, learned_cloud, tree = _prepare_cloud(rob, cloud, start, options, info)
+    if scene is not None and len(scene.obstacles):
+        samples = scene.pointcloud(options.cloud_density, seed=options.seed.seed)
+        learned_cloud = np.vstack([learned_cloud, samples])
+    checker = PathChecker(
+        rob, scene.obstacles if scene is not None else None, cloud, cloud_radius=radius, cloud_tree=tree
+    )
+    attempts = _Attempts(model, checker, start, goal, learned_cloud, scene, options, radius, info, t_start)
+    failure = _endpoint_failure(rob, checker, start, goal, radius, info)
+    return attempts.fail(*failure) if failure else attempts.run()
+
+
+def _endpoint_failure(robot, checker: PathChecker, start, goal, radius: float, info: dict) -> tuple[str, str] | None:
+    """(status, message) when start or goal is outside the limits, in self-collision or touching an obstacle;
+    records their exact clearances (and which sit within the cloud radius) in ``info``."""
+    for name, q in (("start", start), ("goal", goal)):
+        bad = np.flatnonzero((q < robot.lower) | (q > robot.upper))
+        if bad.size:
+            j = int(bad[0])
+            limits = f"[{robot.lower[j]:.4f}, {robot.upper[j]:.4f}]"
+            return f"invalid_{name}", f"{name}[{j}] = {q[j]:.4f} is outside the joint limits {limits}"
+        if robot.in_self_collision(q):
+            return f"invalid_{name}", f"{name} is in self-collision (exact check)"
+        c = checker.clearance(q)
+        if c <= 0:
+            return f"invalid_{name}", f"{name} touches an obstacle (exact clearance {c * 1e3:.2f} mm)"
+        info[f"{name}_clearance"] = float(c)
+        if checker.cloud is not None and c < radius:
+            info.setdefault("endpoints_within_radius", []).append(name)
+    return None
+
+
+class _Attempts:
+    """One ``solve``'s seeds, optimisations and repairs, with the state they share: timings, counts, the
+    exact checks already made (a trajectory is checked once) and the first seed found (the fallback)."""
+
+    def __init__(self, model, checker, start, goal, learned_cloud, scene, options, radius, info, t_start):
+        self.model, self.robot, self.checker = model, model.robot, checker
+        self.start, self.goal, self.learned_cloud, self.scene = start, goal, learned_cloud, scene
+        self.options, self.radius, self.info, self.t_start = options, radius, info, t_start
+        self.timings = {"seed": 0.0, "optimise": 0.0, "verify": 0.0}
+        self.checks: dict[bytes, Verification] = {}
+        self.best_seed: np.ndarray | None = None
+
+    def out_of_time(self) -> bool:
+        return time.perf_counter() - self.t_start > self.options.time_limit
+
+    def run(self) -> PlanResult:
+        options = self.options
+        for attempt in range(options.seed_attempts):
+            if self.out_of_time():
+                break
+            raw = self.seed(attempt)
+            if raw is None:
+                continue
+            self.best_seed = raw if self.best_seed is None else self.best_seed
+            result = self.optimise_and_repair(raw)
+            if result is not None:
+                return result
+        if self.best_seed is None:
+            return self.fail("seed_failed", f"OMPL found no path in {options.seed_attempts} attempts")
+        if options.fallback_to_seed:
+            t0 = time.perf_counter()
+            check = self.checker.verify(self.best_seed, options.verify_resolution)
+            self.timings["verify"] += time.perf_counter() - t0
+            if check.ok:
+                self.info["source"] = "seed"
+                return self.succeed(self.best_seed, check)
+        return self.fail(
+            "verification_failed", self.info.get("last_failure", "no optimised path passed the exact check")
+        )
+
+    def valid(self, q: np.ndarray) -> bool:
+        """The seed's state check: exact (the default) or the learned distance."""
+        options, rob = self.options, self.robot
+        if options.seed_validity == "learned":
+            if rob.in_self_collision(q):
+                return False
+            cloud = self.learned_cloud
+            return len(cloud) == 0 or float(self.model.distance(q, cloud).min()) > options.seed_clearance
+        return self.checker.seed_valid(q)
+
+    def seed(self, attempt: int) -> np.ndarray | None:
+        """The straight line if it verifies (first attempt), else an OMPL path; None when OMPL found none."""
+        options, t0 = self.options, time.perf_counter()
+        straight = np.vstack([self.start, self.goal])
+        if attempt == 0 and self.checker.verify(straight, options.verify_resolution).ok:
+            raw = straight
+            self.info["straight_line"] = True
+        else:
+            seed_settings = replace(options.seed, seed=options.seed.seed + attempt)
+            raw = plan_joint_path(self.robot, self.start, self.goal, self.valid, seed_settings)
+        self.info["seeds"] += 1
+        self.timings["seed"] += time.perf_counter() - t0
+        return raw
+
+    def verify(self, Q: np.ndarray) -> Verification:
+        """The exact check of Q, timed and counted; a trajectory is checked once."""
+        key = Q.tobytes()
+        if key not in self.checks:
+            t0 = time.perf_counter()
+            self.checks[key] = self.checker.verify(Q, self.options.verify_resolution, every_failure=True)
+            self.timings["verify"] += time.perf_counter() - t0
+            self.info["exact_checks"] += self.checks[key].checks + self.checks[key].self_checks
+        return self.checks[key]
+
+    def trajopt_settings(self, raw: np.ndarray) -> TrajOptSettings:
+        """The optimiser's settings for this seed: enough waypoints, and with a cloud the certificate's needs."""
+        options = self.options
+        settings = replace(options.trajopt, waypoints=waypoints_for(self.robot, raw, options.trajopt))
+        if self.checker.cloud is None:
+            return settings
+        T = settings.waypoints  # near the endpoints the certificate's rho climbs to r within a few segments
+        ends = tuple(t + f for t in (0, 1, T - 3, T - 2) for f in (0.25, 0.75))
+        return replace(
+            settings,
+            clearance=max(settings.clearance, self.radius + options.cloud_clearance),
+            ramp=max(settings.ramp, options.cloud_ramp),
+            # the seed keeps no margin: without a floor at r the rows could never ask more than it had
+            floor=None if settings.floor is None else max(settings.floor, self.radius + options.cloud_floor),
+            extra_locations=settings.extra_locations + ends,
+        )
+
+    def optimise_and_repair(self, raw: np.ndarray) -> PlanResult | None:
+        """Optimise the seed; after a failed exact check, re-solve from the failed trajectory with the surface
+        around each failure added and the failing places constrained. The first verified trajectory, or None."""
+        options, info = self.options, self.info
+        settings = self.trajopt_settings(raw)
+        Q0 = resample(raw, settings.waypoints)
+        for refine in range(options.refine_attempts + 1):
+            if refine and self.out_of_time():
+                break
+            t0, verify_before = time.perf_counter(), self.timings["verify"]
+            optimiser = TrajectoryOptimiser(self.model, self.start, self.goal, self.learned_cloud, settings)
+            result = optimiser.solve(Q0, accept=lambda Q: self.verify(Q).ok)
+            self.timings["optimise"] += time.perf_counter() - t0 - (self.timings["verify"] - verify_before)
+            info["solves"] += 1
+            info["iterations"] += result.iterations
+            info["active_pairs"] = result.active_pairs
+            info["solver_status"] = result.status
+            check = self.verify(result.q)
+            if check.ok:
+                info["source"] = "optimised" if not refine else f"optimised (repaired {refine}x)"
+                return self.succeed(result.q, check)
+            for Q in reversed(result.history[-3:]):  # the last accepted rounds' trajectories, newest first
+                earlier = self.verify(Q)
+                if earlier.ok:
+                    info["source"] = "optimised (an earlier round)"
+                    return self.succeed(Q, earlier)
+            info["last_failure"] = check.reason
+            self.add_failure_surfaces(check)
+            settings = repair_settings(settings, check)
+            Q0 = result.q
+        return None
+
+    def add_failure_surfaces(self, check: Verification) -> None:
+        """The surface near each failure joins the rows' cloud: the primitive's own where the scene was given
+        (the samples had no point near the contact), the full cloud where the voxel means were too coarse."""
+        if self.scene is not None and check.witnesses:
+            self.learned_cloud = np.vstack([self.learned_cloud, *_patches(self.scene, check.witnesses)])
+        if check.cloud_witnesses:
+            self.learned_cloud = np.vstack([self.learned_cloud, *_cloud_patches(self.checker, check.cloud_witnesses)])
+
+    def fail(self, status: str, message: str) -> PlanResult:
+        self.timings["total"] = time.perf_counter() - self.t_start
+        return PlanResult.failure(status, message, self.robot.joint_names, self.timings, self.info)
+
+    def succeed(self, q: np.ndarray, check: Verification) -> PlanResult:
+        return _success(self.robot, q, check, self.timings, self.t_start, self.info)
+
+
+def _prepare_cloud(robot, cloud: np.ndarray, start: np.ndarray, options: PlanOptions, info: dict):
+    """(cloud the exact check judges, its radius r, cloud the learned rows see, a k-d tree over the first):
+    the self filter at the start, r given or estimated, voxel means for the rows. Counts go into ``info``."""
+    if len(cloud) == 0:
+        return cloud, 0.0, cloud, None
+    info["cloud_points"] = len(cloud)
+    if options.self_filter:
+        kept = filter_robot(cloud, robot, start, options.self_filter_padding)
+        info["self_filter_removed"] = len(cloud) - len(kept)
+        cloud = kept
+    given = options.cloud_radius
+    margin = REACH_MARGIN if given is None else max(REACH_MARGIN, given + 0.07)  # estimated r <= 3 cm
+    reach = within_reach(robot, cloud, margin)  # points no configuration can come near: exact to drop
+    info["beyond_reach_removed"] = int(len(cloud) - reach.sum())
+    cloud = cloud[reach]
+    if len(cloud) == 0:
+        return cloud, 0.0, cloud, None
+    tree = cKDTree(cloud)
+    radius = estimate_radius(cloud, tree=tree) if given is None else float(given)
+    info["cloud_radius"] = radius
+    info["cloud_radius_source"] = "estimated" if given is None else "given"
+    learned, _ = voxel_downsample(cloud, options.cloud_cell)
+    info["learned_points"] = len(learned)
+    return cloud, radius, learned, tree
+
+
+def _cloud_patches(checker: PathChecker, witnesses: list[np.ndarray], radius: float = 0.02) -> list[np.ndarray]:
+    """Every cloud point within ``radius`` of each witness: the rows see the full cloud where it failed."""
+    tree = checker.cloud_collision.tree
+    return [checker.cloud[tree.query_ball_point(w, radius)].reshape(-1, 3) for w in witnesses]
+
+
+def repair_settings(settings: TrajOptSettings, check: Verification) -> TrajOptSettings:
+    """Settings for the re-solve after a failed exact check: constrain everywhere it failed (and a quarter
+    waypoint either side); a self-collision the verdict let through also asks for a score margin."""
+    spots = check.positions or [settings.waypoints / 2]
+    return replace(
+        settings,
+        extra_locations=settings.extra_locations + tuple(at + d for at in spots for d in (-0.25, 0.0, 0.25)),
+        self_margin=settings.self_margin + (0.5 if check.self_collision else 0.0),
+        self_band=settings.self_band * (2.0 if check.self_collision else 1.0),
+    )
+
+
+def _patches(scene: Scene, witnesses: list, radius: float = 0.02, spacing: float = 0.003) -> list[np.ndarray]:
+    """Per witness (point, obstacle index): the point and its obstacle's surface within ``radius``, about
+    ``spacing`` apart (each obstacle's surface is sampled once, however many witnesses lie on it).
+
+    A cloud at 1500 points/m^2 leaves ~2.6 cm between points: a finger can touch a face between them
+    while every point is millimetres away. The exact check names the contact; the repair adds the
+    surface around it, so the learned distance there is the distance to the surface.
+    """
+    surfaces: dict[int, np.ndarray] = {}
+    patches = []
+    for point, index in witnesses:
+        if index not in surfaces:
+            obstacle = scene.obstacles[index]
+            count = min(int(np.ceil(surface_area(obstacle) / spacing**2)), 200_000)
+            surfaces[index] = obstacle.sample_surface(count, np.random.default_rng(0))
+        samples = surfaces[index]
+        patches.append(np.vstack([point[None], samples[np.linalg.norm(samples - point, axis=1) < radius]]))
+    return patches
+
+
+def waypoints_for(robot, path: np.ndarray, settings: TrajOptSettings, most: int = 80) -> int:
+    """Waypoints T for ``path``: at least ``settings.waypoints``, and enough that the resampled path's steps
+    keep within 80 % of the joint and tool step bounds (a seed that breaks them starts the NLP infeasible).
+
+    Resampling spaces waypoints evenly in joint arc length, so the tool bound uses the largest tool
+    speed per radian along the path, not its average.
+    """
+    dense = resample(path, 64)
+    seg = np.linalg.norm(np.diff(dense, axis=0), axis=1)
+    joint = float(seg.sum())
+    if joint == 0.0:
+        return settings.waypoints
+    tool = np.array([robot.frame_pose(q)[:3, 3] for q in dense])
+    tool_seg = np.linalg.norm(np.diff(tool, axis=0), axis=1)
+    speed = float(np.max(tool_seg[seg > 0] / seg[seg > 0]))  # m of tool motion per rad
+    steps = joint * max(1.0 / settings.step_max, speed / settings.ee_step_max) / 0.8
+    return int(min(most, max(settings.waypoints, np.ceil(steps) + 1)))
+
+
+def _success(robot, q: np.ndarray, check: Verification, timings: dict, t_start: float, info: dict) -> PlanResult:
+    timings["total"] = time.perf_counter() - t_start
+    message = "exact-verified"
+    if np.isfinite(check.cloud_clearance):
+        info["cloud_clearance"] = float(check.cloud_clearance)
+        message += f"; every robot point kept >= {check.cloud_radius * 1e3:.1f} mm from every cloud point"
+        if info.get("endpoints_within_radius"):
+            message += f" (less near {' and '.join(info['endpoints_within_radius'])}, accepted at their own clearance)"
+    return PlanResult(
+        success=True,
+        status="success",
+        q=q,
+        t=time_parametrise(q, robot.velocity_limits),
+        joint_names=robot.joint_names,
+        min_clearance=float(check.min_clearance),
+        cost=path_cost(robot, q),
+        timings=timings,
+        message=message,
+        info=info,
+    )

@@ -1,0 +1,207 @@
+"""The judge: a path is accepted only if the exact geometry certifies every configuration along it.
+
+Obstacle clearance is certified continuously by conservative advancement: at a configuration
+with exact clearance c, no point of the robot can reach an obstacle before some body point moves
+by c, and a joint step dq moves no body point by more than sum_j lever_j |dq_j| (lever_j bounds the
+distance from joint j to any point downstream of it). Self-collision is checked at steps of at most
+``resolution`` metres of body-point motion, and joint limits at every waypoint.
+
+Against a point cloud the certificate has a radius r (DESIGN §7, ``planner.cloud``): every robot point
+stays at least rho from every cloud point, where rho = r along the path and, near an endpoint that sits
+closer than r, rho ramps up from half that endpoint's own exact clearance at ``ramp`` metres per radian of
+joint-space arc length away from it. rho changes at most ``ramp`` |dq| per unit of a segment's parameter,
+so a step of (c - rho) / (L + ramp |dq|) keeps the cloud at least rho away (L the segment's motion bound).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..robot.arm import Robot
+from ..robot.geometry import lever_arms
+from ..world.cloud import CloudCollision
+from ..world.collision import SceneCollision
+from ..world.obstacle import Obstacle
+
+
+@dataclass
+class Verification:
+    ok: bool
+    min_clearance: float  # m, smallest certified clearance met (exact below 2 cm; inf without obstacles)
+    checks: int  # exact clearance evaluations
+    self_checks: int  # exact self-collision evaluations
+    reason: str = ""
+    segment: int | None = None  # first failing segment
+    position: float | None = None  # where it fails, in waypoint units (segment + fraction)
+    positions: list[float] = field(default_factory=list)  # every failure found (one per segment at most)
+    self_collision: bool = False  # some failure is a self-collision
+    witnesses: list[tuple[np.ndarray, int]] = field(default_factory=list)  # (obstacle point, obstacle index)
+    # nearest the robot where a failure came too close to a primitive obstacle
+    cloud_witnesses: list[np.ndarray] = field(default_factory=list)  # cloud points nearest a cloud failure
+    cloud_clearance: float = np.inf  # m, smallest certified lower bound on the distance to the cloud
+    cloud_radius: float = 0.0  # m, r of the certificate (rho along the path, relaxed near close endpoints)
+
+
+class PathChecker:
+    """Exact clearance of a robot against primitive obstacles and/or a point cloud.
+
+    ``cloud_radius`` r: a path is certified when the robot keeps r from every cloud point (see the module
+    docstring for endpoints closer than r); ``ramp`` (m/rad): how fast the requirement grows away from them;
+    ``cloud_tree``: a ``scipy.spatial.cKDTree`` over the cloud, if the caller built one."""
+
+    def __init__(
+        self,
+        robot: Robot,
+        obstacles: list[Obstacle] | None = None,
+        cloud: np.ndarray | None = None,
+        cloud_radius: float = 0.0,
+        ramp: float = 0.03,
+        cloud_tree=None,
+    ):
+        self.robot = robot
+        self.obstacles = list(obstacles or [])
+        self.cloud = None if cloud is None or len(cloud) == 0 else np.asarray(cloud, dtype=float)
+        self.cloud_radius = float(cloud_radius)
+        self.ramp = float(ramp)
+        self.cloud_step = 0.02  # m: the largest clearance margin beyond rho one cloud check tries to certify
+        self.max_checks = 300  # per segment: a path that creeps along the bound is failed, not certified forever
+        self.lever = lever_arms(robot)
+        self.scene = SceneCollision(robot, self.obstacles)
+        self.cloud_collision = None
+        if self.cloud is not None:
+            self.cloud_collision = CloudCollision(robot, self.cloud, cutoff=self.cloud_radius + 0.04, tree=cloud_tree)
+
+    def clearance(self, q: np.ndarray) -> float:
+        """Certified signed clearance (m) at q: exact within 2 cm of contact, a lower bound beyond; inf when
+        there is nothing to hit. Against the cloud: the distance to its nearest point (signed: negative
+        when a point lies inside the robot)."""
+        c = self.scene.clearance(q)
+        if self.cloud_collision is not None:
+            c = min(c, self.cloud_collision.signed_clearance(q))
+        return c
+
+    def valid(self, q: np.ndarray, margin: float = 0.0) -> bool:
+        """q is free of self-collision and of contact with the obstacles, and no cloud point lies within
+        ``margin`` of the robot (exact)."""
+        if self.scene.collides(q):
+            return False
+        return self.cloud_collision is None or self.cloud_collision.valid(q, margin)
+
+    def seed_valid(self, q: np.ndarray) -> bool:
+        """``valid`` for a sampling planner's seed: the same, except that a cloud reduced to voxel
+        representatives is checked against those alone (see ``CloudCollision.seed_valid``)."""
+        if self.scene.collides(q):
+            return False
+        return self.cloud_collision is None or self.cloud_collision.seed_valid(q)
+
+    def motion_bound(self, dq: np.ndarray) -> float:
+        """Upper bound (m) on how far any body point moves along the straight joint step dq."""
+        return float(np.abs(dq) @ self.lever)
+
+    def verify(
+        self, path: np.ndarray, resolution: float = 0.01, certify_below: float = 1e-4, every_failure: bool = False
+    ) -> Verification:
+        """Certify the piecewise-linear joint path (M, n); stops at the first uncertifiable point, or with
+        ``every_failure`` goes on to the next segment and lists every failing position (for the repair)."""
+        robot = self.robot
+        path = np.asarray(path, dtype=float)
+        out = Verification(True, np.inf, 0, 0, cloud_radius=self.cloud_radius)
+        for i, q in enumerate(path):
+            if np.any(q < robot.lower - 1e-9) or np.any(q > robot.upper + 1e-9):
+                return _fail(out, f"waypoint {i} leaves the joint limits", max(i - 1, 0))
+        arc = np.linalg.norm(np.diff(path, axis=0), axis=1)
+        ramp = self._cloud_ramp(path, arc, out, certify_below)
+        if ramp is None:
+            return _fail(out, "the path starts with a cloud point inside the robot", 0, 0.0)
+        for seg, (qa, qb) in enumerate(zip(path[:-1], path[1:])):
+            failure = self._segment(out, seg, qa, qb, resolution, certify_below, ramp)
+            if failure is not None:
+                _fail(out, *failure)
+                if not every_failure:
+                    return out
+        return out
+
+    def _cloud_ramp(self, path: np.ndarray, arc: np.ndarray, out: Verification, certify_below: float):
+        """rho(seg, s): the clearance the cloud must keep at s on segment seg; None when the path starts with
+        a cloud point inside the robot (advancement needs a start free of them, it tracks surfaces only)."""
+        r = self.cloud_radius
+        if self.cloud_collision is None:
+            return lambda seg, s: 0.0
+        ends = [self.cloud_collision.signed_clearance(path[0]), self.cloud_collision.signed_clearance(path[-1])]
+        out.checks += 2
+        if ends[0] <= 0:
+            return None
+        rho0 = [min(r, 0.5 * c) if c < r + certify_below else r for c in ends]
+        before = np.concatenate([[0.0], np.cumsum(arc)])  # joint-space arc length from the start, rad
+        total = before[-1]
+
+        def rho(seg: int, s: float) -> float:
+            b = before[seg] + s * arc[seg] if len(arc) else 0.0
+            return min(r, rho0[0] + self.ramp * b, rho0[1] + self.ramp * (total - b))
+
+        return rho
+
+    def _segment(self, out: Verification, seg: int, qa, qb, resolution: float, certify_below: float, rho):
+        """(reason, segment, position) of the first failure on the segment qa -> qb, or None."""
+        dq = qb - qa
+        L = self.motion_bound(dq)
+        steps = max(1, int(np.ceil(L / resolution)))  # self-collision at <= resolution of body motion
+        for s in np.linspace(0.0, 1.0, steps + 1)[(1 if seg else 0) :]:
+            out.self_checks += 1
+            if self.robot.geometry.in_self_collision(qa + s * dq):
+                out.self_collision = True
+                return f"self-collision on segment {seg} at s={s:.3f}", seg, seg + s
+        if not (self.obstacles or self.cloud is not None):
+            return None
+        cloud = self.cloud_collision
+        s, checks, margin = 0.0, 0, self.cloud_step
+        while True:
+            q = qa + s * dq
+            c = self.scene.clearance(q)  # primitives: certified when > certify_below
+            out.checks += 1
+            out.min_clearance = min(out.min_clearance, c)
+            if c < certify_below:
+                why = "collision" if c <= 0 else f"clearance {c * 1e3:.3f} mm too small to certify"
+                if self.obstacles:
+                    out.witnesses.append(self.scene.witness(q))
+                return f"{why} on segment {seg} at s={s:.3f}", seg, seg + s
+            step = c / L if L > 0 else np.inf
+            if cloud is not None:
+                need = rho(seg, s)
+                # the largest margin m (halving from ``cloud_step``) with no cloud point within need + m of the
+                # surfaces: boolean queries with a margin cost a fraction of an exact distance (measured 10x)
+                while margin >= certify_below and not cloud.surface_clear(q, need + margin):
+                    margin *= 0.5
+                    out.checks += 1
+                if margin < certify_below:
+                    d, witness = cloud.nearest_point(q, need + 2.0 * margin)  # that margin's query found a point
+                    out.cloud_clearance = min(out.cloud_clearance, d)
+                    out.cloud_witnesses.append(witness)
+                    return (
+                        f"cloud {d * 1e3:.2f} mm from the robot, certificate needs {need * 1e3:.2f} mm, "
+                        f"on segment {seg} at s={s:.3f}",
+                        seg,
+                        seg + s,
+                    )
+                out.cloud_clearance = min(out.cloud_clearance, need + margin)
+                out.min_clearance = min(out.min_clearance, need + margin)
+                growth = self.ramp * float(np.linalg.norm(dq)) if need < self.cloud_radius else 0.0  # rho <= r
+                step = min(step, margin / (L + growth) if L > 0 else np.inf)
+                margin = min(self.cloud_step, 2.0 * margin)
+            if s >= 1.0 or L == 0.0:
+                return None
+            checks += 1
+            if cloud is not None and checks > self.max_checks:
+                return f"clearance too close to the certificate to finish segment {seg} (at s={s:.3f})", seg, seg + s
+            s = min(1.0, s + step)
+
+
+def _fail(out: Verification, reason: str, segment: int, position: float | None = None) -> Verification:
+    """Record a failure; the first one names the reason, segment and position."""
+    if out.ok:
+        out.ok, out.reason, out.segment, out.position = False, reason, segment, position
+    if position is not None:
+        out.positions.append(position)
+    return out

@@ -1,0 +1,254 @@
+"""``Robot``: a serial arm loaded from URDF + SRDF through Pinocchio, with its collision bodies."""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass, field
+from functools import cached_property
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+import trimesh
+
+from .. import validate
+from ..cache import Cache
+from ..errors import RobotError
+from ..resources import example_robot_data_share
+from .kinematics import Chain, TorchFK, batch_kinematics, chain_from_pinocchio, fk_casadi, joints_casadi
+
+
+@dataclass(frozen=True)
+class RobotSpec:
+    """Where a named robot lives inside example-robot-data and how it is configured."""
+
+    urdf: str  # path under example-robot-data's share folder
+    srdf: str
+    tool_frame: str
+    locked: dict[str, float] = field(default_factory=dict)  # joint -> fixed value (m or rad)
+
+
+ROBOTS: dict[str, RobotSpec] = {
+    "panda": RobotSpec(
+        "example-robot-data/robots/panda_description/urdf/panda.urdf",
+        "example-robot-data/robots/panda_description/srdf/panda.srdf",
+        tool_frame="panda_hand_tcp",
+        locked={"panda_finger_joint1": 0.04, "panda_finger_joint2": 0.04},
+    ),
+    "ur5": RobotSpec(
+        "example-robot-data/robots/ur_description/urdf/ur5_joint_limited_robot.urdf",
+        "example-robot-data/robots/ur_description/srdf/ur5_joint_limited_robot.srdf",
+        tool_frame="tool0",
+    ),
+}
+
+
+@dataclass(frozen=True)
+class Body:
+    """A rigid body that carries collision geometry; its frame is its URDF link frame."""
+
+    name: str
+    frame_id: int  # Pinocchio frame id in the reduced model
+    meshes: tuple[trimesh.Trimesh, ...]  # closed components, in the body frame (m)
+
+    @cached_property
+    def mesh(self) -> trimesh.Trimesh:
+        """All components as one mesh (for drawing and sampling)."""
+        return trimesh.util.concatenate(list(self.meshes))
+
+    @cached_property
+    def bounding_sphere(self) -> tuple[np.ndarray, float]:
+        """Centre (3,) of the vertices' bounding box and radius enclosing every vertex."""
+        vertices = self.mesh.vertices
+        centre = 0.5 * (vertices.min(0) + vertices.max(0))
+        return centre, float(np.linalg.norm(vertices - centre, axis=1).max())
+
+
+class Robot:
+    """A robot arm: joints, limits, collision bodies, FK, and the exact geometry that judges plans."""
+
+    def __init__(self, name: str, urdf: Path, srdf: Path | None, tool_frame: str | None, locked: dict[str, float]):
+        urdf, srdf = Path(urdf), None if srdf is None else Path(srdf)
+        if not urdf.is_file():
+            raise RobotError(f"URDF file not found: {urdf}")
+        if srdf is not None and not srdf.is_file():
+            raise RobotError(f"SRDF file not found: {srdf}")
+        package_dirs = [str(example_robot_data_share()), str(urdf.parent)]
+        try:
+            full = pin.buildModelFromUrdf(str(urdf))
+            collision = pin.buildGeomFromUrdf(full, str(urdf), pin.GeometryType.COLLISION, package_dirs=package_dirs)
+        except (RuntimeError, ValueError) as exc:
+            raise RobotError(f"could not parse URDF {urdf}: {exc}") from exc
+        unknown = sorted(set(locked) - set(full.names))
+        if unknown:
+            raise RobotError(f"locked joints {unknown} are not in {urdf.name}; joints: {list(full.names)[1:]}")
+        q_lock = pin.neutral(full)
+        for joint, value in locked.items():
+            q_lock[full.joints[full.getJointId(joint)].idx_q] = value
+        lock_ids = [full.getJointId(j) for j in locked]
+        self.model, self.collision_model = pin.buildReducedModel(full, collision, lock_ids, q_lock)
+        self.data = self.model.createData()
+        self.name = name
+        self.urdf_path, self.srdf_path = urdf, srdf
+        self.locked = dict(locked)
+        self.joint_names: list[str] = list(self.model.names)[1:]
+        self.n: int = self.model.nq
+        if self.model.nq != self.model.nv:
+            raise RobotError(f"{urdf.name} has joints with nq != nv (continuous joints); not supported")
+        self.lower = np.array(self.model.lowerPositionLimit, dtype=float)
+        self.upper = np.array(self.model.upperPositionLimit, dtype=float)
+        self.velocity_limits = np.array(self.model.velocityLimit, dtype=float)
+        if not np.all(np.isfinite(self.lower) & np.isfinite(self.upper) & (self.upper > self.lower)):
+            raise RobotError(f"{urdf.name} must give finite joint limits for every actuated joint")
+        self.full_model = full  # before locking joints (the reactive controllers need the gripper's)
+        self.bodies_info = self._collect_bodies(full, set(locked))
+        self.bodies: list[str] = [b.name for b in self.bodies_info]
+        self.K = len(self.bodies)
+        if tool_frame is None:
+            tool_frame = self.model.frames[self.bodies_info[-1].frame_id].name
+        if not self.model.existFrame(tool_frame):
+            raise RobotError(f"tool frame '{tool_frame}' is not a frame of {urdf.name}")
+        self.tool_frame = tool_frame
+        self.tool_frame_id = self.model.getFrameId(tool_frame)
+        self.fingerprint = hashlib.sha256(urdf.read_bytes() + repr(sorted(self.locked.items())).encode()).hexdigest()[
+            :16
+        ]
+        self.chain: Chain = chain_from_pinocchio(self.model, [b.frame_id for b in self.bodies_info])
+
+    @classmethod
+    def load(
+        cls,
+        name_or_urdf: str | Path,
+        srdf: str | Path | None = None,
+        *,
+        tool_frame: str | None = None,
+        locked: dict[str, float] | None = None,
+    ) -> Robot:
+        """A named robot (``"panda"``, ``"ur5"``) from example-robot-data, or any URDF (+ SRDF) path."""
+        key = str(name_or_urdf)
+        if key in ROBOTS:
+            spec = ROBOTS[key]
+            share = example_robot_data_share()
+            return cls(
+                key,
+                share / spec.urdf,
+                share / spec.srdf,
+                tool_frame or spec.tool_frame,
+                spec.locked if locked is None else locked,
+            )
+        path = Path(key)
+        if path.suffix.lower() != ".urdf":
+            raise RobotError(f"unknown robot '{key}'; available: {sorted(ROBOTS)}, or a path to a .urdf file")
+        return cls(path.stem, path, None if srdf is None else Path(srdf), tool_frame, locked or {})
+
+    def _collect_bodies(self, full: pin.Model, locked: set[str]) -> list[Body]:
+        """Group collision geometry by URDF link; links behind a locked joint merge into their parent link."""
+
+        def owner(frame_name: str) -> str:
+            fid = full.getFrameId(frame_name)
+            while True:
+                joint_frame = full.frames[full.frames[fid].parentFrame]
+                if joint_frame.name not in locked:
+                    return full.frames[fid].name
+                fid = joint_frame.parentFrame
+
+        groups: dict[str, list[trimesh.Trimesh]] = {}
+        for geom in self.collision_model.geometryObjects:
+            link = self.model.frames[geom.parentFrame].name
+            body = owner(link)
+            body_frame = self.model.frames[self.model.getFrameId(body)]
+            # geometry placements are relative to the parent joint, which merged links share
+            T_body_geom = body_frame.placement.inverse() * geom.placement
+            groups.setdefault(body, []).append(object_mesh(geom).apply_transform(T_body_geom.homogeneous))
+        order = sorted(groups, key=lambda b: self.model.getFrameId(b))
+        return [Body(b, self.model.getFrameId(b), tuple(groups[b])) for b in order]
+
+    # --- kinematics -------------------------------------------------------------------------
+    def check_q(self, q, name: str = "q", limits: bool = False) -> np.ndarray:
+        """Validate one configuration (n,); optionally require it within the joint limits."""
+        q = validate.configuration(q, self.n, name)
+        if limits:
+            validate.within_limits(q, self.lower, self.upper, name)
+        return q
+
+    def body_poses(self, q) -> np.ndarray:
+        """(K, 4, 4) world-from-body transforms at q (n,), in ``bodies`` order (Pinocchio FK)."""
+        q = self.check_q(q)
+        pin.framesForwardKinematics(self.model, self.data, q)
+        return np.array([self.data.oMf[b.frame_id].homogeneous for b in self.bodies_info])
+
+    def batch_kinematics(self, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """At configurations Q (B, n): world-from-body transforms (B, K, 4, 4), world joint axes (B, n, 3) and
+        joint origins (B, n, 3) (``kinematics.batch_kinematics``; equal to Pinocchio's, tests hold them)."""
+        return batch_kinematics(self.chain, Q)
+
+    def frame_pose(self, q, frame: str | None = None) -> np.ndarray:
+        """(4, 4) world-from-frame transform (default: the tool frame)."""
+        q = self.check_q(q)
+        fid = self.tool_frame_id if frame is None else self.model.getFrameId(frame)
+        pin.framesForwardKinematics(self.model, self.data, q)
+        return self.data.oMf[fid].homogeneous.copy()
+
+    @cached_property
+    def fk_casadi(self):
+        """``casadi.Function`` "fk": q (n,) -> K outputs, each a 4x4 world-from-body transform."""
+        return fk_casadi(self.chain)
+
+    @cached_property
+    def joints_casadi(self):
+        """``casadi.Function`` "joints": q (n,) -> world joint axes (3, n) and origins (3, n)."""
+        return joints_casadi(self.chain)
+
+    @cached_property
+    def tool_fk_casadi(self):
+        """``casadi.Function`` "tool_fk": q (n,) -> 4x4 world-from-tool transform."""
+        return fk_casadi(chain_from_pinocchio(self.model, [self.tool_frame_id]), "tool_fk")
+
+    @cached_property
+    def fk_torch(self) -> TorchFK:
+        """Batched torch FK: q (B, n) -> (B, K, 4, 4)."""
+        return TorchFK(self.chain)
+
+    def random_configurations(self, count: int, rng: np.random.Generator) -> np.ndarray:
+        """(count, n) configurations uniform within the joint limits."""
+        return rng.uniform(self.lower, self.upper, size=(count, self.n))
+
+    # --- exact geometry (the judge) -----------------------------------------------------------
+    @cached_property
+    def geometry(self):
+        from .geometry import ExactGeometry
+
+        return ExactGeometry(self)
+
+    def exact_distance(self, q, points) -> np.ndarray:
+        """(N,) exact signed distance (m, negative inside) from each point (N, 3) to the whole robot at q."""
+        return self.geometry.distance(self.check_q(q), validate.points(points))
+
+    def in_self_collision(self, q) -> bool:
+        """Exact self-collision check over the SRDF-filtered pairs."""
+        return self.geometry.in_self_collision(self.check_q(q))
+
+    def __repr__(self) -> str:
+        return f"Robot({self.name!r}, n={self.n}, bodies={self.bodies})"
+
+
+shared_robot: Cache[str, Robot] = Cache(lambda name: Robot.load(name), "robots by name")
+"""``shared_robot(name)``: the one ``Robot`` per known name that the planner, IK, scenes and models share."""
+
+
+def object_mesh(geom: pin.GeometryObject) -> trimesh.Trimesh:
+    """A closed triangle mesh of one collision object, in the object's own frame."""
+    shape = geom.geometry
+    kind = type(shape).__name__
+    if kind == "Box":
+        return trimesh.creation.box(extents=2 * np.asarray(shape.halfSide))
+    if kind == "Sphere":
+        return trimesh.creation.icosphere(subdivisions=3, radius=shape.radius)
+    if kind == "Cylinder":
+        return trimesh.creation.cylinder(radius=shape.radius, height=2 * shape.halfLength, sections=32)
+    if kind == "Capsule":
+        return trimesh.creation.capsule(radius=shape.radius, height=2 * shape.halfLength)
+    if geom.meshPath:
+        mesh = trimesh.load(geom.meshPath, force="mesh", process=True)
+        return mesh.apply_scale(np.asarray(geom.meshScale))
+    raise RobotError(f"collision object '{geom.name}' has unsupported geometry {kind}")

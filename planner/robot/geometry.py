@@ -1,0 +1,170 @@
+"""Exact geometry, the judge: signed point distance (libigl), self-collision and obstacle clearance (coal)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, Protocol
+
+import coal
+import igl
+import numpy as np
+import pinocchio as pin
+
+if TYPE_CHECKING:
+    from .arm import Robot
+
+
+class Primitive(Protocol):
+    """What the exact geometry needs of an obstacle (``planner.world.obstacle.Obstacle`` is one): a coal
+    shape and its world-from-shape pose; the robot layer never imports the world layer."""
+
+    pose: np.ndarray
+
+    def coal_shape(self) -> coal.ShapeBase: ...
+
+
+_PSEUDONORMAL = igl.SIGNED_DISTANCE_TYPE_PSEUDONORMAL
+
+
+def _obb_tree(shape):
+    """A mesh (coal BVH) as an OBB tree of the same triangles; any other shape unchanged."""
+    if not isinstance(shape, coal.BVHModelBase):
+        return shape
+    vertices = np.asarray(shape.vertices(), dtype=np.float64)
+    triangles = [shape.tri_indices(i) for i in range(shape.num_tris)]
+    triangles = np.array([[t[0], t[1], t[2]] for t in triangles], dtype=np.int64).reshape(-1, 3)
+    tree = coal.BVHModelOBB()
+    tree.beginModel(len(triangles), len(vertices))
+    tree.addVertices(vertices)
+    tree.addTriangles(triangles)
+    tree.endModel()
+    return tree
+
+
+def lever_arms(robot: Robot) -> np.ndarray:
+    """(n,) m: for joint j, an upper bound on the distance from its origin to any point of a downstream body.
+
+    By the triangle inequality along the chain: joint-to-joint offsets, then the body's
+    bounding-sphere centre and radius. Prismatic joints move points by exactly |dq|: lever 1.
+    """
+    chain = robot.chain
+    lever = np.zeros(chain.n)
+    offset = [np.linalg.norm(T[:3, 3]) for T in chain.T_parent_joint]
+    for k, body in enumerate(robot.bodies_info):
+        c, r = body.bounding_sphere
+        T = chain.T_joint_body[k]
+        reach = np.linalg.norm(T[:3, :3] @ c + T[:3, 3]) + r
+        j = chain.body_joint[k]
+        while j >= 0:
+            lever[j] = max(lever[j], reach)
+            reach += offset[j]
+            j = chain.parents[j]
+    return np.where(np.array(chain.revolute), lever, 1.0)
+
+
+class ExactGeometry:
+    """Exact distances for one robot; built once, reused for every query."""
+
+    def __init__(self, robot: Robot):
+        self.robot = robot
+        self.components = [
+            [
+                (np.ascontiguousarray(m.vertices, dtype=np.float64), np.ascontiguousarray(m.faces, dtype=np.int64))
+                for m in body.meshes
+            ]
+            for body in robot.bodies_info
+        ]
+        self.spheres = [body.bounding_sphere for body in robot.bodies_info]
+        gm = robot.collision_model.copy()
+        gm.addAllCollisionPairs()
+        if robot.srdf_path is not None:
+            pin.removeCollisionPairs(robot.model, gm, str(robot.srdf_path))
+        self._remove_adjacent_pairs(gm)
+        self.self_model = gm
+        self.self_data = pin.GeometryData(gm)
+        self.collision_data = pin.GeometryData(robot.collision_model)
+        self.hulls: list = []  # per collision object: its convex hull (a primitive is its own), contains the mesh
+        for geom in robot.collision_model.geometryObjects:
+            shape = geom.geometry
+            if isinstance(shape, coal.BVHModelBase):
+                shape.buildConvexHull(True, "Qt")
+                self.hulls.append(shape.convex)
+            else:
+                self.hulls.append(shape)
+        # per collision object as an OBB tree (meshes converted; primitives as they are): coal collides BVHs
+        # of one kind only, and the cloud's is an OBB tree (``planner.cloud``)
+        self.obb_trees = [_obb_tree(geom.geometry) for geom in robot.collision_model.geometryObjects]
+
+    def _remove_adjacent_pairs(self, gm: pin.GeometryModel) -> None:
+        """Objects on the same or on directly connected joints always touch; never check them."""
+        model = self.robot.model
+        for pair in list(gm.collisionPairs):
+            ja = gm.geometryObjects[pair.first].parentJoint
+            jb = gm.geometryObjects[pair.second].parentJoint
+            if ja == jb or model.parents[ja] == jb or model.parents[jb] == ja:
+                gm.removeCollisionPair(pair)
+
+    @property
+    def num_self_pairs(self) -> int:
+        return len(self.self_model.collisionPairs)
+
+    # --- points -------------------------------------------------------------------------------
+    def body_distance(self, k: int, p_body: np.ndarray) -> np.ndarray:
+        """(N,) signed distance from points in body k's frame to body k (min over its closed components)."""
+        d = np.full(len(p_body), np.inf)
+        for V, F in self.components[k]:
+            d = np.minimum(d, igl.signed_distance(p_body, V, F, sign_type=_PSEUDONORMAL)[0])
+        return d
+
+    def distance(self, q: np.ndarray, points: np.ndarray) -> np.ndarray:
+        """(N,) exact signed distance to the whole robot; bodies whose bounding sphere is farther
+        than the best distance so far are skipped (their distance cannot be smaller)."""
+        poses = self.robot.body_poses(q)
+        lower = np.stack(
+            [np.linalg.norm(points - (T[:3, :3] @ c + T[:3, 3]), axis=1) - r for T, (c, r) in zip(poses, self.spheres)],
+            axis=1,
+        )
+        best = np.full(len(points), np.inf)
+        for k in np.argsort(lower.min(0)):
+            need = lower[:, k] < best
+            if not need.any():
+                continue
+            T = poses[k]
+            p_body = (points[need] - T[:3, 3]) @ T[:3, :3]
+            best[need] = np.minimum(best[need], self.body_distance(k, p_body))
+        return best
+
+    # --- self-collision -----------------------------------------------------------------------
+    def in_self_collision(self, q: np.ndarray) -> bool:
+        return bool(pin.computeCollisions(self.robot.model, self.robot.data, self.self_model, self.self_data, q, True))
+
+    # --- obstacles ----------------------------------------------------------------------------
+    def obstacle_clearance(self, q: np.ndarray, obstacles: Sequence[Primitive]) -> float:
+        """Minimum distance (m) between the robot's collision objects and the obstacles (<= 0: contact).
+
+        Convex hulls contain the meshes, so hull distances are lower bounds: pairs are refined with
+        the exact mesh in increasing hull distance until no hull can beat the best mesh distance.
+        """
+        if not obstacles:
+            return np.inf
+        robot = self.robot
+        pin.updateGeometryPlacements(robot.model, robot.data, robot.collision_model, self.collision_data, q)
+        shapes = [(o.coal_shape(), coal.Transform3s(o.pose[:3, :3], o.pose[:3, 3])) for o in obstacles]
+        req, candidates = coal.DistanceRequest(), []
+        for g, (_geom, hull) in enumerate(zip(robot.collision_model.geometryObjects, self.hulls)):
+            T_g = coal.Transform3s(self.collision_data.oMg[g].rotation, self.collision_data.oMg[g].translation)
+            for shape, T_o in shapes:
+                res = coal.DistanceResult()
+                candidates.append((coal.distance(hull, T_g, shape, T_o, req, res), g, T_g, shape, T_o))
+        candidates.sort(key=lambda c: c[0])
+        best = np.inf
+        for hull_d, g, T_g, shape, T_o in candidates:
+            if hull_d >= best:
+                break
+            geom = robot.collision_model.geometryObjects[g].geometry
+            if geom is self.hulls[g]:
+                best = min(best, hull_d)
+                continue
+            res = coal.DistanceResult()
+            best = min(best, coal.distance(geom, T_g, shape, T_o, req, res))
+        return float(best)

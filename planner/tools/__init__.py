@@ -1,0 +1,1 @@
+"""The user-facing tools: command line, viewer, offscreen rendering."""

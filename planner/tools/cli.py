@@ -1,0 +1,421 @@
+"""The ``planner`` command: demo, plan, train, eval, reconstruct, react, bench."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import PlannerError
+from ..learned.sdf.activations import ACTIVATIONS
+
+
+def _threads(n: int) -> None:
+    """Thread counts for torch and for numpy's BLAS (idle BLAS threads spin and steal the other core)."""
+    import torch
+    from threadpoolctl import threadpool_limits
+
+    torch.set_num_threads(n)
+    threadpool_limits(n)
+    os.environ.setdefault("OMP_NUM_THREADS", str(n))
+
+
+def _write_json(data: dict, path: str | None) -> None:
+    text = json.dumps(data, indent=2)
+    if path:
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        Path(path).write_text(text)
+        print(f"wrote {path}")
+    else:
+        print(text)
+
+
+def _print_result(name: str, r) -> None:
+    t = r.timings
+    clearance = f"{1e3 * r.min_clearance:6.1f} mm" if np.isfinite(r.min_clearance) else "      -  "
+    print(
+        f"{name:28s} {r.status:20s} clearance {clearance}  cost {r.cost:7.3f}  "
+        f"seed {t.get('seed', 0):5.2f}s  optimise {t.get('optimise', 0):5.2f}s  verify {t.get('verify', 0):5.2f}s  "
+        f"total {t.get('total', 0):5.2f}s  {r.info.get('source', '')}"
+    )
+
+
+def cmd_demo(args) -> int:
+    from ..planning.solver import solve
+    from ..resources import problems_dir
+    from ..world.scene import load_problems
+
+    problems = load_problems(problems_dir() / "simple.yaml")[: args.count]
+    print(
+        f"planner demo: {len(problems)} problems of the bundled simple scene (3 obstacles), Panda, "
+        "learned model + IPOPT, every path judged by the exact geometry"
+    )
+    out = Path(args.out)
+    ok = 0
+    for p in problems:
+        r = solve(p.start, p.goal, robot=p.robot, scene=p.scene)
+        _print_result(p.name, r)
+        ok += r.success
+        if r.success:
+            r.save(out / f"{p.name.replace('/', '_')}.json")
+    print(f"{ok}/{len(problems)} exact-verified; plans written to {out}/")
+    return 0 if ok == len(problems) else 1
+
+
+def cmd_plan(args) -> int:
+    from tqdm.auto import tqdm
+
+    from ..planning.solver import PlanOptions, solve
+    from ..world.scene import Problem, Scene, load_any, load_mbm_problem, load_mbm_request
+
+    cloud = None
+    if args.cloud:
+        from ..world.cloudio import load_cloud_with_stats
+
+        cloud, stats = load_cloud_with_stats(args.cloud)
+        print(f"cloud {args.cloud}: {stats['points']} points ({stats['dropped_nonfinite']} non-finite dropped)")
+    options = PlanOptions(cloud_radius=args.cloud_radius, self_filter=not args.no_self_filter)
+    if cloud is not None and not args.scene and (args.request or args.start or args.goal):
+        if args.request:
+            start, goal = load_mbm_request(args.request, args.robot)
+        elif args.start and args.goal:
+            start, goal = np.array(args.start), np.array(args.goal)
+        else:
+            raise PlannerError("with --cloud give --request REQUEST.yaml, or both --start and --goal")
+        problems = [Problem(Path(args.cloud).stem, Scene([]), start, goal, args.robot)]
+    elif args.scene or args.request:
+        if not (args.scene and args.request):
+            raise PlannerError("--scene and --request go together (a MotionBenchMaker pair)")
+        problems = [load_mbm_problem(args.scene, args.request, args.robot)]
+    elif args.problem:
+        problems = load_any(args.problem, args.robot)
+    else:
+        raise PlannerError(
+            "give a PROBLEM file, --scene SCENE.yaml --request REQUEST.yaml, or --cloud CLOUD with --request or "
+            "--start/--goal"
+        )
+    if args.index is not None:
+        problems = [problems[args.index]]
+    out = Path(args.out)
+    bar = tqdm(problems, desc="planning", disable=len(problems) == 1)
+    ok, times, rows = 0, [], []
+    for p in bar:
+        r = solve(p.start, p.goal, cloud, robot=p.robot, scene=p.scene, options=options)
+        ok += r.success
+        times.append(r.timings["total"])
+        _print_result(p.name, r)
+        path = out if len(problems) == 1 else out.with_name(f"{out.stem}_{p.name.replace('/', '_')}{out.suffix}")
+        r.save(path)
+        rows.append(
+            {
+                "name": p.name,
+                "success": r.success,
+                "status": r.status,
+                "time_s": r.timings["total"],
+                "cost": r.cost if r.success else None,
+                "min_clearance_m": r.min_clearance if r.success else None,
+                "source": r.info.get("source"),
+                "timings": r.timings,
+            }
+        )
+    median, p95 = np.median(times), np.percentile(times, 95)
+    print(f"{ok}/{len(problems)} exact-verified; planning time median {median:.2f} s, p95 {p95:.2f} s")
+    if args.json:
+        from ..bench.common import machine
+
+        summary = {"success": ok / len(problems), "time_median_s": float(median), "time_p95_s": float(p95)}
+        _write_json({"rows": rows, **summary, "machine": machine(), "threads": args.threads}, args.json)
+    return 0 if ok == len(problems) else 1
+
+
+def cmd_train(args) -> int:
+    from ..resources import models_dir
+    from ..robot.arm import Robot
+
+    robot = Robot.load(args.robot)
+    folder = Path(args.out) if args.out else models_dir() / robot.name
+    if args.what == "sdf":
+        from ..learned.sdf.data import SdfDataSettings
+        from ..learned.sdf.pipeline import train_sdf_model
+        from ..learned.sdf.train import SdfTrainSettings
+
+        meta = train_sdf_model(
+            robot,
+            folder,
+            SdfDataSettings(points_per_body=args.points, seed=args.seed),
+            SdfTrainSettings(
+                time_budget_s=args.time_budget, max_epochs=args.epochs, activation=args.activation, seed=args.seed
+            ),
+            n_jobs=args.jobs,
+        )
+        print(json.dumps(meta["training"], indent=1))
+    else:
+        from ..learned.selfcollision import SelfCollisionSettings, train_selfcollision
+
+        settings = (
+            SelfCollisionSettings(seed=args.seed)
+            if args.small is None
+            else SelfCollisionSettings.small(args.small, seed=args.seed)
+        )
+        model = train_selfcollision(robot, settings)
+        model.save(folder)
+        print(f"saved {folder}")
+    return 0
+
+
+def cmd_eval(args) -> int:
+    from ..learned.model import load_model
+    from ..resources import models_dir
+
+    model = load_model(args.robot, folder=args.model)
+    if args.what == "sdf":
+        from ..learned.sdf.data import SdfDataSettings
+        from ..learned.sdf.evaluate import evaluate_sdf
+
+        data = model.meta.get("data", {})
+        settings = SdfDataSettings(
+            **{
+                k: tuple(v) if isinstance(v, list) else v
+                for k, v in data.items()
+                if k in SdfDataSettings.__dataclass_fields__
+            }
+        )
+        out = evaluate_sdf(
+            model.robot, model, settings, test_points=args.points, n_jobs=args.jobs, configurations=args.configurations
+        )
+    else:
+        from ..learned.selfcollision import evaluate_selfcollision
+
+        out = evaluate_selfcollision(model.robot, model.selfcollision)
+    out["robot"] = model.robot.name
+    _write_json(out, args.json)
+    if args.record and args.what == "sdf":
+        from ..learned.sdf.store import SDF_META
+
+        path = Path(args.model or models_dir() / model.robot.name) / SDF_META
+        meta = json.loads(path.read_text())
+        meta["accuracy"] = {k: v for k, v in out.items() if k != "robot"}
+        path.write_text(json.dumps(meta, indent=2))
+        print(f"recorded the figures in {path}")
+    return 0
+
+
+def cmd_reconstruct(args) -> int:
+    from ..learned.model import load_model
+    from ..learned.sdf.reconstruct import reconstruct
+
+    model = load_model(args.robot)
+    q = np.array(args.q, dtype=float) if args.q else 0.5 * (model.robot.lower + model.robot.upper)
+    paths = reconstruct(model, q, Path(args.out), levels=tuple(args.levels), resolution=args.resolution)
+    for p in paths:
+        print(f"wrote {p}")
+    return 0
+
+
+def cmd_bench(args) -> int:
+    if args.what == "distance":
+        from ..bench.distance import bench_distance
+
+        out = bench_distance(repeats=args.repeats)
+    elif args.what == "trajopt":
+        from ..bench.trajopt import bench_injected_selfcollision, bench_trajopt
+
+        planners = tuple(name.strip() for name in args.planners.split(",") if name.strip())
+        out = bench_trajopt(
+            problems=args.problems,
+            rrtstar_budget=args.rrtstar_budget,
+            families=args.families,
+            planners=planners,
+            seed_validity=args.seed_validity,
+        )
+        if not args.no_injection:
+            out["selfcollision_injection"] = bench_injected_selfcollision()
+    elif args.what == "ik":
+        from ..bench.ik import bench_ik
+
+        out = bench_ik(poses=args.poses)
+    elif args.what == "posegoal":
+        from ..bench.posegoal import bench_pose_goals
+
+        out = bench_pose_goals(problems=args.problems)
+    elif args.what == "reactive":
+        from ..bench.reactive import bench_reactive
+
+        out = bench_reactive(trials=args.trials)
+    else:
+        from ..bench.cloud import SOURCES, bench_cloud
+
+        sources = tuple(s for s in args.sources.split(",") if s)
+        unknown = sorted(set(sources) - set(SOURCES))
+        if unknown:
+            raise PlannerError(f"--sources: unknown {unknown}; valid: {list(SOURCES)}")
+        out = bench_cloud(per_family=args.families, first=args.first, sources=sources, scaling=not args.no_scaling)
+    _write_json(out, args.json)
+    return 0
+
+
+def cmd_ik(args) -> int:
+    from ..planning.ik import Pose, format_solutions, ik
+    from ..world.scene import load_scene
+
+    pose = Pose(np.array(args.pose[:3]), np.array(args.pose[3:]), frame=args.frame)
+    scene = load_scene(args.scene) if args.scene else None
+    result = ik(args.robot, pose, scene=scene)
+    print(format_solutions(result))
+    return 0 if result.success else 1
+
+
+def cmd_view(args) -> int:
+    from .viewer import view_cli
+
+    return view_cli(args.plan, args.scene, args.port, args.host, args.png, args.cloud)
+
+
+def cmd_react(args) -> int:
+    from ..bench.reactive import run_scenario_cli
+
+    return run_scenario_cli(args.scenario, args.controller, args.out)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="planner", description=__doc__)
+    common = argparse.ArgumentParser(add_help=False)  # accepted before or after the subcommand
+    common.add_argument("--threads", type=int, default=argparse.SUPPRESS, help="torch/BLAS threads (default 1)")
+    common.add_argument(
+        "--log-level", default=argparse.SUPPRESS, choices=["debug", "info", "warning", "error"], help="default warning"
+    )
+    p.add_argument("--threads", type=int, default=1, help="torch/BLAS threads (default 1: fastest here)")
+    p.add_argument("--log-level", default="warning", choices=["debug", "info", "warning", "error"])
+    sub = p.add_subparsers(dest="command", required=True)
+    _add_parser = sub.add_parser
+    sub.add_parser = lambda *a, **k: _add_parser(*a, parents=[common], **k)
+
+    d = sub.add_parser("demo", help="plan the bundled simple scene and print the verified results")
+    d.add_argument("--count", type=int, default=5, help="how many of its 50 problems")
+    d.add_argument("--out", default="out/demo", help="folder for the plan files")
+    d.set_defaults(func=cmd_demo)
+
+    pl = sub.add_parser("plan", help="plan a problem file (ours or a MotionBenchMaker scene/request pair)")
+    pl.add_argument("problem", nargs="?", help="our problem YAML, an MBM family folder or name")
+    pl.add_argument("--scene", help="MotionBenchMaker sceneNNNN.yaml")
+    pl.add_argument("--request", help="MotionBenchMaker requestNNNN.yaml")
+    pl.add_argument("--cloud", help="point cloud (.ply, .pcd, .npy, .npz) in the robot base frame, m")
+    pl.add_argument("--start", type=float, nargs="+", help="start configuration, rad (with --cloud)")
+    pl.add_argument("--goal", type=float, nargs="+", help="goal configuration, rad (with --cloud)")
+    pl.add_argument("--cloud-radius", type=float, help="m, the cloud certificate's r (default: from the spacing)")
+    pl.add_argument("--no-self-filter", action="store_true", help="keep cloud points on the robot at the start")
+    pl.add_argument("--index", type=int, help="only this problem of the file")
+    pl.add_argument("--robot", default="panda")
+    pl.add_argument("--out", default="plan.json", help=".json, .csv or .npz")
+    pl.add_argument("--json", help="also write every problem's figures and the summary here")
+    pl.set_defaults(func=cmd_plan)
+
+    t = sub.add_parser("train", help="train the learned SDF or the self-collision SVM")
+    t.add_argument("what", choices=["sdf", "selfcollision"])
+    t.add_argument("--robot", default="panda")
+    t.add_argument("--out", help="model folder (default models/<robot>)")
+    t.add_argument("--points", type=int, default=4_000_000, help="sdf: training points per body")
+    t.add_argument("--time-budget", type=float, default=2700.0, help="sdf: training seconds at most")
+    t.add_argument("--epochs", type=int, default=400, help="sdf: epochs at most")
+    t.add_argument("--activation", default="relu", choices=list(ACTIVATIONS))
+    t.add_argument("--small", type=int, help="selfcollision: train on this many configurations (tests)")
+    t.add_argument("--jobs", type=int, default=2)
+    t.add_argument("--seed", type=int, default=0)
+    t.set_defaults(func=cmd_train)
+
+    e = sub.add_parser("eval", help="accuracy of the learned SDF or SVM on independent data")
+    e.add_argument("what", choices=["sdf", "selfcollision"])
+    e.add_argument("--robot", default="panda")
+    e.add_argument("--model", help="model folder (default the shipped one)")
+    e.add_argument("--json", help="write the figures here")
+    e.add_argument("--points", type=int, default=200_000, help="sdf: test points per body")
+    e.add_argument("--configurations", type=int, default=100, help="sdf: whole-robot configurations")
+    e.add_argument("--jobs", type=int, default=2)
+    e.add_argument("--record", action="store_true", help="sdf: also store the figures in the model's metadata")
+    e.set_defaults(func=cmd_eval)
+
+    r = sub.add_parser("reconstruct", help="zero and 5 cm isosurfaces of the learned SDF (mesh + PNG)")
+    r.add_argument("--robot", default="panda")
+    r.add_argument("--q", type=float, nargs="+", help="configuration (default mid-range)")
+    r.add_argument("--levels", type=float, nargs="+", default=[0.0, 0.05])
+    r.add_argument("--resolution", type=float, default=0.01, help="grid step, m")
+    r.add_argument("--out", default="out/reconstruction")
+    r.set_defaults(func=cmd_reconstruct)
+
+    b = sub.add_parser("bench", help="benchmarks, JSON out")
+    b.add_argument("what", choices=["distance", "trajopt", "reactive", "ik", "posegoal", "cloud"])
+    b.add_argument("--json", help="write the results here")
+    b.add_argument("--repeats", type=int, default=50, help="distance: timed repetitions")
+    b.add_argument("--problems", type=int, default=50, help="trajopt, posegoal: problems per scene")
+    b.add_argument("--poses", type=int, default=1000, help="ik: reachable poses per scene")
+    b.add_argument("--families", type=int, default=10, help="trajopt: MBM problems per family")
+    b.add_argument("--rrtstar-budget", type=float, default=50.0, help="trajopt: RRT* seconds")
+    b.add_argument(
+        "--planners",
+        default="ours,paper_route,rrtconnect,rrtstar",
+        help="trajopt: comma-separated, from ours, paper_route, rrtconnect, rrtstar (ours always runs)",
+    )
+    b.add_argument("--no-injection", action="store_true", help="trajopt: skip the self-collision injection run")
+    b.add_argument(
+        "--seed-validity",
+        choices=["exact", "learned"],
+        default="exact",
+        help="trajopt: our OMPL seed's state validity, exact geometry or the learned D (> 0, exact self-collision)",
+    )
+    b.add_argument("--trials", type=int, default=50, help="reactive: scenarios")
+    b.add_argument("--first", type=int, default=0, help="cloud: index of the first MBM problem per family")
+    b.add_argument(
+        "--sources", default="primitives,surface2k,surface20k,rig", help="cloud: comma-separated cloud sources"
+    )
+    b.add_argument("--no-scaling", action="store_true", help="cloud: skip the 10k / 100k / 1M point timings")
+    b.set_defaults(func=cmd_bench)
+
+    k = sub.add_parser("ik", help="collision-aware inverse kinematics for a tool pose")
+    k.add_argument("--robot", default="panda")
+    k.add_argument("--pose", type=float, nargs=7, required=True, metavar=("X", "Y", "Z", "QX", "QY", "QZ", "QW"))
+    k.add_argument("--frame", help="target frame (default the robot's tool frame)")
+    k.add_argument("--scene", help="problem/scene YAML whose obstacles to avoid")
+    k.set_defaults(func=cmd_ik)
+
+    v = sub.add_parser("view", help="show a saved plan in the browser (or --png: render offscreen and exit)")
+    v.add_argument("plan", help="plan .json written by `planner plan`")
+    v.add_argument("--scene", help="problem/scene YAML whose obstacles and point cloud to draw")
+    v.add_argument("--port", type=int, help="default 8080 or the next free port")
+    v.add_argument("--host", default="127.0.0.1", help="address to listen on (default loopback only)")
+    v.add_argument("--png", help="write this PNG instead of serving")
+    v.add_argument("--cloud", help="point cloud file to draw (.ply, .pcd, .npy, .npz)")
+    v.set_defaults(func=cmd_view)
+
+    rc = sub.add_parser("react", help="run one reactive-control scenario and write its trajectory")
+    rc.add_argument("scenario", type=int, help="scenario seed")
+    rc.add_argument("--controller", default="NEO-SS", choices=["NEO", "NEO-SS"])
+    rc.add_argument("--out", default="out/react.json")
+    rc.set_defaults(func=cmd_react)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    if args.threads < 1:
+        print(f"planner: error: --threads must be >= 1; got {args.threads}", file=sys.stderr)
+        return 2
+    logging.basicConfig(level=args.log_level.upper(), format="%(name)s: %(message)s")
+    _threads(args.threads)
+    start = time.perf_counter()
+    try:
+        code = args.func(args)
+    except PlannerError as exc:
+        print(f"planner {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    print(f"({time.perf_counter() - start:.1f} s)", file=sys.stderr)
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

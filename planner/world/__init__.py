@@ -1,0 +1,1 @@
+"""What the robot moves among: primitive obstacles, scenes and their YAML, point clouds, depth cameras."""

@@ -1,0 +1,120 @@
+"""Exact robot-vs-scene queries in C++: one Pinocchio ``GeometryModel`` per scene, built once.
+
+``collides`` is the boolean check a sampling planner calls thousands of times: the robot's meshes
+against the obstacles and the SRDF-filtered self pairs, stopping at the first contact. ``clearance``
+is what conservative advancement needs: a certified lower bound on the robot-obstacle distance.
+Each body's convex hull contains its mesh, so hull distances are lower bounds (to qhull's ~1e-7 m); pairs whose hull
+distance is below ``refine_below`` are refined with the exact mesh, so the value is exact where it
+matters (near contact) and a tight lower bound elsewhere. Both are ~10x cheaper than looping over
+pairs in Python.
+"""
+
+from __future__ import annotations
+
+import coal
+import numpy as np
+import pinocchio as pin
+
+from ..robot.arm import Robot
+from .obstacle import Obstacle
+
+
+def _scene_model(robot: Robot, obstacles: list[Obstacle], geometries: list) -> tuple[pin.GeometryModel, int]:
+    """Robot objects (with the given collision geometries) then the obstacles on the world joint."""
+    gm = pin.GeometryModel()
+    for geom, shape in zip(robot.collision_model.geometryObjects, geometries):
+        obj = pin.GeometryObject(geom)
+        obj.geometry = shape
+        gm.addGeometryObject(obj)
+    n_robot = len(geometries)
+    for i, ob in enumerate(obstacles):
+        placement = pin.SE3(ob.pose[:3, :3].copy(), ob.pose[:3, 3].copy())
+        gm.addGeometryObject(pin.GeometryObject(f"obstacle_{i}_{ob.name}", 0, placement, ob.coal_shape()))
+    return gm, n_robot
+
+
+class SceneCollision:
+    """Boolean collision and clearance of one robot among fixed primitive obstacles."""
+
+    def __init__(self, robot: Robot, obstacles: list[Obstacle], refine_below: float = 0.02):
+        self.robot = robot
+        self.obstacles = list(obstacles)
+        self.refine_below = refine_below  # m: hull distances below this are refined with the meshes
+        exact = robot.geometry
+        meshes = [g.geometry for g in robot.collision_model.geometryObjects]
+        n_obst = len(self.obstacles)
+        # boolean model: meshes; self pairs (SRDF-filtered) first, they are cheap and often the cause
+        self._mesh, n_robot = _scene_model(robot, self.obstacles, meshes)
+        for pair in exact.self_model.collisionPairs:
+            self._mesh.addCollisionPair(pin.CollisionPair(pair.first, pair.second))
+        self._n_self = len(exact.self_model.collisionPairs)
+        for g in range(n_robot):
+            for i in range(n_obst):
+                self._mesh.addCollisionPair(pin.CollisionPair(g, n_robot + i))
+        self._mesh_data = pin.GeometryData(self._mesh)
+        # a dynamic AABB tree over the same objects and pairs: 8x fewer narrow-phase tests (measured, MBM shelf)
+        self._broadphase = pin.BroadPhaseManager_DynamicAABBTreeCollisionManager(
+            robot.model, self._mesh, self._mesh_data
+        )
+        # distance model: hulls against obstacles only
+        self._hull, _ = _scene_model(robot, self.obstacles, exact.hulls)
+        for g in range(n_robot):
+            for i in range(n_obst):
+                self._hull.addCollisionPair(pin.CollisionPair(g, n_robot + i))
+        self._hull_data = pin.GeometryData(self._hull)
+        self._pairs = [(p.first, p.second) for p in self._hull.collisionPairs]
+        self._is_mesh = [shape is not hull for shape, hull in zip(meshes, exact.hulls)]
+        self._request = coal.DistanceRequest()
+
+    def collides(self, q: np.ndarray) -> bool:
+        """True if the robot at q touches an obstacle or itself (exact meshes, through the AABB tree)."""
+        return bool(pin.computeCollisions(self.robot.model, self.robot.data, self._broadphase, q, True))
+
+    def clearance(self, q: np.ndarray) -> float:
+        """Certified lower bound (m) on the robot-obstacle distance at q, exact below ``refine_below``."""
+        if not self.obstacles:
+            return np.inf
+        robot = self.robot
+        pin.computeDistances(robot.model, robot.data, self._hull, self._hull_data, q)
+        hull = np.array([r.min_distance for r in self._hull_data.distanceResults])
+        best = float(hull.min())
+        if best >= self.refine_below:
+            return best
+        exact, unrefined = np.inf, np.inf  # exact minimum over refined pairs; lower bound of the others
+        for idx in np.argsort(hull):
+            if hull[idx] >= min(exact, self.refine_below):
+                unrefined = float(hull[idx])
+                break
+            g, o = self._pairs[idx]
+            if not self._is_mesh[g]:
+                exact = min(exact, float(hull[idx]))
+                continue
+            exact = min(exact, self._mesh_distance(g, o)[0])
+        return min(exact, unrefined)
+
+    def _mesh_distance(self, g: int, o: int) -> tuple[float, coal.DistanceResult]:
+        """Distance of robot mesh g to obstacle o at the placements of the last ``computeDistances``."""
+        M_g, M_o = self._hull_data.oMg[g], self._hull_data.oMg[o]
+        res = coal.DistanceResult()
+        d = coal.distance(
+            self._mesh.geometryObjects[g].geometry,
+            coal.Transform3s(M_g.rotation, M_g.translation),
+            self._hull.geometryObjects[o].geometry,
+            coal.Transform3s(M_o.rotation, M_o.translation),
+            self._request,
+            res,
+        )
+        return float(d), res
+
+    def witness(self, q: np.ndarray) -> tuple[np.ndarray, int]:
+        """(point (3,), obstacle index): the obstacle point nearest the robot's meshes at q (exact, slow:
+        every pair; for the repair after a failed check, where the learned cloud had no point near it)."""
+        robot = self.robot
+        pin.computeDistances(robot.model, robot.data, self._hull, self._hull_data, q)
+        best, point, index = np.inf, np.zeros(3), -1
+        n_robot = len(self._is_mesh)
+        for g, o in self._pairs:
+            d, res = self._mesh_distance(g, o)
+            if d < best:
+                best, point, index = float(d), np.array(res.getNearestPoint2()), o - n_robot
+        return point, index
