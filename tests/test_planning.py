@@ -44,7 +44,7 @@ def test_solve_simple_problems_verified(simple, panda):
         assert r.success and r.status == "success", r.message
         assert np.allclose(r.q[0], p.start) and np.allclose(r.q[-1], p.goal)
         assert r.min_clearance > 0 and np.all(np.diff(r.t) >= 0)
-        assert set(r.timings) == {"seed", "optimise", "verify", "total"}
+        assert set(r.timings) == {"seed", "optimise", "verify", "timing", "total"}
         # vertices of the meshes never enter an obstacle along the path (an independent, necessary condition)
         assert _independent_check(panda, p.scene, r.q) > 0
 
@@ -106,12 +106,16 @@ def test_plan_files_round_trip(simple, tmp_path):
         path = r.save(tmp_path / f"plan{suffix}")
         assert path.stat().st_size > 0
     data = json.loads((tmp_path / "plan.json").read_text())
-    assert data["joint_names"][0] == "panda_joint1" and len(data["points"]) == len(r.q)
-    assert {"positions", "time_from_start"} <= set(data["points"][0])
+    assert data["joint_names"][0] == "panda_joint1" and len(data["waypoints"]) == len(r.q)
+    assert len(data["points"]) == len(r.trajectory.t)  # the executed samples, as a controller takes them
+    assert {"positions", "velocities", "accelerations", "time_from_start"} <= set(data["points"][0])
+    assert data["points"][-1]["time_from_start"] == pytest.approx(r.trajectory.duration)
     back = PlanResult.load(tmp_path / "plan.json")
     assert np.allclose(back.q, r.q) and back.success == r.success
     header = (tmp_path / "plan.csv").read_text().splitlines()[0]
-    assert header.startswith("t,panda_joint1")
+    assert header.startswith("t,panda_joint1") and "panda_joint7_acc" in header
+    with np.load(tmp_path / "plan.npz", allow_pickle=False) as f:
+        assert f["traj_qdd"].shape == r.trajectory.qdd.shape
     with pytest.raises(planner.InputError, match=r"\.json, \.csv or \.npz"):
         r.save(tmp_path / "plan.txt")
 

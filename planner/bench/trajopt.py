@@ -16,7 +16,9 @@ from tqdm.auto import tqdm
 
 from ..errors import PlannerError
 from ..learned.model import shared_model
+from ..planning.result import time_parametrise
 from ..planning.solver import PlanOptions, repair_settings, solve
+from ..planning.timing import stop_at_waypoints
 from ..planning.verify import PathChecker
 from ..resources import problems_dir
 from ..world.scene import load_mbm_family, load_problems, mbm_families
@@ -41,7 +43,7 @@ def _summary(rows: list[dict]) -> dict:
         vals = [r[key] for r in ok if r.get(key) is not None]
         return float(np.median(vals)) if vals else None
 
-    return {
+    out = {
         "problems": len(rows),
         "success": len(ok) / len(rows) if rows else None,
         "cost_median": med("cost"),
@@ -50,6 +52,26 @@ def _summary(rows: list[dict]) -> dict:
         "time_median_s": float(np.median(times)) if times else None,
         "time_p95_s": float(np.percentile(times, 95)) if times else None,
     }
+    timed = [r for r in ok if "duration_s" in r]
+    if timed:  # ours: the executed trajectories
+        ratio = [r["duration_s"] / r["stops_duration_s"] for r in timed if r["stops_duration_s"] > 0]
+        out.update(
+            {
+                "duration_median_s": med("duration_s"),
+                "stops_duration_median_s": med("stops_duration_s"),
+                "polyline_duration_median_s": med("polyline_duration_s"),
+                "duration_over_stops_median": float(np.median(ratio)) if ratio else None,
+                "duration_over_stops_max": float(np.max(ratio)) if ratio else None,
+                "peak_acceleration_ratio_max": max(r["peak_acceleration_ratio"] for r in timed),
+                "peak_jerk_ratio_max": max(r["peak_jerk_ratio"] for r in timed),
+                "peak_velocity_ratio_max": max(r["peak_velocity_ratio"] for r in timed),
+                "spline": sum(r["trajectory"] == "spline" for r in timed),
+                "stops": sum(r["trajectory"] == "stops" for r in timed),
+                "executed_certified": sum(r["executed_certified"] for r in timed),
+                "timing_median_s": med("timing_s"),
+            }
+        )
+    return out
 
 
 def bench_trajopt(
@@ -97,6 +119,7 @@ def bench_trajopt(
                         "min_clearance_m": ours.min_clearance if ours.success else None,
                         "source": ours.info.get("source"),
                         "status": ours.status,
+                        **(_timing_row(robot, ours, checker) if ours.success else {}),
                     }
                 elif planner == "paper_route":
                     path, secs = paper_route(model, checker, p.start, p.goal, cloud)
@@ -125,6 +148,28 @@ def bench_trajopt(
             "seed_validity": seed_validity,
         },
         "per_problem": results,
+    }
+
+
+def _timing_row(robot, result, checker: PathChecker) -> dict:
+    """The executed trajectory next to the same waypoints stopping at each (same limits) and today's polyline
+    timing (each segment at half the slowest joint's velocity limit: velocity jumps at every waypoint); the
+    executed samples judged again by the exact check, and their peaks against the limits."""
+    traj = result.trajectory
+    limits = PlanOptions().timing.limits(robot)
+    stops = stop_at_waypoints(result.q, limits, 100.0)
+    polyline = time_parametrise(result.q, robot.velocity_limits)
+    peaks = traj.peaks(limits)
+    return {
+        "trajectory": traj.kind,
+        "duration_s": traj.duration,
+        "stops_duration_s": stops.duration,
+        "polyline_duration_s": float(polyline[-1]),
+        "peak_velocity_ratio": peaks["velocity"],
+        "peak_acceleration_ratio": peaks["acceleration"],
+        "peak_jerk_ratio": peaks["jerk"],
+        "executed_certified": bool(checker.verify(traj.q).ok),
+        "timing_s": result.timings.get("timing", 0.0),
     }
 
 

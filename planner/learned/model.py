@@ -5,7 +5,7 @@ body frame; S is the self-collision SVM score and P its bounded penalty. FK once
 (Pinocchio), all bodies in one batched pass, a fused analytic gradient, and bodies farther than
 ``cutoff`` from a point (by their bounding sphere) skipped, since their distance is then at least
 ``cutoff`` (the sphere bound is returned for them). Two backends do the same arithmetic: NumPy
-(``planner.sdf.kernel``, the CPU default: a NumPy call costs a few microseconds, a torch op ten) and
+(``planner.learned.sdf.kernel``, the CPU default: a NumPy call costs a few microseconds, a torch op ten) and
 torch (CUDA, or any device and activation); the tests hold them equal.
 """
 
@@ -263,7 +263,7 @@ class CollisionModel:
         return bool(self.selfcollision.is_colliding(self.robot.check_q(q)))
 
     def casadi(self, n_points: int | None = None):
-        """CasADi twin of D: Function (q (n,), points (3, N)) -> d (N,); see ``planner.symbolic``."""
+        """CasADi twin of D: Function (q (n,), points (3, N)) -> d (N,); see ``planner.learned.symbolic``."""
         from .symbolic import distance_function
 
         return distance_function(self, n_points)

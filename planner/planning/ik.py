@@ -30,6 +30,7 @@ proposes, the exact geometry judges.
 
 from __future__ import annotations
 
+import threading
 import time
 from collections import deque
 from dataclasses import dataclass, field
@@ -253,45 +254,14 @@ def _bucket(count: int) -> int:
     return next((s for s in _SLOTS if s >= count), count)
 
 
-class IKSolver:
-    """Collision-aware IK for one robot (and its learned model); NLPs are cached across calls and poses."""
+class IKProblems:
+    """The IK NLPs of one robot (and learned model), built once per (frame, row layout, S row, polish) and kept:
+    the NLP factory, apart from the solve loop that uses them (``IKSolver``)."""
 
-    def __init__(self, robot_or_model: Robot | CollisionModel, settings: IKSettings | None = None):
-        self.settings = settings or IKSettings()
-        if isinstance(robot_or_model, CollisionModel):
-            self.model, self.robot = robot_or_model, robot_or_model.robot
-        elif isinstance(robot_or_model, Robot):
-            self.robot, self.model = robot_or_model, _model_for(robot_or_model)
-        else:
-            raise InputError(f"ik needs a Robot or a CollisionModel; got {type(robot_or_model).__name__}")
-        self.sym = symbolic_model(self.model) if self.model is not None else None
-        self.movable = tuple(k for k, j in enumerate(self.robot.chain.body_joint) if j >= 0)
-        # a copy with the cutoff at eps + margin: farther bodies are never selected, so skip their networks
-        self._fast = None
-        if self.model is not None:
-            m = self.model
-            cutoff = self.settings.clearance + self.settings.margin
-            self._fast = CollisionModel(m.robot, m.net.cpu(), m.selfcollision, m.meta, m.device, m.dtype, cutoff)
-            self._centres = m.net.centre.detach().cpu().numpy().astype(float)[list(self.movable)]  # (k, 3) body frame
-            self._radii = m.net.radius.detach().cpu().numpy().astype(float)[list(self.movable)]  # (k,) m
-        self.sc = self.model.selfcollision if self.model is not None else None
+    def __init__(self, robot: Robot, sym, settings: IKSettings, movable: tuple[int, ...]):
+        self.robot, self.sym, self.settings, self.movable = robot, sym, settings, movable
         self._problems: dict[tuple, IKProblem] = {}
         self._fk: dict[str, ca.Function] = {}
-        self._clouds: dict[int, tuple[Scene, np.ndarray, cKDTree]] = {}
-        self._recent: dict[str, deque] = {}
-
-    def forget(self) -> None:
-        """Drop the remembered solutions (they seed later calls with goals nearby)."""
-        self._recent.clear()
-
-    # --- frames and NLPs ------------------------------------------------------------------------
-    def frame_name(self, pose: Pose) -> str:
-        """The target frame of ``pose``; RobotError listing the frames if it is not one of the robot's."""
-        frame = pose.frame or self.robot.tool_frame
-        if not self.robot.model.existFrame(frame):
-            frames = [f.name for f in self.robot.model.frames]
-            raise RobotError(f"unknown frame '{frame}' for robot '{self.robot.name}'; frames: {frames}")
-        return frame
 
     def frame_fk(self, frame: str) -> ca.Function:
         """``casadi.Function``: q (n,) -> 4x4 world-from-frame transform."""
@@ -369,6 +339,55 @@ class IKSolver:
         self._problems[key] = problem
         return problem
 
+
+class IKSolver:
+    """Collision-aware IK for one robot (and its learned model); NLPs are cached across calls and poses."""
+
+    def __init__(self, robot_or_model: Robot | CollisionModel, settings: IKSettings | None = None):
+        self.settings = settings or IKSettings()
+        if isinstance(robot_or_model, CollisionModel):
+            self.model, self.robot = robot_or_model, robot_or_model.robot
+        elif isinstance(robot_or_model, Robot):
+            self.robot, self.model = robot_or_model, _model_for(robot_or_model)
+        else:
+            raise InputError(f"ik needs a Robot or a CollisionModel; got {type(robot_or_model).__name__}")
+        self.sym = symbolic_model(self.model) if self.model is not None else None
+        self.movable = tuple(k for k, j in enumerate(self.robot.chain.body_joint) if j >= 0)
+        # a copy with the cutoff at eps + margin: farther bodies are never selected, so skip their networks
+        self._fast = None
+        if self.model is not None:
+            m = self.model
+            cutoff = self.settings.clearance + self.settings.margin
+            self._fast = CollisionModel(m.robot, m.net.cpu(), m.selfcollision, m.meta, m.device, m.dtype, cutoff)
+            self._centres = m.net.centre.detach().cpu().numpy().astype(float)[list(self.movable)]  # (k, 3) body frame
+            self._radii = m.net.radius.detach().cpu().numpy().astype(float)[list(self.movable)]  # (k,) m
+        self.sc = self.model.selfcollision if self.model is not None else None
+        self.problems = IKProblems(self.robot, self.sym, self.settings, self.movable)
+        self._clouds: dict[int, tuple[Scene, np.ndarray, cKDTree]] = {}  # by id, the scene kept: no reuse
+        self._recent: dict[str, deque] = {}
+        self._lock = threading.Lock()  # the NLPs, the clouds and the recent solutions are this solver's state
+
+    def forget(self) -> None:
+        """Drop the remembered solutions (they seed later calls with goals nearby)."""
+        self._recent.clear()
+
+    # --- frames and NLPs ------------------------------------------------------------------------
+    def frame_name(self, pose: Pose) -> str:
+        """The target frame of ``pose``; RobotError listing the frames if it is not one of the robot's."""
+        frame = pose.frame or self.robot.tool_frame
+        if not self.robot.model.existFrame(frame):
+            frames = [f.name for f in self.robot.model.frames]
+            raise RobotError(f"unknown frame '{frame}' for robot '{self.robot.name}'; frames: {frames}")
+        return frame
+
+    def frame_fk(self, frame: str) -> ca.Function:
+        """``casadi.Function``: q (n,) -> 4x4 world-from-frame transform."""
+        return self.problems.frame_fk(frame)
+
+    def build(self, frame: str, layout: tuple[int, ...], self_row: bool, polish: bool = False) -> IKProblem:
+        """The NLP for ``frame`` with ``layout`` row slots per movable body (``IKProblems.build``, cached)."""
+        return self.problems.build(frame, layout, self_row, polish)
+
     # --- learned distances on the torch fast path ------------------------------------------------
     def per_body(self, q: np.ndarray, query: _Query) -> np.ndarray:
         """(len(movable), N) learned d_k (m) of the cloud points at q; inf for points beyond eps + margin of
@@ -410,6 +429,8 @@ class IKSolver:
         if cached is None or cached[0] is not scene:
             cloud = scene.pointcloud(self.settings.cloud_density, seed=self.settings.seed)
             cached = (scene, cloud, cKDTree(cloud))
+            if len(self._clouds) >= 8:  # the scenes of the last few calls; an old one is sampled again
+                self._clouds.pop(next(iter(self._clouds)))
             self._clouds[id(scene)] = cached
         return cached[1], cached[2]
 
@@ -420,7 +441,12 @@ class IKSolver:
         return float(np.linalg.norm(T[:3, 3] - T_goal[:3, 3])), angle
 
     def solve(self, pose, pointcloud=None, *, scene: Scene | None = None, start=None) -> IKResult:
-        """Configurations reaching ``pose`` (Pose or (4, 4)) clear of ``pointcloud`` (N, 3) and/or ``scene``."""
+        """Configurations reaching ``pose`` (Pose or (4, 4)) clear of ``pointcloud`` (N, 3) and/or ``scene``.
+        Calls from several threads take turns (one solver's NLPs and caches are not shared state to race on)."""
+        with self._lock:
+            return self._solve(pose, pointcloud, scene, start)
+
+    def _solve(self, pose, pointcloud, scene: Scene | None, start) -> IKResult:
         t_start = time.perf_counter()
         s, robot = self.settings, self.robot
         pose = as_pose(pose)

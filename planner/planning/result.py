@@ -4,12 +4,15 @@ from __future__ import annotations
 
 import csv
 import json
+import os
+import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import InputError
+from .timing import Trajectory
 
 STATUSES = (
     "success",
@@ -36,6 +39,7 @@ class PlanResult:
     timings: dict[str, float] = field(default_factory=dict)  # s: seed, optimise, verify, total
     message: str = ""  # human-readable detail of the status
     info: dict = field(default_factory=dict)  # counts: checks, solver iterations, source of the path
+    trajectory: Trajectory | None = None  # the executed trajectory sampled at the controller rate (``timing``)
 
     def __post_init__(self):
         if self.status not in STATUSES:
@@ -61,12 +65,26 @@ class PlanResult:
         )
 
     def to_dict(self) -> dict:
-        """JSON shaped like a ROS trajectory_msgs/JointTrajectory plus the result fields."""
+        """JSON shaped like a ROS trajectory_msgs/JointTrajectory plus the result fields: ``points`` are the
+        executed trajectory's samples (positions, velocities, accelerations, time_from_start) when there is one,
+        else the waypoints; ``waypoints`` the certified waypoints with the times the trajectory passes them."""
+        waypoints = [{"positions": [float(v) for v in q], "time_from_start": float(t)} for q, t in zip(self.q, self.t)]
+        traj = self.trajectory
+        points = waypoints
+        if traj is not None:
+            points = [
+                {
+                    "positions": [float(v) for v in q],
+                    "velocities": [float(v) for v in qd],
+                    "accelerations": [float(v) for v in qdd],
+                    "time_from_start": float(t),
+                }
+                for t, q, qd, qdd in zip(traj.t, traj.q, traj.qd, traj.qdd)
+            ]
         return {
             "joint_names": list(self.joint_names),
-            "points": [
-                {"positions": [float(v) for v in q], "time_from_start": float(t)} for q, t in zip(self.q, self.t)
-            ],
+            "points": points,
+            "waypoints": waypoints,
             "success": bool(self.success),
             "status": self.status,
             "message": self.message,
@@ -83,16 +101,36 @@ class PlanResult:
         if suffix not in (".json", ".csv", ".npz"):
             raise InputError(f"plan file '{path}' must end in .json, .csv or .npz")
         path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix, dir=path.parent)
+        try:  # written beside the target, then renamed over it: a failure never leaves a partial plan file
+            with os.fdopen(fd, "w" if suffix != ".npz" else "wb", newline="" if suffix == ".csv" else None) as f:
+                self._write(f, suffix)
+            os.replace(tmp, path)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+        return path
+
+    def _write(self, f, suffix: str) -> None:
+        traj = self.trajectory
         if suffix == ".json":
-            path.write_text(json.dumps(self.to_dict(), indent=1))
-        elif suffix == ".csv":
-            with path.open("w", newline="") as f:
-                writer = csv.writer(f)
-                writer.writerow(["t", *self.joint_names])
+            f.write(json.dumps(self.to_dict(), indent=1))
+        elif suffix == ".csv":  # the executed samples (or the waypoints): t, q, qd, qdd per joint
+            writer = csv.writer(f)
+            names = self.joint_names
+            if traj is None:
+                writer.writerow(["t", *names])
                 writer.writerows([[float(t), *map(float, q)] for t, q in zip(self.t, self.q)])
+                return
+            writer.writerow(["t", *names, *[f"{j}_vel" for j in names], *[f"{j}_acc" for j in names]])
+            rows = np.column_stack([traj.t, traj.q, traj.qd, traj.qdd])
+            writer.writerows([[float(v) for v in row] for row in rows])
         else:
+            arrays = (
+                {} if traj is None else {"traj_t": traj.t, "traj_q": traj.q, "traj_qd": traj.qd, "traj_qdd": traj.qdd}
+            )
             np.savez(
-                path,
+                f,
                 q=self.q,
                 t=self.t,
                 joint_names=np.array(self.joint_names),
@@ -100,15 +138,16 @@ class PlanResult:
                 status=np.array(self.status),
                 min_clearance=self.min_clearance,
                 cost=self.cost,
+                **arrays,
             )
-        return path
 
     @classmethod
     def load(cls, path: str | Path) -> PlanResult:
         """Read a plan written by ``save`` as JSON."""
         data = json.loads(Path(path).read_text())
-        q = np.array([p["positions"] for p in data["points"]], dtype=float).reshape(-1, len(data["joint_names"]))
-        t = np.array([p["time_from_start"] for p in data["points"]], dtype=float)
+        waypoints = data.get("waypoints", data["points"])
+        q = np.array([p["positions"] for p in waypoints], dtype=float).reshape(-1, len(data["joint_names"]))
+        t = np.array([p["time_from_start"] for p in waypoints], dtype=float)
         return cls(
             data["success"],
             data["status"],

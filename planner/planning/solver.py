@@ -13,8 +13,9 @@ from ..errors import InputError
 from ..learned.model import CollisionModel, shared_model
 from ..world.cloud import estimate_radius, filter_robot, voxel_downsample, within_reach
 from ..world.scene import Scene, surface_area
-from .result import PlanResult, path_cost, time_parametrise
+from .result import PlanResult, path_cost
 from .seed import SeedSettings, plan_joint_path, resample
+from .timing import TimingOptions, curve_check, time_trajectory
 from .trajopt import TrajectoryOptimiser, TrajOptSettings
 from .verify import PathChecker, Verification
 
@@ -44,6 +45,7 @@ class PlanOptions:
     cloud_floor: float = 0.005  # m beyond r: the learned clearance asked wherever the seed ran closer
     self_filter: bool = True  # remove the cloud points on the robot at the start configuration
     self_filter_padding: float = 0.02  # m
+    timing: TimingOptions = field(default_factory=TimingOptions)  # the executed trajectory: spline, limits, rate
 
     def __post_init__(self):
         if self.seed_validity not in ("exact", "learned"):
@@ -152,6 +154,7 @@ class _Attempts:
         self.options, self.radius, self.info, self.t_start = options, radius, info, t_start
         self.timings = {"seed": 0.0, "optimise": 0.0, "verify": 0.0}
         self.checks: dict[bytes, Verification] = {}
+        self.curves: dict[bytes, tuple | None] = {}  # the certified spline of each checked Q (None: stops)
         self.best_seed: np.ndarray | None = None
 
     def out_of_time(self) -> bool:
@@ -172,9 +175,7 @@ class _Attempts:
         if self.best_seed is None:
             return self.fail("seed_failed", f"OMPL found no path in {options.seed_attempts} attempts")
         if options.fallback_to_seed:
-            t0 = time.perf_counter()
-            check = self.checker.verify(self.best_seed, options.verify_resolution)
-            self.timings["verify"] += time.perf_counter() - t0
+            check = self.verify(self.best_seed)
             if check.ok:
                 self.info["source"] = "seed"
                 return self.succeed(self.best_seed, check)
@@ -207,13 +208,25 @@ class _Attempts:
         return raw
 
     def verify(self, Q: np.ndarray) -> Verification:
-        """The exact check of Q, timed and counted; a trajectory is checked once."""
+        """The exact check of Q as the robot will execute it, timed and counted; a trajectory is checked once.
+
+        First the spline through Q (``timing.curve_check``); if it fails, the polyline Q itself, which the
+        robot then follows stopping at every waypoint. A failure of both is the polyline's (for the repair)."""
         key = Q.tobytes()
         if key not in self.checks:
-            t0 = time.perf_counter()
-            self.checks[key] = self.checker.verify(Q, self.options.verify_resolution, every_failure=True)
+            t0, resolution = time.perf_counter(), self.options.verify_resolution
+            found = curve_check(self.robot, Q, self.checker, self.options.timing, resolution)
+            if found is not None and found[0].ok:
+                check, curve = found
+            else:
+                check, curve = self.checker.verify(Q, resolution, every_failure=True), None
+                if found is not None:
+                    self.info["exact_checks"] += found[0].checks + found[0].self_checks
+                    if check.ok:
+                        self.info["spline_rejected"] = found[0].reason
+            self.checks[key], self.curves[key] = check, curve
             self.timings["verify"] += time.perf_counter() - t0
-            self.info["exact_checks"] += self.checks[key].checks + self.checks[key].self_checks
+            self.info["exact_checks"] += check.checks + check.self_checks
         return self.checks[key]
 
     def trajopt_settings(self, raw: np.ndarray) -> TrajOptSettings:
@@ -278,7 +291,11 @@ class _Attempts:
         return PlanResult.failure(status, message, self.robot.joint_names, self.timings, self.info)
 
     def succeed(self, q: np.ndarray, check: Verification) -> PlanResult:
-        return _success(self.robot, q, check, self.timings, self.t_start, self.info)
+        t0 = time.perf_counter()
+        trajectory = time_trajectory(self.robot, q, self.curves.get(q.tobytes()), self.options.timing)
+        self.timings["timing"] = time.perf_counter() - t0
+        self.info.update(trajectory.info)
+        return _success(self.robot, q, check, self.timings, self.t_start, self.info, trajectory)
 
 
 def _prepare_cloud(robot, cloud: np.ndarray, start: np.ndarray, options: PlanOptions, info: dict):
@@ -364,7 +381,7 @@ def waypoints_for(robot, path: np.ndarray, settings: TrajOptSettings, most: int 
     return int(min(most, max(settings.waypoints, np.ceil(steps) + 1)))
 
 
-def _success(robot, q: np.ndarray, check: Verification, timings: dict, t_start: float, info: dict) -> PlanResult:
+def _success(robot, q, check: Verification, timings: dict, t_start: float, info: dict, trajectory) -> PlanResult:
     timings["total"] = time.perf_counter() - t_start
     message = "exact-verified"
     if np.isfinite(check.cloud_clearance):
@@ -376,11 +393,12 @@ def _success(robot, q: np.ndarray, check: Verification, timings: dict, t_start: 
         success=True,
         status="success",
         q=q,
-        t=time_parametrise(q, robot.velocity_limits),
+        t=trajectory.waypoint_times,
         joint_names=robot.joint_names,
         min_clearance=float(check.min_clearance),
         cost=path_cost(robot, q),
         timings=timings,
         message=message,
         info=info,
+        trajectory=trajectory,
     )

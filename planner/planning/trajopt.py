@@ -16,7 +16,7 @@ Points enter a location's rows when within ``margin`` of a body there (learned d
 are solved in a trust region (``solve``): after each one all points are checked at all locations, a
 solution that falls short at points outside the active set is rejected and the set grows (DESIGN §1).
 IPOPT gets the Gauss-Newton Hessian of the cost and step rows (``_smooth_terms``) and the rows'
-Jacobian from ``planner.rows`` (NumPy, equal to the twin's expressions: ``rows="casadi"``).
+Jacobian from ``planner.planning.rows`` (NumPy, equal to the twin's expressions: ``rows="casadi"``).
 The exact geometry judges the result afterwards.
 """
 

@@ -6,7 +6,7 @@ by c, and a joint step dq moves no body point by more than sum_j lever_j |dq_j| 
 distance from joint j to any point downstream of it). Self-collision is checked at steps of at most
 ``resolution`` metres of body-point motion, and joint limits at every waypoint.
 
-Against a point cloud the certificate has a radius r (DESIGN §7, ``planner.cloud``): every robot point
+Against a point cloud the certificate has a radius r (DESIGN §7, ``planner.world.cloud``): every robot point
 stays at least rho from every cloud point, where rho = r along the path and, near an endpoint that sits
 closer than r, rho ramps up from half that endpoint's own exact clearance at ``ramp`` metres per radian of
 joint-space arc length away from it. rho changes at most ``ramp`` |dq| per unit of a segment's parameter,
@@ -101,10 +101,17 @@ class PathChecker:
         return float(np.abs(dq) @ self.lever)
 
     def verify(
-        self, path: np.ndarray, resolution: float = 0.01, certify_below: float = 1e-4, every_failure: bool = False
+        self,
+        path: np.ndarray,
+        resolution: float = 0.01,
+        certify_below: float = 1e-4,
+        every_failure: bool = False,
+        margin: float = 0.0,
     ) -> Verification:
         """Certify the piecewise-linear joint path (M, n); stops at the first uncertifiable point, or with
-        ``every_failure`` goes on to the next segment and lists every failing position (for the repair)."""
+        ``every_failure`` goes on to the next segment and lists every failing position (for the repair).
+        ``margin`` (m): every clearance must exceed it too, so that any curve whose body points stay within
+        ``margin`` of the polyline's is certified as well (``planner.planning.timing``)."""
         robot = self.robot
         path = np.asarray(path, dtype=float)
         out = Verification(True, np.inf, 0, 0, cloud_radius=self.cloud_radius)
@@ -116,7 +123,7 @@ class PathChecker:
         if ramp is None:
             return _fail(out, "the path starts with a cloud point inside the robot", 0, 0.0)
         for seg, (qa, qb) in enumerate(zip(path[:-1], path[1:])):
-            failure = self._segment(out, seg, qa, qb, resolution, certify_below, ramp)
+            failure = self._segment(out, seg, qa, qb, resolution, certify_below, ramp, extra=margin)
             if failure is not None:
                 _fail(out, *failure)
                 if not every_failure:
@@ -143,7 +150,7 @@ class PathChecker:
 
         return rho
 
-    def _segment(self, out: Verification, seg: int, qa, qb, resolution: float, certify_below: float, rho):
+    def _segment(self, out: Verification, seg: int, qa, qb, resolution: float, certify_below: float, rho, extra=0.0):
         """(reason, segment, position) of the first failure on the segment qa -> qb, or None."""
         dq = qb - qa
         L = self.motion_bound(dq)
@@ -159,9 +166,9 @@ class PathChecker:
         s, checks, margin = 0.0, 0, self.cloud_step
         while True:
             q = qa + s * dq
-            c = self.scene.clearance(q)  # primitives: certified when > certify_below
+            c = self.scene.clearance(q) - extra  # primitives: certified when > certify_below (+ extra)
             out.checks += 1
-            out.min_clearance = min(out.min_clearance, c)
+            out.min_clearance = min(out.min_clearance, c)  # what a curve within ``extra`` of it keeps
             if c < certify_below:
                 why = "collision" if c <= 0 else f"clearance {c * 1e3:.3f} mm too small to certify"
                 if self.obstacles:
@@ -169,7 +176,8 @@ class PathChecker:
                 return f"{why} on segment {seg} at s={s:.3f}", seg, seg + s
             step = c / L if L > 0 else np.inf
             if cloud is not None:
-                need = rho(seg, s)
+                rho_here = rho(seg, s)
+                need = rho_here + extra
                 # the largest margin m (halving from ``cloud_step``) with no cloud point within need + m of the
                 # surfaces: boolean queries with a margin cost a fraction of an exact distance (measured 10x)
                 while margin >= certify_below and not cloud.surface_clear(q, need + margin):
@@ -185,9 +193,9 @@ class PathChecker:
                         seg,
                         seg + s,
                     )
-                out.cloud_clearance = min(out.cloud_clearance, need + margin)
-                out.min_clearance = min(out.min_clearance, need + margin)
-                growth = self.ramp * float(np.linalg.norm(dq)) if need < self.cloud_radius else 0.0  # rho <= r
+                out.cloud_clearance = min(out.cloud_clearance, rho_here + margin)
+                out.min_clearance = min(out.min_clearance, rho_here + margin)
+                growth = self.ramp * float(np.linalg.norm(dq)) if rho_here < self.cloud_radius else 0.0  # rho <= r
                 step = min(step, margin / (L + growth) if L > 0 else np.inf)
                 margin = min(self.cloud_step, 2.0 * margin)
             if s >= 1.0 or L == 0.0:

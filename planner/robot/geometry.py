@@ -92,7 +92,7 @@ class ExactGeometry:
             else:
                 self.hulls.append(shape)
         # per collision object as an OBB tree (meshes converted; primitives as they are): coal collides BVHs
-        # of one kind only, and the cloud's is an OBB tree (``planner.cloud``)
+        # of one kind only, and the cloud's is an OBB tree (``planner.world.cloud``)
         self.obb_trees = [_obb_tree(geom.geometry) for geom in robot.collision_model.geometryObjects]
 
     def _remove_adjacent_pairs(self, gm: pin.GeometryModel) -> None:

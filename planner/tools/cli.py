@@ -80,7 +80,12 @@ def cmd_plan(args) -> int:
 
         cloud, stats = load_cloud_with_stats(args.cloud)
         print(f"cloud {args.cloud}: {stats['points']} points ({stats['dropped_nonfinite']} non-finite dropped)")
-    options = PlanOptions(cloud_radius=args.cloud_radius, self_filter=not args.no_self_filter)
+    from ..planning.timing import TimingOptions
+
+    timing = TimingOptions(
+        rate=args.rate, vel_scale=args.vel_scale, acc_scale=args.acc_scale, smooth=not args.stop_at_waypoints
+    )
+    options = PlanOptions(cloud_radius=args.cloud_radius, self_filter=not args.no_self_filter, timing=timing)
     if cloud is not None and not args.scene and (args.request or args.start or args.goal):
         if args.request:
             start, goal = load_mbm_request(args.request, args.robot)
@@ -310,6 +315,10 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--goal", type=float, nargs="+", help="goal configuration, rad (with --cloud)")
     pl.add_argument("--cloud-radius", type=float, help="m, the cloud certificate's r (default: from the spacing)")
     pl.add_argument("--no-self-filter", action="store_true", help="keep cloud points on the robot at the start")
+    pl.add_argument("--rate", type=float, default=100.0, help="Hz: the exported trajectory's sampling rate")
+    pl.add_argument("--vel-scale", type=float, default=1.0, help="fraction of the velocity limits, (0, 1]")
+    pl.add_argument("--acc-scale", type=float, default=1.0, help="fraction of the acceleration limits, (0, 1]")
+    pl.add_argument("--stop-at-waypoints", action="store_true", help="no spline: rest at every waypoint")
     pl.add_argument("--index", type=int, help="only this problem of the file")
     pl.add_argument("--robot", default="panda")
     pl.add_argument("--out", default="plan.json", help=".json, .csv or .npz")
