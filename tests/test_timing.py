@@ -80,7 +80,7 @@ def test_stopping_at_every_waypoint_follows_the_polyline_within_limits(panda):
 def test_certification_polyline_bounds_the_curve(panda):
     Q = np.vstack([READY, READY + 0.4, READY + [0.8, 0.1, 0.0, 0.3, 0.0, 0.0, 0.2], READY + 0.1])
     spline, knots = spline_path(Q)
-    s, polyline, bound = certification_polyline(panda, spline, knots, 3e-4)
+    s, polyline, bound, joint = certification_polyline(panda, spline, knots, 3e-4)
     assert bound <= 3e-4 and np.all(np.isin(knots, s))
     lever = lever_arms(panda)
     fine = np.linspace(0.0, 1.0, 20001)  # the curve between samples stays within the bound of the chords
@@ -88,9 +88,10 @@ def test_certification_polyline_bounds_the_curve(panda):
     w = ((fine - s[idx]) / (s[idx + 1] - s[idx]))[:, None]
     chord = (1 - w) * polyline[idx] + w * polyline[idx + 1]
     assert float(np.max(np.abs(spline(fine) - chord) @ lever)) <= bound * (1 + 1e-9)
+    assert np.all(np.abs(spline(fine) - chord) <= joint[idx] * (1 + 1e-9) + 1e-15)
 
 
-def test_a_spline_cutting_a_corner_through_an_obstacle_fails_and_the_robot_stops_instead(panda):
+def test_a_spline_cutting_a_corner_through_an_obstacle_fails_and_a_tighter_one_is_taken(panda):
     b = READY + [0.0, 0.8, 0.0, 0.0, 0.0, 0.0, 0.0]
     c = b + [0.4, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
     Q = np.vstack([READY, b, c, c - [0.0, 0.8, 0.0, 0.0, 0.0, 0.0, 0.0]])
@@ -110,9 +111,14 @@ def test_a_spline_cutting_a_corner_through_an_obstacle_fails_and_the_robot_stops
     assert min(checker.clearance(q) for q in dense_polyline) > 0.003  # the waypoints' polyline is clear
     assert min(checker.clearance(q) for q in curve) < 0  # the spline through them is not
     assert checker.verify(Q).ok
-    check, _ = curve_check(panda, Q, checker, TimingOptions())
-    assert not check.ok
-    traj = time_trajectory(panda, Q, None, TimingOptions())  # what solve then executes
+    spline, knots = spline_path(Q)
+    _, polyline, bound, _ = certification_polyline(panda, spline, knots, 3e-4)
+    assert not checker.verify(polyline, margin=bound).ok  # the check fails the spline through the waypoints
+    check, curve = curve_check(panda, Q, checker, TimingOptions())
+    assert check.ok and curve[-1] == "less"  # blending less: the spline through the densified polyline passes
+    hugging = curve[0](np.linspace(0.0, 1.0, 4001))
+    assert min(checker.clearance(q) for q in hugging) > 0
+    traj = time_trajectory(panda, Q, None, TimingOptions())  # and stopping at every waypoint, the last resort
     assert traj.kind == "stops" and checker.verify(traj.q).ok
 
 

@@ -11,9 +11,11 @@ torch (CUDA, or any device and activation); the tests hold them equal.
 
 from __future__ import annotations
 
+import threading
 from pathlib import Path
 
 import numpy as np
+import pinocchio as pin
 import torch
 
 from .. import validate
@@ -70,6 +72,7 @@ class CollisionModel:
                 ancestors[k, j] = True
                 j = chain.parents[j]
         self.ancestors = ancestors  # (K, n) bool: body k moves with joint j (the chain rule's mask)
+        self._scratch = threading.local()  # Pinocchio data per thread (``body_frames``)
 
     def to(self, device=None, dtype: torch.dtype | None = None, backend: str | None = None) -> CollisionModel:
         """The same model on another device, in another precision or with another backend."""
@@ -89,9 +92,21 @@ class CollisionModel:
     # --- kinematics for one configuration (public: the rows, the twin, IK and reconstruction build on them) ----
     def body_frames(self, q: np.ndarray, with_joints: bool = False):
         """World-from-body transforms (K, 4, 4) and, if asked, world joint axes and origins (n, 3) each, else
-        None, None; float64 NumPy (``Robot.batch_kinematics``: no shared scratch, safe from any thread)."""
-        poses, axes, origins = self.robot.batch_kinematics(np.asarray(q, dtype=np.float64)[None])
-        return (poses[0], axes[0], origins[0]) if with_joints else (poses[0], None, None)
+        None, None; float64 NumPy. Pinocchio, on scratch data of the calling thread's own (one configuration
+        costs a fifth of ``Robot.batch_kinematics``'s batch of one)."""
+        robot = self.robot
+        data = getattr(self._scratch, "data", None)
+        if data is None:
+            data = self._scratch.data = robot.model.createData()
+        pin.forwardKinematics(robot.model, data, q)
+        poses = np.empty((robot.K, 4, 4))
+        for k, body in enumerate(robot.bodies_info):
+            poses[k] = pin.updateFramePlacement(robot.model, data, body.frame_id).homogeneous
+        if not with_joints:
+            return poses, None, None
+        oMi = [data.oMi[j] for j in range(1, robot.model.njoints)]
+        axes = np.array([M.rotation @ a for M, a in zip(oMi, robot.chain.axes)])
+        return poses, axes, np.array([M.translation for M in oMi])
 
     def body_frames_tensor(self, q: np.ndarray, with_joints: bool = False):
         """``body_frames`` as tensors in the model's dtype and on its device."""

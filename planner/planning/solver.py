@@ -216,7 +216,7 @@ class _Attempts:
         if key not in self.checks:
             t0, resolution = time.perf_counter(), self.options.verify_resolution
             found = curve_check(self.robot, Q, self.checker, self.options.timing, resolution)
-            if found is not None and found[0].ok:
+            if found is not None and found[1] is not None:
                 check, curve = found
             else:
                 check, curve = self.checker.verify(Q, resolution, every_failure=True), None

@@ -26,6 +26,7 @@ from .. import validate
 from ..errors import InputError
 from ..robot.geometry import lever_arms
 from ..robot.limits import JointLimits, joint_limits
+from .verify import Verification
 
 
 @dataclass(frozen=True)
@@ -86,21 +87,26 @@ def spline_path(Q: np.ndarray) -> tuple[CubicSpline, np.ndarray]:
 
 
 def certification_polyline(robot, spline: CubicSpline, knots: np.ndarray, deviation: float):
-    """(parameters (P,), polyline (P, n), bound (m)): samples of the spline whose chords stray from it by at most
-    ``bound`` <= ``deviation`` metres of body motion; the knots (the waypoints) are among the samples."""
+    """(parameters (P,), polyline (P, n), bound (m), joint bounds (P - 1, n) rad): samples of the spline whose
+    chords stray from it by at most ``bound`` <= ``deviation`` metres of body motion, and on chord i by at most
+    joint bounds[i] per joint; the knots (the waypoints) are among the samples.
+
+    On a sub-interval of width h the chord's error is at most h^2 / 8 max|P''|, and P'' is linear on each cubic
+    piece, so its largest magnitude there is at one of the sub-interval's ends."""
     lever = lever_arms(robot)
     second = np.abs(spline(knots, 2))  # (M, n): |P''| at the knots; linear in between
-    params, bound = [knots[:1]], 0.0
+    params = [knots[:1]]
     for k in range(len(knots) - 1):
         width = knots[k + 1] - knots[k]
         curvature = float(lever @ np.maximum(second[k], second[k + 1]))  # m per unit s^2
         pieces = max(1, int(np.ceil(width / np.sqrt(8.0 * deviation / curvature)))) if curvature > 0 else 1
-        h = width / pieces
-        bound = max(bound, h * h / 8.0 * curvature)
-        params.append(knots[k] + h * np.arange(1, pieces + 1))
+        params.append(knots[k] + (width / pieces) * np.arange(1, pieces + 1))
     s = np.concatenate(params)
     s[-1] = 1.0
-    return s, spline(s), bound
+    at = np.abs(spline(s, 2))  # (P, n)
+    h = np.diff(s)[:, None]
+    joint = h * h / 8.0 * np.maximum(at[:-1], at[1:])  # (P - 1, n)
+    return s, spline(s), float(np.max(joint @ lever, initial=0.0)), joint
 
 
 def time_optimal(spline: CubicSpline, knots: np.ndarray, limits: JointLimits, options: TimingOptions) -> Trajectory:
@@ -195,19 +201,56 @@ def stop_at_waypoints(Q: np.ndarray, limits: JointLimits, rate: float) -> Trajec
     return Trajectory(t, q, qd, qdd, qddd, "stops", np.asarray(starts))
 
 
+LIMIT_INSET = 0.005  # rad: interior waypoints on a joint limit are moved this far in before the spline
+
+
 def curve_check(robot, Q: np.ndarray, checker, options: TimingOptions, resolution: float = 0.01):
-    """(Verification, curve) of the spline through Q, checked as executed (``certification_polyline`` verified
-    with the deviation bound as margin); curve = (spline, knots, bound). None when Q has no corner to smooth."""
+    """(Verification, curve) of a spline through Q checked as executed (``certification_polyline`` inside the
+    joint limits by its per-joint bound, verified with the body bound as margin); curve = (spline, knots, bound,
+    samples, blend). ``blend``: "waypoints" (through Q's waypoints) or, when that one fails, "less" (through Q
+    with two more points on every segment: the curve hugs the polyline, bending only near its corners).
+    Interior waypoints on a joint limit are moved ``LIMIT_INSET`` inside it (the spline would cross the limit
+    there); the curve is certified as it is, so this changes nothing the check has not seen. None when Q has
+    no corner to smooth."""
     if not options.smooth or len(Q) <= 2:
         return None
-    spline, knots = spline_path(Q)
-    _, polyline, bound = certification_polyline(robot, spline, knots, options.deviation)
-    return checker.verify(polyline, resolution, every_failure=False, margin=bound), (
-        spline,
-        knots,
-        bound,
-        len(polyline),
-    )
+    inner = Q.copy()
+    inner[1:-1] = np.clip(Q[1:-1], robot.lower + LIMIT_INSET, robot.upper - LIMIT_INSET)
+    check = None
+    for blend, knots_q in (("waypoints", inner), ("less", _densify(inner, 3))):
+        spline, knots = spline_path(knots_q)
+        s, polyline, bound, joint = certification_polyline(robot, spline, knots, options.deviation)
+        if not _within_limits(robot, spline, s, polyline, joint):
+            check = Verification(False, np.nan, 0, 0, reason=f"the spline ({blend}) leaves the joint limits")
+            continue
+        check = checker.verify(polyline, resolution, every_failure=False, margin=bound)
+        if check.ok:
+            return check, (spline, knots, bound, len(polyline), blend)
+    return check, None
+
+
+def _within_limits(robot, spline: CubicSpline, s: np.ndarray, polyline: np.ndarray, joint: np.ndarray) -> bool:
+    """The whole curve within the joint limits: each chord's range widened by its bound, and where that is not
+    enough (a waypoint on a limit), the cubic's exact extremes on that chord (roots of its derivative)."""
+    low = np.minimum(polyline[:-1], polyline[1:]) - joint
+    high = np.maximum(polyline[:-1], polyline[1:]) + joint
+    for i, j in np.argwhere((low < robot.lower) | (high > robot.upper)):
+        k = min(int(np.searchsorted(spline.x, s[i], side="right")) - 1, len(spline.x) - 2)
+        c3, c2, c1, c0 = spline.c[:, k, j]  # P_j = c3 u^3 + c2 u^2 + c1 u + c0, u = s - x_k
+        a, b = s[i] - spline.x[k], s[i + 1] - spline.x[k]
+        u = np.array([a, b, *[r.real for r in np.roots([3 * c3, 2 * c2, c1]) if abs(r.imag) < 1e-12]])
+        u = u[(u >= a) & (u <= b)]
+        values = ((c3 * u + c2) * u + c1) * u + c0
+        if values.min() < robot.lower[j] - 1e-12 or values.max() > robot.upper[j] + 1e-12:
+            return False
+    return True
+
+
+def _densify(Q: np.ndarray, parts: int) -> np.ndarray:
+    """Q with each segment split into ``parts`` equal steps (the same polyline, more waypoints)."""
+    w = np.arange(parts) / parts
+    inner = [(1 - wi) * a + wi * b for a, b in zip(Q[:-1], Q[1:]) for wi in w]
+    return np.vstack([*inner, Q[-1]])
 
 
 def time_trajectory(robot, Q: np.ndarray, curve, options: TimingOptions) -> Trajectory:
@@ -216,9 +259,11 @@ def time_trajectory(robot, Q: np.ndarray, curve, options: TimingOptions) -> Traj
     limits = options.limits(robot)
     info: dict = {"limits_source": limits.source}
     if curve is not None:
-        spline, knots, bound, samples = curve
+        spline, knots, bound, samples, blend = curve
         traj = time_optimal(spline, knots, limits, options)
-        info.update(traj.info, trajectory="spline", deviation_bound_m=float(bound), certified_samples=samples)
+        info.update(
+            traj.info, trajectory="spline", blend=blend, deviation_bound_m=float(bound), certified_samples=samples
+        )
     else:
         traj = stop_at_waypoints(Q, limits, options.rate)
         info["trajectory"] = "stops"

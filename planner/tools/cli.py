@@ -68,6 +68,12 @@ def cmd_demo(args) -> int:
     return 0 if ok == len(problems) else 1
 
 
+def _robot_of(name: str):
+    from ..robot.arm import shared_robot
+
+    return shared_robot(name)
+
+
 def cmd_plan(args) -> int:
     from tqdm.auto import tqdm
 
@@ -117,6 +123,12 @@ def cmd_plan(args) -> int:
         _print_result(p.name, r)
         path = out if len(problems) == 1 else out.with_name(f"{out.stem}_{p.name.replace('/', '_')}{out.suffix}")
         r.save(path)
+        if args.plot and r.success:
+            from .render import plot_trajectory
+
+            plot = Path(args.plot)
+            plot = plot if len(problems) == 1 else plot.with_name(f"{plot.stem}_{p.name.replace('/', '_')}.png")
+            plot_trajectory(r, options.timing.limits(_robot_of(p.robot)), plot, f"{p.name}: {r.info['trajectory']}")
         rows.append(
             {
                 "name": p.name,
@@ -319,6 +331,7 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--vel-scale", type=float, default=1.0, help="fraction of the velocity limits, (0, 1]")
     pl.add_argument("--acc-scale", type=float, default=1.0, help="fraction of the acceleration limits, (0, 1]")
     pl.add_argument("--stop-at-waypoints", action="store_true", help="no spline: rest at every waypoint")
+    pl.add_argument("--plot", help="PNG of the executed trajectory (positions, velocities, accelerations)")
     pl.add_argument("--index", type=int, help="only this problem of the file")
     pl.add_argument("--robot", default="panda")
     pl.add_argument("--out", default="plan.json", help=".json, .csv or .npz")

@@ -130,3 +130,33 @@ def render_png(
         Path(path).parent.mkdir(parents=True, exist_ok=True)
         Path(path).write_bytes(data)
     return data
+
+
+def plot_trajectory(result: PlanResult, limits, path: str | Path, title: str = "") -> Path:
+    """PNG of an executed trajectory: joint positions, velocities and accelerations over time, the velocity
+    and acceleration limits dashed (each joint's curve divided by its limit, so one pair of lines serves all)."""
+    traj = result.trajectory
+    if traj is None:
+        raise InputError("the plan has no executed trajectory to plot (a failed plan, or one loaded from a file)")
+    fig = Figure(figsize=(8, 7.5), dpi=110)
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(3, 1, sharex=True)
+    curves = ((traj.q, "position (rad)", None), (traj.qd / limits.velocity, "velocity / limit", 1.0))
+    curves += ((traj.qdd / limits.acceleration, "acceleration / limit", 1.0),)
+    for ax, (values, label, bound) in zip(axes, curves):
+        for j in range(values.shape[1]):
+            ax.plot(traj.t, values[:, j], lw=1.2, label=result.joint_names[j])
+        if bound is not None:
+            for sign in (-1, 1):
+                ax.axhline(sign * bound, color="0.3", ls="--", lw=0.8)
+        for t in result.t:  # when the trajectory passes each certified waypoint
+            ax.axvline(t, color="0.85", lw=0.5, zorder=0)
+        ax.set_ylabel(label)
+    axes[0].legend(fontsize=7, ncol=4, loc="upper right")
+    axes[-1].set_xlabel("time (s)")
+    axes[0].set_title(title or f"{traj.kind} trajectory, {traj.duration:.2f} s")
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    return path

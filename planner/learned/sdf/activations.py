@@ -18,14 +18,18 @@ from typing import Any
 @dataclass(frozen=True)
 class Activation:
     name: str
-    value_and_slope: Callable[[Any, Any], tuple[Any, Any]]  # (xp, z) -> (a(z), a'(z)), elementwise
+    value_and_slope: Callable[..., tuple[Any, Any]]  # (xp, z, inplace=False) -> (a(z), a'(z)), elementwise;
+    # inplace: z may be overwritten with a(z) (NumPy arrays and torch tensors without autograd)
 
     def __call__(self, xp, z):
         return self.value_and_slope(xp, z)[0]
 
 
-def _relu(xp, z):
+def _relu(xp, z, inplace=False):
     on = z > 0
+    if inplace:
+        z *= on
+        return z, on
     return z * on, on
 
 
@@ -33,12 +37,12 @@ def _sigmoid(xp, z):
     return 1 / (1 + xp.exp(-z))
 
 
-def _silu(xp, z):
+def _silu(xp, z, inplace=False):
     s = _sigmoid(xp, z)
     return z * s, s * (1 + z * (1 - s))
 
 
-def _softplus(xp, z):
+def _softplus(xp, z, inplace=False):
     # log(1 + e^z) = max(z, 0) + log1p(e^-|z|): no overflow for large |z|
     return z * (z > 0) + xp.log1p(xp.exp(-abs(z))), _sigmoid(xp, z)
 
@@ -55,18 +59,23 @@ def activation(name: str) -> Activation:
     return ACTIVATIONS[name]
 
 
-def mlp(x, weights: list, biases: list, act: Activation, xp, grad: bool = False):
+def mlp(x, weights: list, biases: list, act: Activation, xp, grad: bool = False, inplace: bool = True):
     """The stacked MLP at inputs x (..., M, d): output (..., M) and, if ``grad``, its gradient w.r.t. x
     (..., M, d), else None. ``weights[i]`` (..., a, b) and ``biases[i]`` (..., 1, b) broadcast against x
     (a leading body axis K, or none for one body); ``xp``: the ``numpy`` or ``torch`` module of the arrays.
 
     Forward z_i = h_{i-1} W_i + b_i, h_i = a(z_i) (the last layer linear); backward by the chain rule,
-    d out / d z_i = (d out / d z_{i+1}) W_{i+1}^T * a'(z_i), d out / d x = (d out / d z_0) W_0^T."""
+    d out / d z_i = (d out / d z_{i+1}) W_{i+1}^T * a'(z_i), d out / d x = (d out / d z_0) W_0^T.
+    ``inplace``: intermediate arrays are updated in place (False where autograd records the pass: training)."""
     h, slopes, last = x, [], len(weights) - 1
     for i, (W, b) in enumerate(zip(weights, biases)):
-        h = h @ W + b
+        h = h @ W
+        if inplace:
+            h += b
+        else:
+            h = h + b
         if i < last:
-            h, slope = act.value_and_slope(xp, h)
+            h, slope = act.value_and_slope(xp, h, inplace)
             if grad:
                 slopes.append(slope)
     out = h[..., 0]
@@ -74,5 +83,6 @@ def mlp(x, weights: list, biases: list, act: Activation, xp, grad: bool = False)
         return out, None
     g = weights[last][..., 0][..., None, :] * slopes[-1]  # d out / d z_{last-1}: (..., M, H)
     for i in range(last - 1, 0, -1):
-        g = (g @ weights[i].mT) * slopes[i - 1]
+        g = g @ weights[i].mT
+        g *= slopes[i - 1]
     return out, g @ weights[0].mT

@@ -48,7 +48,7 @@ class LinkSDF(torch.nn.Module):
     def residual(self, x: torch.Tensor) -> torch.Tensor:
         """MLP on normalised inputs x (K, N, 3) -> (K, N) (``activations.mlp``, differentiable by autograd)."""
         weights = [W.to(x.dtype) for W in self.weights]
-        return mlp(x, weights, [b.to(x.dtype) for b in self.biases], self.act, torch)[0]
+        return mlp(x, weights, [b.to(x.dtype) for b in self.biases], self.act, torch, inplace=False)[0]
 
     def forward(self, p_body: torch.Tensor) -> torch.Tensor:
         centre = self.centre.to(p_body.dtype)
