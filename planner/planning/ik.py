@@ -447,11 +447,11 @@ class IKSolver:
             return self._solve(pose, pointcloud, scene, start)
 
     def _solve(self, pose, pointcloud, scene: Scene | None, start) -> IKResult:
+        """Inputs checked, then the attempt loop, then the solutions remembered and the result built."""
         t_start = time.perf_counter()
-        s, robot = self.settings, self.robot
+        robot = self.robot
         pose = as_pose(pose)
         frame = self.frame_name(pose)
-        T_goal = pose.matrix()
         start = None if start is None else robot.check_q(start, "start", limits=True)
         cloud, tree = self.cloud_for(pointcloud, scene)
         if len(cloud) and self.model is None:
@@ -459,15 +459,30 @@ class IKSolver:
         obstacles = scene.obstacles if scene is not None and scene.obstacles else None
         checker = PathChecker(robot, obstacles, None if obstacles else cloud)
         timings = {"project": 0.0, "build": 0.0, "solve": 0.0, "check": 0.0, "verify": 0.0}
+        s_min = self.sc.threshold + self.settings.self_margin if self.sc is not None else None
+        query = _Query(frame, pose.matrix(), cloud, tree, s_min, timings)
+        found, best, attempts, rejected = self._attempts(query, checker, start, t_start)
+        self._remember(frame, query.T_goal, found, start)
+        timings["total"] = time.perf_counter() - t_start
+        return _ik_result(pose, frame, found, best, attempts, rejected, timings)
+
+    def _seeds(self, frame: str, T_goal: np.ndarray, start) -> list[np.ndarray]:
+        """The first seeds: the start, then recent solutions for goals nearby (random ones follow)."""
+        s = self.settings
+        recent = self._recent.setdefault(frame, deque(maxlen=s.recent))
+        near = [q for q, p in recent if np.linalg.norm(p - T_goal[:3, 3]) <= s.recent_radius]
+        return ([start] if start is not None else []) + near
+
+    def _attempts(self, query: _Query, checker: PathChecker, start, t_start: float):
+        """The attempt loop: pose-only first passes from the seeds, then the candidates that fell short of the
+        clearance refined with collision rows, nearest to clear first; each result judged exactly.
+        Returns (solutions, best residual, attempts, rejected counts by reason)."""
+        s, robot = self.settings, self.robot
+        seeds = self._seeds(query.frame, query.T_goal, start)
+        rng = np.random.default_rng(s.seed)
         rejected: dict[str, int] = {}
         found: list[IKSolution] = []
         best, best_score = (np.inf, np.inf), np.inf
-        rng = np.random.default_rng(s.seed)
-        recent = self._recent.setdefault(frame, deque(maxlen=s.recent))
-        near = [q for q, p in recent if np.linalg.norm(p - T_goal[:3, 3]) <= s.recent_radius]
-        seeds = ([start] if start is not None else []) + near
-        s_min = self.sc.threshold + s.self_margin if self.sc is not None else None
-        query = _Query(frame, T_goal, cloud, tree, s_min, timings)
         attempt, pending = 0, []
         while len(found) < s.solutions:
             if attempt and time.perf_counter() - t_start > s.time_limit:
@@ -485,7 +500,7 @@ class IKSolver:
                 which, attempt = attempt, attempt + 1
             else:
                 break
-            res = self.residual(q, frame, T_goal)
+            res = self.residual(q, query.frame, query.T_goal)
             score = res[0] / s.position_tolerance + res[1] / s.orientation_tolerance
             if score < best_score:
                 best, best_score = res, score
@@ -494,38 +509,24 @@ class IKSolver:
                 continue
             clearance = np.nan
             if outcome is None:
-                outcome, clearance = self._judge(q, res, found, checker, timings)
+                outcome, clearance = self._judge(q, res, found, checker, query.timings)
             if outcome is not None:
                 rejected[outcome] = rejected.get(outcome, 0) + 1
                 continue
             found.append(IKSolution(q, res[0], res[1], clearance, which, iterations))
+        return found, best, attempt, rejected
+
+    def _remember(self, frame: str, T_goal: np.ndarray, found: list[IKSolution], start) -> None:
+        """Sort the solutions nearest the start (or the first) first, and keep the new ones as seeds for later
+        goals nearby."""
+        s = self.settings
         ref = start if start is not None else (found[0].q if found else None)
         if ref is not None:
             found.sort(key=lambda sol: float(np.linalg.norm(sol.q - ref)))
+        recent = self._recent.setdefault(frame, deque(maxlen=s.recent))
         for sol in found:
             if not any(np.linalg.norm(sol.q - r) <= s.distinct for r, _ in recent):
                 recent.appendleft((sol.q, T_goal[:3, 3].copy()))
-        timings["total"] = time.perf_counter() - t_start
-        if found:
-            first = found[0]
-            return IKResult(
-                True,
-                "success",
-                [sol.q for sol in found],
-                found,
-                (first.position_error, first.orientation_error),
-                pose,
-                frame,
-                timings,
-                attempt,
-                rejected,
-                f"{len(found)} solution(s) verified by Pinocchio FK and the exact geometry",
-            )
-        message = (
-            f"no seed of {attempt} gave a verified solution (best residual {best[0] * 1e3:.3g} mm, "
-            f"{best[1]:.3g} rad; outcomes {rejected})"
-        )
-        return IKResult(False, "ik_failed", [], [], best, pose, frame, timings, attempt, rejected, message)
 
     def _nlp(self, q, q_ref, active, self_row: bool, polish: bool, query: _Query) -> tuple[np.ndarray, int]:
         """One IPOPT solve from q (n,) with the rows of ``active`` (per movable body: point indices)."""
@@ -646,6 +647,33 @@ class IKSolver:
         finally:
             timings["verify"] += time.perf_counter() - t0
         return ("collision", np.nan) if clearance <= 0 else (None, clearance)
+
+
+def _ik_result(pose, frame, found: list[IKSolution], best, attempts: int, rejected: dict, timings: dict) -> IKResult:
+    """The ``IKResult`` of one call: its solutions, or the best residual and the outcomes when there is none."""
+    if found:
+        first = found[0]
+        message = f"{len(found)} solution(s) verified by Pinocchio FK and the exact geometry"
+        residual = (first.position_error, first.orientation_error)
+    else:
+        message = (
+            f"no seed of {attempts} gave a verified solution (best residual {best[0] * 1e3:.3g} mm, "
+            f"{best[1]:.3g} rad; outcomes {rejected})"
+        )
+        residual = best
+    return IKResult(
+        success=bool(found),
+        status="success" if found else "ik_failed",
+        solutions=[sol.q for sol in found],
+        details=list(found),
+        best_residual=residual,
+        pose=pose,
+        frame=frame,
+        timings=timings,
+        attempts=attempts,
+        rejected=rejected,
+        message=message,
+    )
 
 
 def _load_model_or_none(robot: Robot) -> CollisionModel | None:

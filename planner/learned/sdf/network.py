@@ -100,7 +100,7 @@ class FrozenSDF:
         the network's input scaling cancels its output scaling)."""
         scale = self.scale[:, None]
         norm = torch.sqrt((rel * rel).sum(-1, keepdim=True) + SPHERE_EPS**2)
-        res, g = mlp(rel / scale[..., None], self.W, self.b, self.act, torch, grad)
+        res, g = mlp(rel / scale[..., None], self.W, self.b, self.act, torch, grad, affine=torch.baddbmm)
         value = norm.squeeze(-1) - self.radius[:, None] + scale * res
         return value, None if g is None else g + rel / norm
 
@@ -116,7 +116,7 @@ class FrozenSDF:
     def world_residual(self, X: torch.Tensor, W0: torch.Tensor, b0: torch.Tensor, grad: bool):
         """s_k * mlp_k (K, M) at world points X (K, M, 3) through the folded first layer, and its world gradient."""
         scale = self.scale[:, None]
-        res, g = mlp(X, [W0, *self.W[1:]], [b0, *self.b[1:]], self.act, torch, grad)
+        res, g = mlp(X, [W0, *self.W[1:]], [b0, *self.b[1:]], self.act, torch, grad, affine=torch.baddbmm)
         return res * scale, None if g is None else g * scale[..., None]
 
 
