@@ -112,6 +112,7 @@ def test_plan_files_round_trip(simple, tmp_path):
     assert data["points"][-1]["time_from_start"] == pytest.approx(r.trajectory.duration)
     back = PlanResult.load(tmp_path / "plan.json")
     assert np.allclose(back.q, r.q) and back.success == r.success
+    assert np.allclose(back.trajectory.q, r.trajectory.q) and np.allclose(back.trajectory.qdd, r.trajectory.qdd)
     header = (tmp_path / "plan.csv").read_text().splitlines()[0]
     assert header.startswith("t,panda_joint1") and "panda_joint7_acc" in header
     with np.load(tmp_path / "plan.npz", allow_pickle=False) as f:

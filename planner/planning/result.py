@@ -148,17 +148,28 @@ class PlanResult:
         waypoints = data.get("waypoints", data["points"])
         q = np.array([p["positions"] for p in waypoints], dtype=float).reshape(-1, len(data["joint_names"]))
         t = np.array([p["time_from_start"] for p in waypoints], dtype=float)
+        trajectory = None
+        points = data["points"]
+        if "waypoints" in data and points and "velocities" in points[0]:  # the executed samples, as written
+            ts = np.array([p["time_from_start"] for p in points], dtype=float)
+            qs, qds, qdds = (
+                np.array([p[k] for p in points], dtype=float) for k in ("positions", "velocities", "accelerations")
+            )
+            jerk = np.gradient(qdds, ts, axis=0) if len(ts) > 1 else np.zeros_like(qdds)
+            kind = data.get("info", {}).get("trajectory", "spline")
+            trajectory = Trajectory(ts, qs, qds, qdds, jerk, kind, t.copy())
         return cls(
-            data["success"],
-            data["status"],
-            q,
-            t,
-            data["joint_names"],
-            _den(data["min_clearance"]),
-            _den(data["cost"]),
-            data.get("timings", {}),
-            data.get("message", ""),
-            data.get("info", {}),
+            success=data["success"],
+            status=data["status"],
+            q=q,
+            t=t,
+            joint_names=data["joint_names"],
+            min_clearance=_den(data["min_clearance"]),
+            cost=_den(data["cost"]),
+            timings=data.get("timings", {}),
+            message=data.get("message", ""),
+            info=data.get("info", {}),
+            trajectory=trajectory,
         )
 
 

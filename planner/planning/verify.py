@@ -122,8 +122,9 @@ class PathChecker:
         ramp = self._cloud_ramp(path, arc, out, certify_below)
         if ramp is None:
             return _fail(out, "the path starts with a cloud point inside the robot", 0, 0.0)
+        carry: dict = {}  # the last point certified: the next segment starts there (a polyline of many vertices)
         for seg, (qa, qb) in enumerate(zip(path[:-1], path[1:])):
-            failure = self._segment(out, seg, qa, qb, resolution, certify_below, ramp, extra=margin)
+            failure = self._segment(out, seg, qa, qb, resolution, certify_below, ramp, margin, carry)
             if failure is not None:
                 _fail(out, *failure)
                 if not every_failure:
@@ -150,8 +151,11 @@ class PathChecker:
 
         return rho
 
-    def _segment(self, out: Verification, seg: int, qa, qb, resolution: float, certify_below: float, rho, extra=0.0):
-        """(reason, segment, position) of the first failure on the segment qa -> qb, or None."""
+    def _segment(
+        self, out: Verification, seg: int, qa, qb, resolution: float, certify_below: float, rho, extra, carry: dict
+    ):
+        """(reason, segment, position) of the first failure on the segment qa -> qb, or None. ``carry``: what the
+        previous segment certified at its end (this one's start), reused instead of checked again."""
         dq = qb - qa
         L = self.motion_bound(dq)
         steps = max(1, int(np.ceil(L / resolution)))  # self-collision at <= resolution of body motion
@@ -166,8 +170,9 @@ class PathChecker:
         s, checks, margin = 0.0, 0, self.cloud_step
         while True:
             q = qa + s * dq
-            c = self.scene.clearance(q) - extra  # primitives: certified when > certify_below (+ extra)
-            out.checks += 1
+            reuse = s == 0.0 and carry.get("q") is not None and np.array_equal(carry["q"], q)
+            c = carry["c"] if reuse else self.scene.clearance(q) - extra  # primitives: certified above certify_below
+            out.checks += 0 if reuse else 1
             out.min_clearance = min(out.min_clearance, c)  # what a curve within ``extra`` of it keeps
             if c < certify_below:
                 why = "collision" if c <= 0 else f"clearance {c * 1e3:.3f} mm too small to certify"
@@ -178,9 +183,13 @@ class PathChecker:
             if cloud is not None:
                 rho_here = rho(seg, s)
                 need = rho_here + extra
+                if reuse and carry["cloud"] - need >= certify_below:  # no point within carry["cloud"] of it
+                    margin = min(self.cloud_step, carry["cloud"] - need)
                 # the largest margin m (halving from ``cloud_step``) with no cloud point within need + m of the
                 # surfaces: boolean queries with a margin cost a fraction of an exact distance (measured 10x)
-                while margin >= certify_below and not cloud.surface_clear(q, need + margin):
+                while margin >= certify_below and not (
+                    (reuse and need + margin <= carry["cloud"]) or cloud.surface_clear(q, need + margin)
+                ):
                     margin *= 0.5
                     out.checks += 1
                 if margin < certify_below:
@@ -195,10 +204,12 @@ class PathChecker:
                     )
                 out.cloud_clearance = min(out.cloud_clearance, rho_here + margin)
                 out.min_clearance = min(out.min_clearance, rho_here + margin)
+                certified_cloud = need + margin
                 growth = self.ramp * float(np.linalg.norm(dq)) if rho_here < self.cloud_radius else 0.0  # rho <= r
                 step = min(step, margin / (L + growth) if L > 0 else np.inf)
                 margin = min(self.cloud_step, 2.0 * margin)
             if s >= 1.0 or L == 0.0:
+                carry.update(q=q, c=c, cloud=certified_cloud if cloud is not None else np.inf)
                 return None
             checks += 1
             if cloud is not None and checks > self.max_checks:

@@ -224,10 +224,12 @@ class Viewer:
             )
 
     def set_time(self, t: float) -> None:
-        """Move the robot to the plan's configuration at time t (s), linearly between waypoints."""
+        """Move the robot to the plan's configuration at time t (s): on its executed trajectory (the samples,
+        linearly between them), or linearly between waypoints for a plan without one."""
         if self.plan is None:
             raise InputError("this viewer shows no plan; pass plan= to show()")
-        q = np.array([np.interp(t, self.plan.t, self.plan.q[:, j]) for j in range(self.robot.n)])
+        times, Q = _timeline(self.plan)
+        q = np.array([np.interp(t, times, Q[:, j]) for j in range(self.robot.n)])
         self.set_configuration(q)
 
     def notebook_fallback(self) -> Image:
@@ -261,8 +263,8 @@ class Viewer:
 
     def _add_plan_controls(self, plan: PlanResult) -> None:
         """Time slider, play/pause and the tool's path; a thread advances the slider while playing."""
-        end = float(plan.t[-1])
-        tool = np.array([self.robot.frame_pose(q)[:3, 3] for q in plan.q])
+        end = float(_timeline(plan)[0][-1])
+        tool = np.array([self.robot.frame_pose(q)[:3, 3] for q in _timeline(plan)[1]])
         if len(tool) > 1:
             segments = np.stack([tool[:-1], tool[1:]], axis=1)
             self._add("/plan/tool_path", self.server.scene.add_line_segments, segments, (20, 20, 20), thickness=0.008)
@@ -381,3 +383,10 @@ def view_cli(
     finally:
         viewer.close()
     return 0
+
+
+def _timeline(plan: PlanResult) -> tuple[np.ndarray, np.ndarray]:
+    """(times (S,), configurations (S, n)) the viewer plays in real time: the executed samples if any."""
+    if plan.trajectory is not None and len(plan.trajectory.t):
+        return plan.trajectory.t, plan.trajectory.q
+    return plan.t, plan.q
