@@ -18,7 +18,7 @@ from ..errors import PlannerError
 from ..learned.model import shared_model
 from ..planning.result import time_parametrise
 from ..planning.solver import PlanOptions, repair_settings, solve
-from ..planning.timing import stop_at_waypoints
+from ..planning.timing import TimingOptions, stop_at_waypoints
 from ..planning.verify import PathChecker
 from ..resources import problems_dir
 from ..world.scene import load_mbm_family, load_problems, mbm_families
@@ -81,12 +81,15 @@ def bench_trajopt(
     planners: tuple[str, ...] = PLANNERS,
     progress: bool = True,
     seed_validity: str = "exact",
+    smooth: bool = True,
 ) -> dict:
+    """Our planner (and the baselines) on the paper's scenes and MBM; ``smooth=False``: executed trajectories
+    rest at every waypoint (no spline to certify: the time a smooth trajectory adds, measured)."""
     unknown = sorted(set(planners) - set(PLANNERS))
     if unknown:
         raise PlannerError(f"unknown planner(s) {', '.join(unknown)}; valid: {', '.join(PLANNERS)}")
     planners = ("ours",) + tuple(p for p in planners if p != "ours")  # ours decides which problems are valid
-    options = PlanOptions(seed_validity=seed_validity)
+    options = PlanOptions(seed_validity=seed_validity, timing=TimingOptions(smooth=smooth))
     torch.set_num_threads(1)
     model = shared_model("panda")
     robot = model.robot
@@ -146,6 +149,7 @@ def bench_trajopt(
             "finger_opening_m": 0.04,
             "cloud_density_per_m2": 1500.0,
             "seed_validity": seed_validity,
+            "smooth": smooth,
         },
         "per_problem": results,
     }

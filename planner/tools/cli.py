@@ -250,6 +250,7 @@ def cmd_bench(args) -> int:
             families=args.families,
             planners=planners,
             seed_validity=args.seed_validity,
+            smooth=not args.stop_at_waypoints,
         )
         if not args.no_injection:
             out["selfcollision_injection"] = bench_injected_selfcollision()
@@ -384,6 +385,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="trajopt: comma-separated, from ours, paper_route, rrtconnect, rrtstar (ours always runs)",
     )
     b.add_argument("--no-injection", action="store_true", help="trajopt: skip the self-collision injection run")
+    b.add_argument("--stop-at-waypoints", action="store_true", help="trajopt: no spline, rest at every waypoint")
     b.add_argument(
         "--seed-validity",
         choices=["exact", "learned"],
