@@ -55,6 +55,8 @@ def test_planned_trajectory_keeps_limits_rests_at_the_ends_and_is_certified(plan
     assert np.all(np.diff(result.t) >= 0) and result.t[-1] == pytest.approx(traj.duration, rel=1e-6)
     dense = PathChecker(panda, p.scene.obstacles).verify(traj.q)  # the executed samples, judged independently
     assert dense.ok, dense.reason
+    waypoints = PathChecker(panda, p.scene.obstacles).verify(result.q)  # and the returned waypoints' polyline
+    assert waypoints.ok and len(result.q) > result.info["optimised_waypoints"], waypoints.reason
     stops = stop_at_waypoints(result.q, limits, 100.0)
     assert traj.duration <= 0.7 * stops.duration  # smoothing pays
 

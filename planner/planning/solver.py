@@ -291,10 +291,17 @@ class _Attempts:
         return PlanResult.failure(status, message, self.robot.joint_names, self.timings, self.info)
 
     def succeed(self, q: np.ndarray, check: Verification) -> PlanResult:
+        """The result of a certified Q. With a certified spline its waypoints become the spline's certification
+        samples: the polyline through them is certified too (with a margin), so a user who interpolates the
+        waypoints linearly still has a certified path, and the robot's spline stays within 0.3 mm of it."""
         t0 = time.perf_counter()
-        trajectory = time_trajectory(self.robot, q, self.curves.get(q.tobytes()), self.options.timing)
+        curve = self.curves.get(q.tobytes())
+        trajectory = time_trajectory(self.robot, q, curve, self.options.timing)
         self.timings["timing"] = time.perf_counter() - t0
         self.info.update(trajectory.info)
+        if curve is not None:
+            self.info["optimised_waypoints"] = len(q)
+            q = curve[3][1]
         return _success(self.robot, q, check, self.timings, self.t_start, self.info, trajectory)
 
 

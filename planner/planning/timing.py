@@ -109,7 +109,9 @@ def certification_polyline(robot, spline: CubicSpline, knots: np.ndarray, deviat
     return s, spline(s), float(np.max(joint @ lever, initial=0.0)), joint
 
 
-def time_optimal(spline: CubicSpline, knots: np.ndarray, limits: JointLimits, options: TimingOptions) -> Trajectory:
+def time_optimal(
+    spline: CubicSpline, knots: np.ndarray, limits: JointLimits, options: TimingOptions, at: np.ndarray | None = None
+) -> Trajectory:
     """TOPP-RA's time-optimal profile along P under the velocity and acceleration limits, made C2 (a cubic
     s(t)) and uniformly slowed until the samples keep every limit, jerk included."""
     import toppra
@@ -131,7 +133,7 @@ def time_optimal(spline: CubicSpline, knots: np.ndarray, limits: JointLimits, op
     s_of_t = make_interp_spline(t_grid, grid, k=5, bc_type=([(1, 0.0), (2, 0.0)], [(1, 0.0), (2, 0.0)]))
     scale = 1.0
     for _ in range(8):  # slow down uniformly until the sampled trajectory keeps every limit
-        traj = _sample(spline, s_of_t, t_grid[-1], scale, options.rate, knots, t_grid, grid)
+        traj = _sample(spline, s_of_t, t_grid[-1], scale, options.rate, knots if at is None else at, t_grid, grid)
         peak = traj.peaks(limits)
         k = max(1.0, peak["velocity"], np.sqrt(peak["acceleration"]), np.cbrt(peak["jerk"]))
         if k <= 1.0 + 1e-9:
@@ -225,7 +227,7 @@ def curve_check(robot, Q: np.ndarray, checker, options: TimingOptions, resolutio
             continue
         check = checker.verify(polyline, resolution, every_failure=False, margin=bound)
         if check.ok:
-            return check, (spline, knots, bound, len(polyline), blend)
+            return check, (spline, knots, bound, (s, polyline), blend)
     return check, None
 
 
@@ -259,8 +261,9 @@ def time_trajectory(robot, Q: np.ndarray, curve, options: TimingOptions) -> Traj
     limits = options.limits(robot)
     info: dict = {"limits_source": limits.source}
     if curve is not None:
-        spline, knots, bound, samples, blend = curve
-        traj = time_optimal(spline, knots, limits, options)
+        spline, knots, bound, (s, polyline), blend = curve
+        traj = time_optimal(spline, knots, limits, options, at=s)  # waypoint times: at the certified samples
+        samples = len(polyline)
         info.update(
             traj.info, trajectory="spline", blend=blend, deviation_bound_m=float(bound), certified_samples=samples
         )
