@@ -299,10 +299,11 @@ class _Attempts:
         trajectory = time_trajectory(self.robot, q, curve, self.options.timing)
         self.timings["timing"] = time.perf_counter() - t0
         self.info.update(trajectory.info)
+        cost = path_cost(self.robot, q)  # eq. 10 on the optimised waypoints, as the NLP measured it
         if curve is not None:
             self.info["optimised_waypoints"] = len(q)
             q = curve[3][1]
-        return _success(self.robot, q, check, self.timings, self.t_start, self.info, trajectory)
+        return _success(self.robot, q, check, self.timings, self.t_start, self.info, trajectory, cost)
 
 
 def _prepare_cloud(robot, cloud: np.ndarray, start: np.ndarray, options: PlanOptions, info: dict):
@@ -388,7 +389,9 @@ def waypoints_for(robot, path: np.ndarray, settings: TrajOptSettings, most: int 
     return int(min(most, max(settings.waypoints, np.ceil(steps) + 1)))
 
 
-def _success(robot, q, check: Verification, timings: dict, t_start: float, info: dict, trajectory) -> PlanResult:
+def _success(
+    robot, q, check: Verification, timings: dict, t_start: float, info: dict, trajectory, cost: float
+) -> PlanResult:
     timings["total"] = time.perf_counter() - t_start
     message = "exact-verified"
     if np.isfinite(check.cloud_clearance):
@@ -403,7 +406,7 @@ def _success(robot, q, check: Verification, timings: dict, t_start: float, info:
         t=trajectory.waypoint_times,
         joint_names=robot.joint_names,
         min_clearance=float(check.min_clearance),
-        cost=path_cost(robot, q),
+        cost=cost,
         timings=timings,
         message=message,
         info=info,
