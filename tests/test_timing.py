@@ -57,7 +57,7 @@ def test_planned_trajectory_keeps_limits_rests_at_the_ends_and_is_certified(plan
     assert dense.ok, dense.reason
     waypoints = PathChecker(panda, p.scene.obstacles).verify(result.q)  # and the returned waypoints' polyline
     assert waypoints.ok and len(result.q) > result.info["optimised_waypoints"], waypoints.reason
-    stops = stop_at_waypoints(result.q, limits, 100.0)
+    stops = stop_at_waypoints(traj.source, limits, 100.0)
     assert traj.duration <= 0.7 * stops.duration  # smoothing pays
 
 

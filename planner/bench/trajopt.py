@@ -115,7 +115,7 @@ def bench_trajopt(
                         "time_s": ours.timings["total"],
                         "cost": comparable_cost(robot, ours.q) if ours.success else None,
                         "cost_native": ours.cost,
-                        "waypoints": len(ours.q),
+                        "waypoints": ours.info.get("optimised_waypoints", len(ours.q)),
                         "length_rad": float(np.linalg.norm(np.diff(ours.q, axis=0), axis=1).sum())
                         if ours.success
                         else None,
@@ -161,8 +161,9 @@ def _timing_row(robot, result, checker: PathChecker) -> dict:
     executed samples judged again by the exact check, and their peaks against the limits."""
     traj = result.trajectory
     limits = PlanOptions().timing.limits(robot)
-    stops = stop_at_waypoints(result.q, limits, 100.0)
-    polyline = time_parametrise(result.q, robot.velocity_limits)
+    waypoints = traj.source if traj.source is not None else result.q  # the NLP's waypoints, not the spline's samples
+    stops = stop_at_waypoints(waypoints, limits, 100.0)
+    polyline = time_parametrise(waypoints, robot.velocity_limits)
     peaks = traj.peaks(limits)
     return {
         "trajectory": traj.kind,

@@ -64,6 +64,7 @@ class Trajectory:
     kind: str
     waypoint_times: np.ndarray  # (M,) s: when it passes each waypoint
     info: dict = field(default_factory=dict)
+    source: np.ndarray | None = None  # (W, n) the waypoints it was made from (the NLP's), kept for comparisons
 
     @property
     def duration(self) -> float:
@@ -271,6 +272,7 @@ def time_trajectory(robot, Q: np.ndarray, curve, options: TimingOptions) -> Traj
         traj = stop_at_waypoints(Q, limits, options.rate)
         info["trajectory"] = "stops"
     info["duration_s"] = traj.duration
+    traj.source = np.asarray(Q)
     info.update({f"peak_{k}_ratio": v for k, v in traj.peaks(limits).items()})
     traj.info = info
     return traj
