@@ -124,7 +124,12 @@ class PathChecker:
             return _fail(out, "the path starts with a cloud point inside the robot", 0, 0.0)
         carry: dict = {}  # the last point certified: the next segment starts there (a polyline of many vertices)
         for seg, (qa, qb) in enumerate(zip(path[:-1], path[1:])):
-            failure = self._segment(out, seg, qa, qb, resolution, certify_below, ramp, margin, carry)
+            if seg + 2 < len(path):  # the next segment's first self-collision step (body motion)
+                L_next = self.motion_bound(path[seg + 2] - qb)
+                next_step = L_next / max(1, int(np.ceil(L_next / resolution)))
+            else:
+                next_step = np.inf  # the path's end is always checked
+            failure = self._segment(out, seg, qa, qb, resolution, certify_below, ramp, margin, carry, next_step)
             if failure is not None:
                 _fail(out, *failure)
                 if not every_failure:
@@ -152,25 +157,43 @@ class PathChecker:
         return rho
 
     def _segment(
-        self, out: Verification, seg: int, qa, qb, resolution: float, certify_below: float, rho, extra, carry: dict
+        self,
+        out: Verification,
+        seg: int,
+        qa,
+        qb,
+        resolution: float,
+        certify_below: float,
+        rho,
+        extra,
+        carry: dict,
+        next_step: float = np.inf,
     ):
         """(reason, segment, position) of the first failure on the segment qa -> qb, or None. ``carry``: what the
         previous segment certified at its end (this one's start), reused instead of checked again."""
         dq = qb - qa
         L = self.motion_bound(dq)
         steps = max(1, int(np.ceil(L / resolution)))  # self-collision at <= resolution of body motion
+        moved, previous = carry.get("self_motion", 0.0) if seg else 0.0, 0.0  # body motion since the last check
         for s in np.linspace(0.0, 1.0, steps + 1)[(1 if seg else 0) :]:
+            moved += L * (s - previous)
+            previous = s
+            ahead = L / steps if s < 1.0 else next_step  # the motion to the next sample
+            if seg and moved + ahead <= resolution:
+                continue  # the next sample is still within ``resolution`` of the last check: skip this one
+            moved = 0.0
             out.self_checks += 1
             if self.robot.geometry.in_self_collision(qa + s * dq):
                 out.self_collision = True
                 return f"self-collision on segment {seg} at s={s:.3f}", seg, seg + s
+        carry["self_motion"] = moved
         if not (self.obstacles or self.cloud is not None):
             return None
         cloud = self.cloud_collision
         s, checks, margin = 0.0, 0, self.cloud_step
         while True:
             q = qa + s * dq
-            reuse = s == 0.0 and carry.get("q") is not None and np.array_equal(carry["q"], q)
+            reuse = s == 0.0 and carry.get("q") is not None and np.array_equal(carry["q"], q)  # a lower bound
             c = carry["c"] if reuse else self.scene.clearance(q) - extra  # primitives: certified above certify_below
             out.checks += 0 if reuse else 1
             out.min_clearance = min(out.min_clearance, c)  # what a curve within ``extra`` of it keeps
@@ -207,6 +230,15 @@ class PathChecker:
                 certified_cloud = need + margin
                 growth = self.ramp * float(np.linalg.norm(dq)) if rho_here < self.cloud_radius else 0.0  # rho <= r
                 step = min(step, margin / (L + growth) if L > 0 else np.inf)
+            if L > 0.0 and s < 1.0:  # the rest of the segment inside what q certified: carry it, check no more
+                rest = 1.0 - s  # body motion to its end <= L rest; clearance is 1-Lipschitz in body motion
+                c_end = c - L * rest
+                cloud_ok = cloud is None or (certified_cloud - need) - (L + growth) * rest >= certify_below
+                if c_end >= certify_below and cloud_ok:
+                    end_cloud = certified_cloud - L * rest if cloud is not None else np.inf
+                    carry.update(q=qb.copy(), c=c_end, cloud=end_cloud)
+                    return None
+            if cloud is not None:
                 margin = min(self.cloud_step, 2.0 * margin)
             if s >= 1.0 or L == 0.0:
                 carry.update(q=q, c=c, cloud=certified_cloud if cloud is not None else np.inf)
