@@ -180,3 +180,21 @@ def test_verification_lists_every_failure_and_its_witness(panda):
         lo = int(at)
         q = (1 - (at - lo)) * path[lo] + (at - lo) * path[lo + 1]
         assert panda.geometry.distance(q, point[None]).min() < 1e-3  # where the robot touches it
+
+
+def test_a_chain_of_short_segments_is_judged_as_the_one_segment_it_traces(panda):
+    """verify carries what a check certified across short segments (a spline's samples): the chain must fail
+    exactly where the straight segment does, and pass where it passes."""
+    a, b = READY.copy(), READY + np.array([0.9, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+    mid = panda.body_poses(0.5 * (a + b))[-1][:3, 3]  # the hand halfway along
+    pose = np.eye(4)
+    pose[:3, 3] = mid
+    blocked = PathChecker(panda, [planner.Obstacle("sphere", (0.03,), pose, "ball")])
+    chain = np.linspace(a, b, 400)
+    one, many = blocked.verify(np.vstack([a, b])), blocked.verify(chain)
+    assert not one.ok and not many.ok
+    assert abs(many.position / (len(chain) - 1) - one.position) < 0.05  # found at the same place
+    pose[:3, 3] = mid + [0.0, 0.0, 0.5]  # the ball well above the hand's sweep
+    free = PathChecker(panda, [planner.Obstacle("sphere", (0.03,), pose, "ball")])
+    assert free.verify(np.vstack([a, b])).ok and free.verify(chain).ok
+    assert free.verify(chain).checks < 100  # the chain is not checked at each of its 400 vertices
