@@ -132,6 +132,8 @@ class PathChecker:
             failure = self._segment(out, seg, qa, qb, resolution, certify_below, ramp, margin, carry, next_step)
             if failure is not None:
                 _fail(out, *failure)
+                carry.clear()  # the failing segment certified nothing for the next one to build on
+                carry["self_motion"] = np.inf  # its first sample is checked whatever came before
                 if not every_failure:
                     return out
         return out
