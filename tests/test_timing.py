@@ -117,8 +117,8 @@ def test_a_spline_cutting_a_corner_through_an_obstacle_fails_and_a_tighter_one_i
     _, polyline, bound, _ = certification_polyline(panda, spline, knots, 3e-4)
     assert not checker.verify(polyline, margin=bound).ok  # the check fails the spline through the waypoints
     check, curve = curve_check(panda, Q, checker, TimingOptions())
-    assert check.ok and curve[-1] == "less"  # blending less: the spline through the densified polyline passes
-    hugging = curve[0](np.linspace(0.0, 1.0, 4001))
+    assert check.ok and curve.blend == "less"  # blending less: the spline through the densified polyline passes
+    hugging = curve.spline(np.linspace(0.0, 1.0, 4001))
     assert min(checker.clearance(q) for q in hugging) > 0
     traj = time_trajectory(panda, Q, None, TimingOptions())  # and stopping at every waypoint, the last resort
     assert traj.kind == "stops" and checker.verify(traj.q).ok

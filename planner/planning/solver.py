@@ -15,7 +15,7 @@ from ..world.cloud import estimate_radius, filter_robot, voxel_downsample, withi
 from ..world.scene import Scene, surface_area
 from .result import PlanResult, path_cost
 from .seed import SeedSettings, plan_joint_path, resample
-from .timing import TimingOptions, curve_check, time_trajectory
+from .timing import Curve, TimingOptions, curve_check, time_trajectory
 from .trajopt import TrajectoryOptimiser, TrajOptSettings
 from .verify import PathChecker, Verification
 
@@ -154,7 +154,7 @@ class _Attempts:
         self.options, self.radius, self.info, self.t_start = options, radius, info, t_start
         self.timings = {"seed": 0.0, "optimise": 0.0, "verify": 0.0}
         self.checks: dict[bytes, Verification] = {}
-        self.curves: dict[bytes, tuple | None] = {}  # the certified spline of each checked Q (None: stops)
+        self.curves: dict[bytes, Curve | None] = {}  # the certified spline of each checked Q (None: stops)
         self.best_seed: np.ndarray | None = None
 
     def out_of_time(self) -> bool:
@@ -216,14 +216,15 @@ class _Attempts:
         if key not in self.checks:
             t0, resolution = time.perf_counter(), self.options.verify_resolution
             found = curve_check(self.robot, Q, self.checker, self.options.timing, resolution)
-            if found is not None and found[1] is not None:
-                check, curve = found
+            spline_check, curve = found if found is not None else (None, None)
+            if curve is not None:
+                check = spline_check
             else:
-                check, curve = self.checker.verify(Q, resolution, every_failure=True), None
-                if found is not None:
-                    self.info["exact_checks"] += found[0].checks + found[0].self_checks
+                check = self.checker.verify(Q, resolution, every_failure=True)
+                if spline_check is not None:
+                    self.info["exact_checks"] += spline_check.checks + spline_check.self_checks
                     if check.ok:
-                        self.info["spline_rejected"] = found[0].reason
+                        self.info["spline_rejected"] = spline_check.reason
             self.checks[key], self.curves[key] = check, curve
             self.timings["verify"] += time.perf_counter() - t0
             self.info["exact_checks"] += check.checks + check.self_checks
@@ -302,7 +303,7 @@ class _Attempts:
         cost = path_cost(self.robot, q)  # eq. 10 on the optimised waypoints, as the NLP measured it
         if curve is not None:
             self.info["optimised_waypoints"] = len(q)
-            q = curve[3][1]
+            q = curve.polyline
         return _success(self.robot, q, check, self.timings, self.t_start, self.info, trajectory, cost)
 
 

@@ -207,10 +207,23 @@ def stop_at_waypoints(Q: np.ndarray, limits: JointLimits, rate: float) -> Trajec
 LIMIT_INSET = 0.005  # rad: interior waypoints on a joint limit are moved this far in before the spline
 
 
+@dataclass(frozen=True)
+class Curve:
+    """A spline the exact check certified as executed: P(s), its knots, the body bound (m) its certification
+    polyline was verified with, that polyline's parameters (P,) and vertices (P, n), and how much it blends."""
+
+    spline: CubicSpline
+    knots: np.ndarray
+    bound: float
+    s: np.ndarray
+    polyline: np.ndarray
+    blend: str  # "waypoints" or "less"
+
+
 def curve_check(robot, Q: np.ndarray, checker, options: TimingOptions, resolution: float = 0.01):
-    """(Verification, curve) of a spline through Q checked as executed (``certification_polyline`` inside the
-    joint limits by its per-joint bound, verified with the body bound as margin); curve = (spline, knots, bound,
-    samples, blend). ``blend``: "waypoints" (through Q's waypoints) or, when that one fails, "less" (through Q
+    """(Verification, ``Curve`` or None) of a spline through Q checked as executed (``certification_polyline``
+    inside the joint limits by its per-joint bound, verified with the body bound as margin); the curve is None
+    when no spline passed. Blend: "waypoints" (through Q's waypoints) or, when that one fails, "less" (through Q
     with two more points on every segment: the curve hugs the polyline, bending only near its corners).
     Interior waypoints on a joint limit are moved ``LIMIT_INSET`` inside it (the spline would cross the limit
     there); the curve is certified as it is, so this changes nothing the check has not seen. None when Q has
@@ -228,7 +241,7 @@ def curve_check(robot, Q: np.ndarray, checker, options: TimingOptions, resolutio
             continue
         check = checker.verify(polyline, resolution, every_failure=False, margin=bound)
         if check.ok:
-            return check, (spline, knots, bound, (s, polyline), blend)
+            return check, Curve(spline, knots, bound, s, polyline, blend)
     return check, None
 
 
@@ -256,17 +269,19 @@ def _densify(Q: np.ndarray, parts: int) -> np.ndarray:
     return np.vstack([*inner, Q[-1]])
 
 
-def time_trajectory(robot, Q: np.ndarray, curve, options: TimingOptions) -> Trajectory:
+def time_trajectory(robot, Q: np.ndarray, curve: Curve | None, options: TimingOptions) -> Trajectory:
     """The executed trajectory: time-optimal along the certified spline ``curve`` (from ``curve_check``), or
     with ``curve`` None, resting at every waypoint of the certified polyline Q."""
     limits = options.limits(robot)
     info: dict = {"limits_source": limits.source}
     if curve is not None:
-        spline, knots, bound, (s, polyline), blend = curve
-        traj = time_optimal(spline, knots, limits, options, at=s)  # waypoint times: at the certified samples
-        samples = len(polyline)
+        traj = time_optimal(curve.spline, curve.knots, limits, options, at=curve.s)  # times at the certified samples
         info.update(
-            traj.info, trajectory="spline", blend=blend, deviation_bound_m=float(bound), certified_samples=samples
+            traj.info,
+            trajectory="spline",
+            blend=curve.blend,
+            deviation_bound_m=float(curve.bound),
+            certified_samples=len(curve.polyline),
         )
     else:
         traj = stop_at_waypoints(Q, limits, options.rate)
