@@ -6,13 +6,33 @@ import numpy as np
 
 from .errors import InputError
 
+WORKSPACE_BOUND_M = 1e3  # m from the robot base: no real point lies farther (sensor sentinels such as FLT_MAX do)
+
+
+def _as_float(value, name: str, shape: tuple[int | None, ...]) -> np.ndarray:
+    """``value`` as a float64 array (any shape), or an InputError saying what it was: a ragged list (rows of
+    different lengths), or something that is not numbers."""
+    try:
+        return np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"{name} must be numeric with shape {_fmt(shape)}; got {_describe(value)}") from exc
+
+
+def _describe(value) -> str:
+    """What a value that numpy cannot turn into a float array is, for an error message."""
+    kind = type(value).__name__
+    if isinstance(value, (list, tuple)):
+        lengths = sorted({len(v) if isinstance(v, (list, tuple, np.ndarray)) else 0 for v in value})
+        if len(lengths) > 1:
+            shown = ", ".join("a number" if n == 0 else str(n) for n in lengths)
+            return f"a ragged {kind} of {len(value)} rows (row lengths {shown}); every row needs the same length"
+        return f"a {kind} holding non-numeric entries"
+    return kind
+
 
 def finite_array(value, name: str, shape: tuple[int | None, ...]) -> np.ndarray:
     """Return ``value`` as a float64 array of ``shape`` (None = any size) or raise InputError."""
-    try:
-        arr = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise InputError(f"{name} must be numeric with shape {_fmt(shape)}; got {type(value).__name__}") from exc
+    arr = _as_float(value, name, shape)
     if arr.ndim != len(shape) or any(s is not None and s != a for s, a in zip(shape, arr.shape)):
         raise InputError(f"{name} must have shape {_fmt(shape)}; got {arr.shape}")
     if not np.all(np.isfinite(arr)):
@@ -27,15 +47,17 @@ def configuration(q, n: int, name: str = "q") -> np.ndarray:
 
 
 def configurations(q, n: int, name: str = "q") -> np.ndarray:
-    """One (n,) or several (B, n) configurations, returned as (B, n)."""
-    if np.ndim(q) == 1:
+    """One (n,) or several (B, n) configurations, returned as (B, n); (0, n) is an empty batch."""
+    q = _as_float(q, name, (None, n))
+    if q.ndim == 1:
         return configuration(q, n, name)[None]
     return finite_array(q, name, (None, n))
 
 
 def points(p, name: str = "points") -> np.ndarray:
     """Query points of shape (N, 3); a single (3,) point is accepted and returned as (1, 3)."""
-    if np.shape(p) == (3,):
+    p = _as_float(p, name, (None, 3))
+    if p.shape == (3,):
         return finite_array(p, name, (3,))[None]
     return finite_array(p, name, (None, 3))
 
@@ -44,16 +66,36 @@ MAX_CLOUD_POINTS = 20_000_000  # ~1.5 GB of exact-check structures; beyond it, d
 
 
 def cloud(p, name: str = "pointcloud") -> np.ndarray:
-    """A point cloud (N, 3) in m; None or an empty array is an empty cloud. NaN/inf raise (a depth
-    image's no-return pixels are dropped by ``planner.load_cloud``, never here)."""
-    if p is None or (np.size(p) == 0 and np.ndim(p) <= 2):
+    """A point cloud (N, 3) in m; None or an empty array is an empty cloud. NaN/inf and points farther than
+    ``WORKSPACE_BOUND_M`` from the base raise (a depth image's no-return pixels and a sensor's sentinel values
+    are dropped by ``planner.load_cloud``, never here)."""
+    if p is None:
         return np.zeros((0, 3))
-    if np.ndim(p) == 2 and np.shape(p)[0] > MAX_CLOUD_POINTS:
+    p = _as_float(p, name, (None, 3))
+    if p.size == 0 and p.ndim <= 2:
+        return np.zeros((0, 3))
+    if p.ndim == 2 and p.shape[0] > MAX_CLOUD_POINTS:
         raise InputError(
-            f"{name} has {np.shape(p)[0]:,} points; at most {MAX_CLOUD_POINTS:,} fit the exact check's memory: "
+            f"{name} has {p.shape[0]:,} points; at most {MAX_CLOUD_POINTS:,} fit the exact check's memory: "
             "downsample it first (planner.voxel_downsample)"
         )
-    return finite_array(p, name, (None, 3))
+    arr = finite_array(p, name, (None, 3))
+    far = beyond_workspace(arr)
+    if far.any():
+        i = int(np.flatnonzero(far)[0])
+        example = ", ".join(f"{v:.6g}" for v in arr[i])
+        raise InputError(
+            f"{name} has {int(far.sum())} point(s) farther than {WORKSPACE_BOUND_M:g} m from the robot base, e.g. "
+            f"point {i} = [{example}]: sensor sentinels (no return), not obstacles; drop them first "
+            "(planner.load_cloud does)"
+        )
+    return arr
+
+
+def beyond_workspace(points: np.ndarray) -> np.ndarray:
+    """(N,) bool: the rows of a finite (N, 3) array farther than ``WORKSPACE_BOUND_M`` from the origin."""
+    with np.errstate(over="ignore"):  # |p|^2 of a 1e200 sentinel overflows to inf, which still compares right
+        return np.einsum("ij,ij->i", points, points) > WORKSPACE_BOUND_M**2
 
 
 def within_limits(q: np.ndarray, lower: np.ndarray, upper: np.ndarray, name: str, tol: float = 1e-9) -> None:

@@ -74,7 +74,7 @@ def test_non_finite_points_are_dropped_and_counted(tmp_path, points, suffix, cap
     path = tmp_path / f"holes{suffix}"
     save_cloud(points, path)
     loaded, stats = load_cloud_with_stats(path)
-    assert stats == {"path": str(path), "points": 497, "dropped_nonfinite": 3}
+    assert stats == {"path": str(path), "points": 497, "dropped_nonfinite": 3, "dropped_far": 0}
     keep = np.isfinite(points).all(axis=1)
     assert np.allclose(loaded, points[keep], atol=1e-6)
     with caplog.at_level(logging.INFO, logger="planner.world.cloudio"):

@@ -113,7 +113,8 @@ def test_plan_files_round_trip(simple, tmp_path):
     back = PlanResult.load(tmp_path / "plan.json")
     assert np.allclose(back.q, r.q) and back.success == r.success
     assert np.allclose(back.trajectory.q, r.trajectory.q) and np.allclose(back.trajectory.qdd, r.trajectory.qdd)
-    header = (tmp_path / "plan.csv").read_text().splitlines()[0]
+    status, header = (tmp_path / "plan.csv").read_text().splitlines()[:2]
+    assert status == "# status: success success: true"
     assert header.startswith("t,panda_joint1") and "panda_joint7_acc" in header
     with np.load(tmp_path / "plan.npz", allow_pickle=False) as f:
         assert f["traj_qdd"].shape == r.trajectory.qdd.shape

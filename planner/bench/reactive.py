@@ -19,6 +19,7 @@ import torch
 from tqdm.auto import tqdm
 
 from ..errors import InputError
+from ..files import save_figure, write_json
 from ..learned.model import CollisionModel, load_model
 from ..reactive.controller import ControllerSettings, ReactiveController, build_servo
 from ..reactive.neo import build_neo
@@ -94,7 +95,7 @@ def plot_distance(runs: dict[str, RunResult], path: str | Path, settings: Contro
     ax.set_title(f"scenario {seed}: exact robot-obstacle distance")
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path)
+    save_figure(fig, path)
     plt.close(fig)
     return path
 
@@ -169,8 +170,7 @@ def bench_reactive(
         "machine": {**machine(), "loadavg_start": load_start, "loadavg_end": os.getloadavg()},
     }
     if json_path is not None:
-        Path(json_path).parent.mkdir(parents=True, exist_ok=True)
-        Path(json_path).write_text(json.dumps(result, indent=2))
+        write_json(json_path, result)
     return result
 
 

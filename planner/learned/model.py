@@ -11,6 +11,7 @@ torch (CUDA, or any device and activation); the tests hold them equal.
 
 from __future__ import annotations
 
+import logging
 import threading
 from pathlib import Path
 
@@ -256,9 +257,16 @@ class CollisionModel:
         return gamma, J
 
     def distance_batch(self, Q, points) -> np.ndarray:
-        """(B, N) D for several configurations (B, n) against the same points (batched torch FK)."""
+        """(B, N) D for several configurations (B, n) against the same points (batched torch FK).
+
+        Empty batches give empty results of the same contract: B = 0 configurations (a (0, n) array) give a
+        (0, N) array, N = 0 points (a (0, 3) array) a (B, 0) one; a shape other than (B, n) / (N, 3) raises.
+        """
         Q = validate.configurations(Q, self.robot.n)
-        P = torch.as_tensor(validate.points(points), dtype=self.dtype, device=self.device)
+        points = validate.points(points)
+        if len(Q) == 0:
+            return np.zeros((0, len(points)))
+        P = torch.as_tensor(points, dtype=self.dtype, device=self.device)
         with torch.no_grad():
             T = self.robot.fk_torch.to(self.device)(torch.as_tensor(Q, dtype=torch.float64, device=self.device))
             T = T.to(self.dtype)
@@ -291,7 +299,12 @@ class CollisionModel:
 
 
 def load_model(robot: str | Robot = "panda", folder: str | Path | None = None, **kwargs) -> CollisionModel:
-    """The shipped (or a given folder's) learned model for ``robot``; refuses a model for another robot."""
+    """The shipped (or a given folder's) learned model for ``robot``; refuses a model for another robot.
+
+    Every file is checked (``planner.learned.sdf.store``): any fault is a ``ModelError`` naming the file. The
+    self-collision files are required unless ``sdf.json`` says ``"selfcollision": false`` (the model then has
+    none: ``selfcollision`` is None, and ``solve`` logs a warning once).
+    """
     robot = robot if isinstance(robot, Robot) else shared_robot(robot)
     folder = Path(folder) if folder is not None else models_dir() / robot.name
     if not folder.is_dir():
@@ -301,11 +314,29 @@ def load_model(robot: str | Robot = "panda", folder: str | Path | None = None, *
         )
     sdf, meta = load_sdf(folder, robot)
     selfcollision = None
-    if (folder / "selfcollision.npz").is_file():
+    sc_arrays, sc_meta = folder / "selfcollision.npz", folder / "selfcollision.json"
+    if meta.get("selfcollision", True) or sc_arrays.is_file() or sc_meta.is_file():
         from .selfcollision import SelfCollisionModel
 
+        if not sc_arrays.is_file():
+            raise ModelError(
+                f"{sc_arrays} is missing: the model in {folder} has a self-collision part (its sdf.json does not say"
+                f' "selfcollision": false); restore the file or re-train it (`planner train selfcollision --out'
+                f" {folder}`)"
+            )
         selfcollision = SelfCollisionModel.load(folder, robot)
     return CollisionModel(robot, sdf, selfcollision, meta, **kwargs)
+
+
+def warn_if_no_selfcollision(model: CollisionModel) -> None:
+    """Log a warning, once per model, when ``model`` has no self-collision part (``solve`` calls this)."""
+    if model.selfcollision is None and not model.__dict__.get("_warned_no_selfcollision"):
+        model._warned_no_selfcollision = True
+        logging.getLogger(__name__).warning(
+            "the learned model for '%s' has no self-collision part: the optimiser does not keep the arm off "
+            "itself (the exact check still refuses self-colliding paths)",
+            model.robot.name,
+        )
 
 
 shared_model: Cache[str, CollisionModel] = Cache(lambda name: load_model(name), "shipped models by robot name")

@@ -13,7 +13,6 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import os
 import time
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
@@ -25,6 +24,7 @@ from tqdm.auto import tqdm
 
 from .. import validate
 from ..errors import InputError, ModelError
+from ..files import save_figure, save_npz, write_json
 from ..resources import cache_dir
 from ..robot.arm import Robot
 
@@ -143,10 +143,7 @@ def _cached(robot: Robot, name: str, spec: dict, make) -> dict[str, np.ndarray]:
         with np.load(path, allow_pickle=False) as z:
             return {k: z[k] for k in z.files}
     arrays = make()
-    folder.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(f".{os.getpid()}.tmp.npz")
-    np.savez(tmp, **arrays)
-    tmp.replace(path)
+    save_npz(path, **arrays)
     return arrays
 
 
@@ -341,38 +338,80 @@ class SelfCollisionModel:
             )
 
     def save(self, folder: str | Path) -> None:
-        """Write ``selfcollision.npz`` (the plain arrays) and ``selfcollision.json`` (metadata) into ``folder``."""
+        """Write ``selfcollision.npz`` (the plain arrays), then ``selfcollision.json`` (metadata with the arrays'
+        SHA-256, ``arrays_sha256``), each atomically; a ``sdf.json`` beside them then expects this part."""
+        from .sdf.store import mark_selfcollision
+
         folder = Path(folder)
-        folder.mkdir(parents=True, exist_ok=True)
-        np.savez(folder / SC_ARRAYS, **{k: np.asarray(getattr(self, k)) for k in _ARRAY_KEYS})
-        meta = {
-            "robot": self.robot_name,
-            "fingerprint": self.robot_fingerprint,
-            "support_vectors": len(self.dual_coef),
-            **self.metadata,
-        }
-        (folder / SC_META).write_text(json.dumps(meta, indent=2))
+        own = {"robot": self.robot_name, "fingerprint": self.robot_fingerprint, "support_vectors": len(self.dual_coef)}
+        meta = {**own, **self.metadata} | own  # these keys first and from the arrays, whatever ``metadata`` holds
+        meta.pop("arrays_sha256", None)
+        json.dumps(meta)  # metadata JSON cannot hold fails here, before the arrays are replaced
+        meta["arrays_sha256"] = save_npz(folder / SC_ARRAYS, **{k: np.asarray(getattr(self, k)) for k in _ARRAY_KEYS})
+        write_json(folder / SC_META, meta)
+        mark_selfcollision(folder)
 
     @classmethod
     def load(cls, folder: str | Path, robot: Robot) -> SelfCollisionModel:
-        """Read a saved model without pickle; refuse one made for another robot (ModelError)."""
+        """Read a saved model without pickle; a ``ModelError`` naming the file for one made for another robot,
+        missing, truncated or corrupt files, missing, misshapen or non-finite arrays, or arrays and metadata that
+        do not belong together (``arrays_sha256``)."""
+        from .sdf.store import load_arrays, read_meta
+
         folder = Path(folder)
-        try:
-            meta = json.loads((folder / SC_META).read_text())
-            with np.load(folder / SC_ARRAYS, allow_pickle=False) as z:
-                arrays = {k: z[k] for k in _ARRAY_KEYS}
-        except (OSError, ValueError, KeyError) as exc:
-            raise ModelError(f"cannot read self-collision model {folder / SC_ARRAYS} + {SC_META}: {exc}") from exc
-        model = cls(
-            meta.get("robot", "?"),
-            meta.get("fingerprint", "?"),
-            metadata=meta,
-            **{k: v.item() if v.ndim == 0 else v for k, v in arrays.items()},
-        )
-        model.check_robot(robot)
-        if model.n != robot.n:
-            raise ModelError(f"self-collision model has {model.n} joints; robot '{robot.name}' has {robot.n}")
-        return model
+        meta_path, arrays_path = folder / SC_META, folder / SC_ARRAYS
+        meta = read_meta(folder, SC_META, robot)
+        arrays, digest = load_arrays(arrays_path)
+        _check_arrays(arrays, robot.n, arrays_path)
+        if digest != meta["arrays_sha256"]:
+            raise ModelError(
+                f"{arrays_path} and {meta_path} do not belong together: the arrays' SHA-256 is {digest[:12]}..., "
+                f"the metadata records {meta['arrays_sha256'][:12]}... (arrays replaced without their metadata or the "
+                "reverse, or an interrupted save); re-save or re-train the model"
+            )
+        M = len(arrays["dual_coef"])
+        if meta.get("support_vectors", M) != M:
+            raise ModelError(f"{meta_path}: support_vectors is {meta['support_vectors']!r:.40}; the arrays hold {M}")
+        values = {k: arrays[k][()] if arrays[k].ndim == 0 else arrays[k] for k in _ARRAY_KEYS}
+        return cls(robot.name, robot.fingerprint, metadata=meta, **values)
+
+
+def _check_arrays(arrays: dict[str, np.ndarray], n: int, path: Path) -> None:
+    """Raise ``ModelError`` naming ``path`` unless ``arrays`` are exactly what ``SelfCollisionModel.save`` writes for
+    a robot with ``n`` joints: every key, support vectors (M, n), dual coefficients (M,), limits (n,) with
+    upper > lower, 0-d scalars, float64-compatible floating values, all finite, gamma and sigma > 0."""
+    missing = [k for k in _ARRAY_KEYS if k not in arrays]
+    if missing:
+        raise ModelError(f"{path}: array(s) {', '.join(missing)} missing (expected {', '.join(_ARRAY_KEYS)})")
+    extra = sorted(set(arrays) - set(_ARRAY_KEYS))
+    if extra:
+        raise ModelError(f"{path}: unexpected array(s) {', '.join(extra)}")
+    sv = arrays["support_vectors"]
+    if sv.ndim != 2 or sv.shape[0] < 1 or sv.shape[1] != n:
+        raise ModelError(f"{path}: array support_vectors has shape {sv.shape}, expected (M >= 1, {n}) for {n} joints")
+    M = sv.shape[0]
+    shapes = {"support_vectors": (M, n), "dual_coef": (M,), "norm_lower": (n,), "norm_upper": (n,)}
+    for key in _ARRAY_KEYS:
+        a, shape = arrays[key], shapes.get(key, ())
+        if a.shape != shape:
+            raise ModelError(
+                f"{path}: array {key} has shape {a.shape}, expected {shape} ({M} support vectors, {n} joints)"
+            )
+        if key == "norm_mode":
+            if a.dtype.kind != "U" or str(a[()]) not in NORM_MODES:
+                raise ModelError(f"{path}: norm_mode {a[()]!r:.40} is not one of {NORM_MODES}")
+            continue
+        if a.dtype.kind != "f":
+            raise ModelError(f"{path}: array {key} has dtype {a.dtype}; expected floating point")
+        bad = ~np.isfinite(a)
+        if bad.any():
+            at = f", the first at {tuple(int(i) for i in np.argwhere(bad)[0])}" if a.ndim else ""
+            raise ModelError(f"{path}: array {key} holds {int(bad.sum())} NaN/inf value(s){at}")
+    for key in ("gamma", "sigma"):
+        if not arrays[key][()] > 0:
+            raise ModelError(f"{path}: {key} must be > 0; got {arrays[key][()]}")
+    if not (arrays["norm_upper"] > arrays["norm_lower"]).all():
+        raise ModelError(f"{path}: norm_upper must exceed norm_lower in every joint")
 
 
 def _scores_array(s):
@@ -643,6 +682,6 @@ def plot_scores(model: SelfCollisionModel, q, labels, path: str | Path) -> Path:
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
+    save_figure(fig, path, dpi=120)
     plt.close(fig)
     return path

@@ -11,6 +11,7 @@ import casadi as ca
 import numpy as np
 
 from ..cache import Cache
+from ..errors import InputError
 from .sdf.network import SPHERE_EPS
 
 
@@ -143,7 +144,13 @@ _symbolic: Cache[object, SymbolicModel] = Cache(SymbolicModel, "CasADi twins by 
 
 
 def distance_function(model, n_points: int | None = None) -> ca.Function:
-    """``casadi.Function`` "distance": (q (n,), points (3, N)) -> d (N,), N = ``n_points`` (default 1)."""
+    """``casadi.Function`` "distance": (q (n,), points (3, N)) -> d (N,), N = ``n_points`` (default 1; a whole
+    number >= 0, else InputError)."""
+    valid = isinstance(n_points, (int, np.integer)) and not isinstance(n_points, bool) and n_points >= 0
+    if n_points is not None and not valid:
+        raise InputError(
+            f"n_points must be a whole number >= 0 (the points' columns per call) or None (1); got {n_points!r}"
+        )
     sym = _symbolic(model)
     N = 1 if n_points is None else int(n_points)
     q = ca.MX.sym("q", model.robot.n)

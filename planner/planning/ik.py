@@ -47,6 +47,7 @@ from ..cache import Cache
 from ..errors import InputError, ModelError, RobotError
 from ..learned.model import CollisionModel, load_model
 from ..learned.symbolic import symbolic_model
+from ..resources import models_dir
 from ..robot.arm import Robot, shared_robot
 from ..robot.kinematics import chain_from_pinocchio, fk_casadi
 from ..world.scene import Scene
@@ -611,17 +612,18 @@ class IKSolver:
         they reached it: a seed on the pose leaves IPOPT only the clearance and a polish of a few iterations.
         """
         robot, fid = self.robot, self.robot.model.getFrameId(query.frame)
+        model, data = robot.model, robot.data  # the calling thread's own data
         oMdes = pin.SE3(query.T_goal[:3, :3], query.T_goal[:3, 3])
         damping = 1e-6 * np.eye(6)
         s = self.settings
         err = np.full(6, np.inf)
         for _ in range(s.projection_steps + 1):
-            pin.computeJointJacobians(robot.model, robot.data, q)  # FK and all joint Jacobians in one pass
-            iMd = pin.updateFramePlacement(robot.model, robot.data, fid).actInv(oMdes)
+            pin.computeJointJacobians(model, data, q)  # FK and all joint Jacobians in one pass
+            iMd = pin.updateFramePlacement(model, data, fid).actInv(oMdes)
             err = pin.log6(iMd).vector
             if np.linalg.norm(err) < 1e-6:
                 break
-            J = pin.Jlog6(iMd.inverse()) @ pin.getFrameJacobian(robot.model, robot.data, fid, pin.LOCAL)
+            J = pin.Jlog6(iMd.inverse()) @ pin.getFrameJacobian(model, data, fid, pin.LOCAL)
             # all joints are 1-dof (Robot checks nq == nv), so integrating is adding
             q = np.clip(q + J.T @ np.linalg.solve(J @ J.T + damping, err), robot.lower, robot.upper)
         # reached: within a tenth of the tolerances (the polish does the rest)
@@ -677,11 +679,11 @@ def _ik_result(pose, frame, found: list[IKSolution], best, attempts: int, reject
 
 
 def _load_model_or_none(robot: Robot) -> CollisionModel | None:
-    """The shipped learned model for ``robot``, or None when there is none (pose-only IK, exact checks)."""
-    try:
-        return load_model(robot)
-    except ModelError:
+    """The shipped learned model for ``robot``, or None when it has no model folder (pose-only IK, exact checks);
+    a model folder that fails to load is an error, never a silent fall-back."""
+    if not (models_dir() / robot.name).is_dir():
         return None
+    return load_model(robot)
 
 
 _model_for: Cache[Robot, CollisionModel | None] = Cache(_load_model_or_none, "IK models by robot")

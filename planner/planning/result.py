@@ -4,14 +4,13 @@ from __future__ import annotations
 
 import csv
 import json
-import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import InputError
+from ..files import atomic_open
 from .timing import Trajectory
 
 STATUSES = (
@@ -100,15 +99,9 @@ class PlanResult:
         suffix = path.suffix.lower()
         if suffix not in (".json", ".csv", ".npz"):
             raise InputError(f"plan file '{path}' must end in .json, .csv or .npz")
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix, dir=path.parent)
-        try:  # written beside the target, then renamed over it: a failure never leaves a partial plan file
-            with os.fdopen(fd, "w" if suffix != ".npz" else "wb", newline="" if suffix == ".csv" else None) as f:
-                self._write(f, suffix)
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        # written beside the target, then renamed over it: a failure never leaves a partial plan file
+        with atomic_open(path, "w" if suffix != ".npz" else "wb", newline="" if suffix == ".csv" else None) as f:
+            self._write(f, suffix)
         return path
 
     def _write(self, f, suffix: str) -> None:
@@ -116,7 +109,11 @@ class PlanResult:
         if suffix == ".json":
             f.write(json.dumps(self.to_dict(), indent=1))
         elif suffix == ".csv":  # the executed samples (or the waypoints): t, q, qd, qdd per joint
+            # first line: a comment with the verdict (readers skip '#' lines: np.loadtxt, pandas comment="#")
             writer = csv.writer(f)
+            f.write(
+                f"# status: {self.status} success: {str(bool(self.success)).lower()}{writer.dialect.lineterminator}"
+            )
             names = self.joint_names
             if traj is None:
                 writer.writerow(["t", *names])

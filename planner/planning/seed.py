@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal, get_args
@@ -36,7 +37,21 @@ class SeedSettings:
 def plan_joint_path(
     robot: Robot, start: np.ndarray, goal: np.ndarray, is_valid: Callable[[np.ndarray], bool], settings: SeedSettings
 ) -> np.ndarray | None:
-    """A valid joint path (M, n) from start to goal by OMPL, or None if none was found in time."""
+    """A valid joint path (M, n) from start to goal by OMPL, or None if none was found in time.
+
+    OMPL draws every sampler's seed from one process-wide generator, so two threads seeding and planning
+    at once would each see the other's draws; one OMPL run at a time keeps every seed run the one it is
+    alone (the validity checks it calls are Python, which the GIL serialises anyway)."""
+    with _OMPL_LOCK:
+        return _plan(robot, start, goal, is_valid, settings)
+
+
+_OMPL_LOCK = threading.Lock()
+
+
+def _plan(
+    robot: Robot, start: np.ndarray, goal: np.ndarray, is_valid: Callable[[np.ndarray], bool], settings: SeedSettings
+) -> np.ndarray | None:
     n = robot.n
     ou.setLogLevel(ou.LogLevel.LOG_WARN)  # set where a plan runs: importing planner leaves OMPL's level alone
     ou.RNG.setSeed(int(settings.seed) + 1)

@@ -10,9 +10,9 @@ from scipy.spatial import cKDTree
 
 from .. import validate
 from ..errors import InputError
-from ..learned.model import CollisionModel, shared_model
+from ..learned.model import CollisionModel, shared_model, warn_if_no_selfcollision
 from ..world.cloud import estimate_radius, filter_robot, voxel_downsample, within_reach
-from ..world.scene import Scene, surface_area
+from ..world.scene import Scene, as_scene, surface_area
 from .result import PlanResult, path_cost
 from .seed import SeedSettings, plan_joint_path, resample
 from .timing import Curve, TimingOptions, curve_check, time_trajectory
@@ -74,9 +74,17 @@ def solve(
     ``goal``: a joint configuration (n,), a 4x4 world-from-tool transform, or a ``planner.Pose``; pose
     goals go through collision-aware IK and the solutions are planned to in order until one verifies.
     ``success`` is true only when the exact geometry certified the whole returned path.
+    ``scene``: a ``Scene``, or a list of ``Obstacle`` (wrapped in one). ``pointcloud``: finite points within
+    ``validate.WORKSPACE_BOUND_M`` of the base (``load_cloud`` drops sensor sentinels; here they raise).
     """
+    scene = as_scene(scene)
+    if pointcloud is not None:  # None stays None: IK then samples the scene's primitives
+        pointcloud = validate.cloud(pointcloud, "pointcloud")
+    if options is not None and not isinstance(options, PlanOptions):
+        raise InputError(f"options must be a planner.PlanOptions or None; got {type(options).__name__}")
     options = options or PlanOptions()
     model = robot if isinstance(robot, CollisionModel) else shared_model(robot)
+    warn_if_no_selfcollision(model)
     from .ik import Pose, as_pose, ik
 
     if not (isinstance(goal, Pose) or np.shape(goal) == (4, 4)):

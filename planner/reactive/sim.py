@@ -11,7 +11,6 @@ primitives with their velocities. Nothing here names a robot's bodies: any arm's
 
 from __future__ import annotations
 
-import json
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -21,6 +20,7 @@ import pinocchio as pin
 import trimesh
 
 from ..errors import InputError
+from ..files import write_json
 from ..robot.arm import Robot
 from ..world.obstacle import Obstacle
 from .controller import ReactiveController
@@ -139,9 +139,7 @@ class RunResult:
         }
 
     def save(self, path: str | Path) -> Path:
-        path = Path(path)
-        path.write_text(json.dumps(self.to_json()))
-        return path
+        return write_json(path, self.to_json(), indent=None)
 
 
 def self_distance(robot: Robot, q: np.ndarray) -> float:

@@ -15,6 +15,7 @@ from .. import validate
 from ..cache import Cache
 from ..errors import RobotError
 from ..resources import example_robot_data_share
+from ..scratch import PerThread
 from .kinematics import Chain, TorchFK, batch_kinematics, chain_from_pinocchio, fk_casadi, joints_casadi
 
 
@@ -87,7 +88,7 @@ class Robot:
             q_lock[full.joints[full.getJointId(joint)].idx_q] = value
         lock_ids = [full.getJointId(j) for j in locked]
         self.model, self.collision_model = pin.buildReducedModel(full, collision, lock_ids, q_lock)
-        self.data = self.model.createData()
+        self._scratch = PerThread(self.model.createData)
         self.name = name
         self.urdf_path, self.srdf_path = urdf, srdf
         self.locked = dict(locked)
@@ -160,8 +161,20 @@ class Robot:
             # geometry placements are relative to the parent joint, which merged links share
             T_body_geom = body_frame.placement.inverse() * geom.placement
             groups.setdefault(body, []).append(object_mesh(geom).apply_transform(T_body_geom.homogeneous))
+        if not groups:
+            raise RobotError(
+                f"{self.urdf_path.name} has no collision geometry: none of its "
+                f"{sum(f.type == pin.FrameType.BODY for f in full.frames)} links has a "
+                "<collision> element (a <visual> is not used); the planner needs at least one collision body"
+            )
         order = sorted(groups, key=lambda b: self.model.getFrameId(b))
         return [Body(b, self.model.getFrameId(b), tuple(groups[b])) for b in order]
+
+    @property
+    def data(self) -> pin.Data:
+        """Pinocchio data of the calling thread's own: FK writes it and the caller reads it back in a later
+        step, so threads sharing this robot never see each other's placements."""
+        return self._scratch.get()
 
     # --- kinematics -------------------------------------------------------------------------
     def check_q(self, q, name: str = "q", limits: bool = False) -> np.ndarray:
@@ -174,8 +187,9 @@ class Robot:
     def body_poses(self, q) -> np.ndarray:
         """(K, 4, 4) world-from-body transforms at q (n,), in ``bodies`` order (Pinocchio FK)."""
         q = self.check_q(q)
-        pin.framesForwardKinematics(self.model, self.data, q)
-        return np.array([self.data.oMf[b.frame_id].homogeneous for b in self.bodies_info])
+        data = self.data
+        pin.framesForwardKinematics(self.model, data, q)
+        return np.array([data.oMf[b.frame_id].homogeneous for b in self.bodies_info])
 
     def batch_kinematics(self, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """At configurations Q (B, n): world-from-body transforms (B, K, 4, 4), world joint axes (B, n, 3) and
@@ -186,8 +200,9 @@ class Robot:
         """(4, 4) world-from-frame transform (default: the tool frame)."""
         q = self.check_q(q)
         fid = self.tool_frame_id if frame is None else self.model.getFrameId(frame)
-        pin.framesForwardKinematics(self.model, self.data, q)
-        return self.data.oMf[fid].homogeneous.copy()
+        data = self.data
+        pin.framesForwardKinematics(self.model, data, q)
+        return data.oMf[fid].homogeneous.copy()
 
     @cached_property
     def fk_casadi(self):

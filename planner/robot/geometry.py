@@ -10,6 +10,8 @@ import igl
 import numpy as np
 import pinocchio as pin
 
+from ..scratch import PerThread
+
 if TYPE_CHECKING:
     from .arm import Robot
 
@@ -81,8 +83,8 @@ class ExactGeometry:
             pin.removeCollisionPairs(robot.model, gm, str(robot.srdf_path))
         self._remove_adjacent_pairs(gm)
         self.self_model = gm
-        self.self_data = pin.GeometryData(gm)
-        self.collision_data = pin.GeometryData(robot.collision_model)
+        self._self_data = PerThread(lambda: pin.GeometryData(gm))
+        self._collision_data = PerThread(lambda: pin.GeometryData(robot.collision_model))
         self.hulls: list = []  # per collision object: its convex hull (a primitive is its own), contains the mesh
         for geom in robot.collision_model.geometryObjects:
             shape = geom.geometry
@@ -103,6 +105,16 @@ class ExactGeometry:
             jb = gm.geometryObjects[pair.second].parentJoint
             if ja == jb or model.parents[ja] == jb or model.parents[jb] == ja:
                 gm.removeCollisionPair(pair)
+
+    @property
+    def self_data(self) -> pin.GeometryData:
+        """The self-pair model's geometry data, the calling thread's own."""
+        return self._self_data.get()
+
+    @property
+    def collision_data(self) -> pin.GeometryData:
+        """The collision model's geometry data, the calling thread's own."""
+        return self._collision_data.get()
 
     @property
     def num_self_pairs(self) -> int:
@@ -147,12 +159,12 @@ class ExactGeometry:
         """
         if not obstacles:
             return np.inf
-        robot = self.robot
-        pin.updateGeometryPlacements(robot.model, robot.data, robot.collision_model, self.collision_data, q)
+        robot, placed = self.robot, self.collision_data
+        pin.updateGeometryPlacements(robot.model, robot.data, robot.collision_model, placed, q)
         shapes = [(o.coal_shape(), coal.Transform3s(o.pose[:3, :3], o.pose[:3, 3])) for o in obstacles]
         req, candidates = coal.DistanceRequest(), []
         for g, (_geom, hull) in enumerate(zip(robot.collision_model.geometryObjects, self.hulls)):
-            T_g = coal.Transform3s(self.collision_data.oMg[g].rotation, self.collision_data.oMg[g].translation)
+            T_g = coal.Transform3s(placed.oMg[g].rotation, placed.oMg[g].translation)
             for shape, T_o in shapes:
                 res = coal.DistanceResult()
                 candidates.append((coal.distance(hull, T_g, shape, T_o, req, res), g, T_g, shape, T_o))

@@ -7,12 +7,14 @@ import json
 import logging
 import os
 import sys
+import tempfile
 import time
+import traceback
 from pathlib import Path
 
 import numpy as np
 
-from ..errors import PlannerError
+from ..errors import InputError, PlannerError
 from ..learned.sdf.activations import ACTIVATIONS
 
 
@@ -27,13 +29,62 @@ def _threads(n: int) -> None:
 
 
 def _write_json(data: dict, path: str | None) -> None:
-    text = json.dumps(data, indent=2)
+    """``data`` as indented JSON to ``path`` (atomically: a failed write leaves an old file as it was), or to
+    stdout when no path is given."""
+    from ..files import write_json
+
     if path:
-        Path(path).parent.mkdir(parents=True, exist_ok=True)
-        Path(path).write_text(text)
+        write_json(path, data)
         print(f"wrote {path}")
     else:
-        print(text)
+        print(json.dumps(data, indent=2))
+
+
+PLAN_SUFFIXES = (".json", ".csv", ".npz")
+
+
+def _check_output(path: str | None, option: str, suffixes: tuple[str, ...] = (), folder: bool = False) -> Path | None:
+    """``path`` (None passes) checked before any work is done: it has one of ``suffixes`` (when given), is not an
+    existing folder (``folder``: is not an existing file), and its folder exists or can be created and takes a
+    new file; an ``InputError`` naming ``option``, what was given and what is valid otherwise."""
+    if path is None:
+        return None
+    path = Path(path)
+    if folder:
+        if path.exists() and not path.is_dir():
+            raise InputError(f"{option} '{path}' is an existing file; give a folder (existing or to be created)")
+        _check_folder(path, option, path)
+        return path
+    valid = ", ".join(suffixes)
+    if suffixes and path.suffix.lower() not in suffixes:
+        given = f"the suffix '{path.suffix}'" if path.suffix else "no suffix"
+        raise InputError(f"{option} '{path}' has {given}; valid: {valid}")
+    if path.is_dir():
+        ending = f" ending in {valid}" if valid else ""
+        raise InputError(f"{option} '{path}' is an existing folder; give a file name{ending}")
+    _check_folder(path.parent, option, path)
+    return path
+
+
+def _check_folder(folder: Path, option: str, target: Path) -> None:
+    """The nearest existing ancestor of ``folder`` is a folder that takes a new file (probed: a temporary file
+    is made and removed there), else an ``InputError``."""
+    existing = folder
+    while not existing.exists() and existing != existing.parent:
+        existing = existing.parent
+    if not existing.is_dir():
+        raise InputError(f"cannot write {option} '{target}': '{existing}' is a file, not a folder")
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".planner-write-check.", dir=existing)
+    except OSError as exc:
+        message = f"cannot write {option} '{target}': folder '{existing}' takes no new file ({exc.strerror})"
+        raise InputError(message) from exc
+    os.close(fd)
+    os.unlink(probe)
+
+
+def _one_line(text: str) -> str:
+    return " ".join(str(text).split())
 
 
 def _print_result(name: str, r) -> None:
@@ -51,12 +102,14 @@ def cmd_demo(args) -> int:
     from ..resources import problems_dir
     from ..world.scene import load_problems
 
+    out = _check_output(args.out, "--out", folder=True)
+    if args.count < 1:
+        raise InputError(f"--count must be >= 1 (the bundled simple scene has 50 problems); got {args.count}")
     problems = load_problems(problems_dir() / "simple.yaml")[: args.count]
     print(
         f"planner demo: {len(problems)} problems of the bundled simple scene (3 obstacles), Panda, "
         "learned model + IPOPT, every path judged by the exact geometry"
     )
-    out = Path(args.out)
     ok = 0
     for p in problems:
         r = solve(p.start, p.goal, robot=p.robot, scene=p.scene)
@@ -80,40 +133,59 @@ def cmd_plan(args) -> int:
     from ..planning.solver import PlanOptions, solve
     from ..world.scene import Problem, Scene, load_any, load_mbm_problem, load_mbm_request
 
+    # every output path is checked before anything is loaded or planned
+    out = _check_output(args.out, "--out", PLAN_SUFFIXES)
+    _check_output(args.json, "--json", (".json",))
+    _check_output(args.plot, "--plot", (".png",))
+    if args.json and Path(args.json).resolve() == out.resolve():
+        raise InputError(f"--json '{args.json}' is the --out file too; give the summary its own file")
     cloud = None
     if args.cloud:
+        from ..validate import WORKSPACE_BOUND_M
         from ..world.cloudio import load_cloud_with_stats
 
         cloud, stats = load_cloud_with_stats(args.cloud)
-        print(f"cloud {args.cloud}: {stats['points']} points ({stats['dropped_nonfinite']} non-finite dropped)")
+        print(
+            f"cloud {args.cloud}: {stats['points']} points ({stats['dropped_nonfinite']} non-finite, "
+            f"{stats['dropped_far']} beyond {WORKSPACE_BOUND_M:g} m dropped)"
+        )
     from ..planning.timing import TimingOptions
 
     timing = TimingOptions(
         rate=args.rate, vel_scale=args.vel_scale, acc_scale=args.acc_scale, smooth=not args.stop_at_waypoints
     )
     options = PlanOptions(cloud_radius=args.cloud_radius, self_filter=not args.no_self_filter, timing=timing)
+    robot = args.robot or "panda"  # our problem files name their own robot; --robot given must match it
     if cloud is not None and not args.scene and (args.request or args.start or args.goal):
         if args.request:
-            start, goal = load_mbm_request(args.request, args.robot)
+            start, goal = load_mbm_request(args.request, robot)
         elif args.start and args.goal:
             start, goal = np.array(args.start), np.array(args.goal)
         else:
             raise PlannerError("with --cloud give --request REQUEST.yaml, or both --start and --goal")
-        problems = [Problem(Path(args.cloud).stem, Scene([]), start, goal, args.robot)]
+        problems = [Problem(Path(args.cloud).stem, Scene([]), start, goal, robot)]
     elif args.scene or args.request:
         if not (args.scene and args.request):
             raise PlannerError("--scene and --request go together (a MotionBenchMaker pair)")
-        problems = [load_mbm_problem(args.scene, args.request, args.robot)]
+        problems = [load_mbm_problem(args.scene, args.request, robot)]
     elif args.problem:
-        problems = load_any(args.problem, args.robot)
+        problems = load_any(args.problem, robot)
+        other = sorted({p.robot for p in problems} - {robot})
+        if args.robot is not None and other:
+            raise InputError(f"problem file {args.problem} is for robot '{other[0]}', --robot says '{args.robot}'")
     else:
         raise PlannerError(
             "give a PROBLEM file, --scene SCENE.yaml --request REQUEST.yaml, or --cloud CLOUD with --request or "
             "--start/--goal"
         )
     if args.index is not None:
+        if not 0 <= args.index < len(problems):
+            source = args.problem or args.request or args.cloud
+            raise InputError(
+                f"--index {args.index} is out of range: {source} has {len(problems)} problem(s); "
+                f"valid: 0 to {len(problems) - 1}"
+            )
         problems = [problems[args.index]]
-    out = Path(args.out)
     bar = tqdm(problems, desc="planning", disable=len(problems) == 1)
     ok, times, rows = 0, [], []
     for p in bar:
@@ -122,7 +194,13 @@ def cmd_plan(args) -> int:
         times.append(r.timings["total"])
         _print_result(p.name, r)
         path = out if len(problems) == 1 else out.with_name(f"{out.stem}_{p.name.replace('/', '_')}{out.suffix}")
-        r.save(path)
+        if r.success or args.save_failures:
+            r.save(path)
+        else:  # a failed plan never replaces a file (a good plan from an earlier run, say)
+            print(
+                f"{path} not written: the plan failed ({r.status}: {_one_line(r.message)}); "
+                "--save-failures writes failed plans too"
+            )
         if args.plot and r.success:
             from .render import plot_trajectory
 
@@ -156,7 +234,14 @@ def cmd_train(args) -> int:
     from ..robot.arm import Robot
 
     robot = Robot.load(args.robot)
-    folder = Path(args.out) if args.out else models_dir() / robot.name
+    shipped = models_dir() / robot.name
+    folder = Path(args.out) if args.out else shipped if args.replace_shipped else Path("out/models") / robot.name
+    if folder.resolve() == shipped.resolve() and not args.replace_shipped:
+        raise PlannerError(
+            f"{folder} is the shipped model folder of '{robot.name}'; pass --replace-shipped to overwrite it"
+        )
+    if args.replace_shipped and folder.resolve() != shipped.resolve():
+        raise PlannerError(f"--replace-shipped writes into the shipped folder {shipped}, not into --out {folder}")
     if args.what == "sdf":
         from ..learned.sdf.data import SdfDataSettings
         from ..learned.sdf.pipeline import train_sdf_model
@@ -172,6 +257,9 @@ def cmd_train(args) -> int:
             n_jobs=args.jobs,
         )
         print(json.dumps(meta["training"], indent=1))
+        print(f"saved {folder}")
+        if not meta["selfcollision"]:
+            print(f"no self-collision model in {folder} yet: `planner train selfcollision --out {folder}` adds one")
     else:
         from ..learned.selfcollision import SelfCollisionSettings, train_selfcollision
 
@@ -209,17 +297,23 @@ def cmd_eval(args) -> int:
     else:
         from ..learned.selfcollision import evaluate_selfcollision
 
+        if model.selfcollision is None:
+            raise PlannerError(f"the model for '{model.robot.name}' has no self-collision part to evaluate")
         out = evaluate_selfcollision(model.robot, model.selfcollision)
     out["robot"] = model.robot.name
     _write_json(out, args.json)
     if args.record and args.what == "sdf":
-        from ..learned.sdf.store import SDF_META
+        from ..errors import ModelError
+        from ..files import write_json
+        from ..learned.sdf.store import SDF_META, read_meta
 
-        path = Path(args.model or models_dir() / model.robot.name) / SDF_META
-        meta = json.loads(path.read_text())
+        folder = Path(args.model or models_dir() / model.robot.name)
+        meta = read_meta(folder, SDF_META, model.robot)  # re-read: only the figures change
+        if meta["arrays_sha256"] != model.meta["arrays_sha256"]:
+            raise ModelError(f"{folder / SDF_META} was replaced while the model was evaluated; figures not recorded")
         meta["accuracy"] = {k: v for k, v in out.items() if k != "robot"}
-        path.write_text(json.dumps(meta, indent=2))
-        print(f"recorded the figures in {path}")
+        write_json(folder / SDF_META, meta)  # atomic; arrays_sha256 does not cover the figures: it stays valid
+        print(f"recorded the figures in {folder / SDF_META}")
     return 0
 
 
@@ -227,15 +321,17 @@ def cmd_reconstruct(args) -> int:
     from ..learned.model import load_model
     from ..learned.sdf.reconstruct import reconstruct
 
+    out = _check_output(args.out, "--out")  # a prefix: <out>_<level>mm.ply and <out>.png
     model = load_model(args.robot)
     q = np.array(args.q, dtype=float) if args.q else 0.5 * (model.robot.lower + model.robot.upper)
-    paths = reconstruct(model, q, Path(args.out), levels=tuple(args.levels), resolution=args.resolution)
+    paths = reconstruct(model, q, out, levels=tuple(args.levels), resolution=args.resolution)
     for p in paths:
         print(f"wrote {p}")
     return 0
 
 
 def cmd_bench(args) -> int:
+    _check_output(args.json, "--json", (".json",))  # before a run that may take hours
     if args.what == "distance":
         from ..bench.distance import bench_distance
 
@@ -272,7 +368,7 @@ def cmd_bench(args) -> int:
         sources = tuple(s for s in args.sources.split(",") if s)
         unknown = sorted(set(sources) - set(SOURCES))
         if unknown:
-            raise PlannerError(f"--sources: unknown {unknown}; valid: {list(SOURCES)}")
+            raise InputError(f"--sources: unknown {unknown}; valid: {list(SOURCES)}")
         out = bench_cloud(per_family=args.families, first=args.first, sources=sources, scaling=not args.no_scaling)
     _write_json(out, args.json)
     return 0
@@ -292,24 +388,42 @@ def cmd_ik(args) -> int:
 def cmd_view(args) -> int:
     from .viewer import view_cli
 
+    _check_output(args.png, "--png", (".png",))
     return view_cli(args.plan, args.scene, args.port, args.host, args.png, args.cloud)
 
 
 def cmd_react(args) -> int:
     from ..bench.reactive import run_scenario_cli
 
+    _check_output(args.out, "--out", (".json",))
     return run_scenario_cli(args.scenario, args.controller, args.out)
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with a usage error on one stderr line, ``planner <command>: error: <message>`` (exit 2)."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {_one_line(message)} (see: {self.prog} --help)\n")
+
+
+EXIT_CODES = """exit codes: 0 done (every plan verified); 1 a plan or run failed; 2 bad input (arguments, files);
+74 a file could not be read or written (OS error); 70 internal error (a bug: --debug shows the traceback);
+130 interrupted (Ctrl-C). Errors are one line on stderr: planner <command>: error: <message>."""
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="planner", description=__doc__)
+    p = _Parser(prog="planner", description=__doc__, epilog=EXIT_CODES)
     common = argparse.ArgumentParser(add_help=False)  # accepted before or after the subcommand
     common.add_argument("--threads", type=int, default=argparse.SUPPRESS, help="torch/BLAS threads (default 1)")
     common.add_argument(
         "--log-level", default=argparse.SUPPRESS, choices=["debug", "info", "warning", "error"], help="default warning"
     )
+    common.add_argument(
+        "--debug", action="store_true", default=argparse.SUPPRESS, help="on an error, print the traceback too"
+    )
     p.add_argument("--threads", type=int, default=1, help="torch/BLAS threads (default 1: fastest here)")
     p.add_argument("--log-level", default="warning", choices=["debug", "info", "warning", "error"])
+    p.add_argument("--debug", action="store_true", help="on an error, print the traceback too")
     sub = p.add_subparsers(dest="command", required=True)
     _add_parser = sub.add_parser
     sub.add_parser = lambda *a, **k: _add_parser(*a, parents=[common], **k)
@@ -333,16 +447,31 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--acc-scale", type=float, default=1.0, help="fraction of the acceleration limits, (0, 1]")
     pl.add_argument("--stop-at-waypoints", action="store_true", help="no spline: rest at every waypoint")
     pl.add_argument("--plot", help="PNG of the executed trajectory (positions, velocities, accelerations)")
-    pl.add_argument("--index", type=int, help="only this problem of the file")
-    pl.add_argument("--robot", default="panda")
-    pl.add_argument("--out", default="plan.json", help=".json, .csv or .npz")
-    pl.add_argument("--json", help="also write every problem's figures and the summary here")
+    pl.add_argument("--index", type=int, help="only this problem of the file (0 to its count - 1)")
+    pl.add_argument(
+        "--robot", help="default: the robot the problem file names (panda for MotionBenchMaker and clouds); must match"
+    )
+    pl.add_argument("--out", default="plan.json", help=".json, .csv or .npz (checked before planning)")
+    pl.add_argument(
+        "--save-failures", action="store_true", help="write failed plans too (default: a failed plan writes no file)"
+    )
+    pl.add_argument("--json", help="also write every problem's figures and the summary here (.json)")
     pl.set_defaults(func=cmd_plan)
 
     t = sub.add_parser("train", help="train the learned SDF or the self-collision SVM")
     t.add_argument("what", choices=["sdf", "selfcollision"])
     t.add_argument("--robot", default="panda")
-    t.add_argument("--out", help="model folder (default models/<robot>)")
+    t.add_argument(
+        "--out",
+        help="model folder (default out/models/<robot>, replaced file by file; train sdf and selfcollision into the"
+        " same folder, then load it with --model / load_model(folder=...)); never the shipped models/<robot>"
+        " unless --replace-shipped",
+    )
+    t.add_argument(
+        "--replace-shipped",
+        action="store_true",
+        help="write into the shipped models/<robot>/ folder (overwrites the bundled model)",
+    )
     t.add_argument("--points", type=int, default=4_000_000, help="sdf: training points per body")
     t.add_argument("--time-budget", type=float, default=2700.0, help="sdf: training seconds at most")
     t.add_argument("--epochs", type=int, default=400, help="sdf: epochs at most")
@@ -424,21 +553,55 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+EXIT_INPUT, EXIT_SOFTWARE, EXIT_IO, EXIT_INTERRUPTED = 2, 70, 74, 130  # sysexits EX_SOFTWARE / EX_IOERR
+
+
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    if args.threads < 1:
-        print(f"planner: error: --threads must be >= 1; got {args.threads}", file=sys.stderr)
-        return 2
-    logging.basicConfig(level=args.log_level.upper(), format="%(name)s: %(message)s")
-    _threads(args.threads)
+    """Run one command; returns its exit code (``EXIT_CODES``). Every error is one stderr line
+    ``planner <command>: error: <message>``; ``--debug`` prints the traceback before it."""
+    try:
+        args = build_parser().parse_args(argv)
+    except SystemExit as exc:  # --help (0), or a usage error already printed on one line (2)
+        return exc.code if isinstance(exc.code, int) else EXIT_INPUT
+    where = f"planner {args.command}"
+    debug = args.debug
     start = time.perf_counter()
     try:
+        if args.threads < 1:
+            cores = os.cpu_count()
+            raise InputError(f"--threads must be >= 1 (valid: 1 or more; {cores} cores here); got {args.threads}")
+        logging.basicConfig(level=args.log_level.upper(), format="%(name)s: %(message)s")
+        _threads(args.threads)
         code = args.func(args)
+    except KeyboardInterrupt:
+        _report(where, "interrupted", debug)
+        return EXIT_INTERRUPTED
     except PlannerError as exc:
-        print(f"planner {args.command}: error: {exc}", file=sys.stderr)
-        return 2
+        _report(where, str(exc) or type(exc).__name__, debug)
+        return EXIT_INPUT
+    except OSError as exc:  # an unwritable or vanished path, a full disk, a closed pipe
+        _report(where, _os_message(exc), debug)
+        return EXIT_IO
+    except Exception as exc:
+        hint = "" if debug else " (run with --debug for the traceback)"
+        _report(where, f"internal error: {type(exc).__name__}: {exc}{hint}", debug)
+        return EXIT_SOFTWARE
     print(f"({time.perf_counter() - start:.1f} s)", file=sys.stderr)
     return code
+
+
+def _report(where: str, message: str, debug: bool) -> None:
+    """The error as one stderr line; with ``--debug`` the traceback first."""
+    if debug:
+        traceback.print_exc()
+    print(f"{where}: error: {_one_line(message)}", file=sys.stderr)
+
+
+def _os_message(exc: OSError) -> str:
+    """``No space left on device: 'out/plan.json'``: the system's words and the file(s) involved."""
+    what = exc.strerror or str(exc) or type(exc).__name__
+    files = [f"'{f}'" for f in (exc.filename, exc.filename2) if f is not None]
+    return f"{what}: {' -> '.join(files)}" if files else what
 
 
 if __name__ == "__main__":

@@ -19,6 +19,7 @@ from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
 from .. import validate
 from ..errors import InputError
+from ..files import save_figure, write_bytes
 from ..world.obstacle import Obstacle
 
 if TYPE_CHECKING:
@@ -127,8 +128,7 @@ def render_png(
     fig.savefig(buffer, format="png")
     data = buffer.getvalue()
     if path is not None:
-        Path(path).parent.mkdir(parents=True, exist_ok=True)
-        Path(path).write_bytes(data)
+        write_bytes(path, data)
     return data
 
 
@@ -156,7 +156,4 @@ def plot_trajectory(result: PlanResult, limits, path: str | Path, title: str = "
     axes[-1].set_xlabel("time (s)")
     axes[0].set_title(title or f"{traj.kind} trajectory, {traj.duration:.2f} s")
     fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    return path
+    return save_figure(fig, path)

@@ -21,6 +21,8 @@ distance, so the bound still holds for every original point (a structure that ce
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import coal
 import numpy as np
 import pinocchio as pin
@@ -29,6 +31,7 @@ from scipy.spatial import cKDTree
 from ..errors import InputError
 from ..robot.arm import Robot
 from ..robot.geometry import lever_arms
+from ..scratch import PerThread
 
 MAX_EXACT_POINTS = 600_000  # above this the BVHs hold one point per voxel cell (slack > 0)
 
@@ -179,6 +182,18 @@ def _object_sphere(shape) -> tuple[np.ndarray, float]:
     return centre, float(np.linalg.norm(vertices - centre, axis=1).max())
 
 
+@dataclass
+class _Scratch:
+    """One thread's working data for ``CloudCollision``: FK, placements, collision results, a request."""
+
+    data: pin.Data
+    geometry_data: pin.GeometryData
+    broadphase_data: pin.GeometryData
+    surfaces_data: pin.GeometryData
+    collision_request: coal.CollisionRequest
+    broadphase_security: float | None = None  # the margin last set on the broadphase requests
+
+
 class CloudCollision:
     """Exact clearance and validity of one robot against one point cloud (fixed in the world frame).
 
@@ -218,15 +233,36 @@ class CloudCollision:
         frames = [b.frame_id for b in robot.bodies_info]  # an object on a body's own frame: its body index
         self._body_of = [frames.index(g.parentFrame) if g.parentFrame in frames else None for g in objects]
         self._geometry = robot.collision_model
-        self._geometry_data = pin.GeometryData(robot.collision_model)
-        self._data = robot.model.createData()  # own FK scratch: never shares the robot's
         # C++ fast path of ``valid``: hulls vs cloud, stop at first hit
         self._broadphase = self._pair_model(self._hulls, self._shape)
-        self._broadphase_data = pin.GeometryData(self._broadphase)
-        self._broadphase_security = None  # the security margin last set on the broadphase requests
         self._surfaces = self._pair_model(self._meshes, self._shape)
-        self._surfaces_data = pin.GeometryData(self._surfaces)
-        self._collision_request = coal.CollisionRequest()
+        self._scratch = PerThread(self._new_scratch)
+
+    def _new_scratch(self) -> _Scratch:
+        return _Scratch(
+            self.robot.model.createData(),
+            pin.GeometryData(self._geometry),
+            pin.GeometryData(self._broadphase),
+            pin.GeometryData(self._surfaces),
+            coal.CollisionRequest(),
+        )
+
+    # the calling thread's scratch: a query places the robot and collides, a later step reads the results
+    @property
+    def _data(self) -> pin.Data:
+        return self._scratch.get().data
+
+    @property
+    def _geometry_data(self) -> pin.GeometryData:
+        return self._scratch.get().geometry_data
+
+    @property
+    def _broadphase_data(self) -> pin.GeometryData:
+        return self._scratch.get().broadphase_data
+
+    @property
+    def _surfaces_data(self) -> pin.GeometryData:
+        return self._scratch.get().surfaces_data
 
     def _pair_model(self, shapes: list, cloud_shape) -> pin.GeometryModel:
         """The robot's objects with the given shapes and the cloud on the world joint, one pair per object,
@@ -311,12 +347,13 @@ class CloudCollision:
     def _broadphase_hit(self, q: np.ndarray, security: float) -> bool:
         """Some convex hull meets a (representative) cloud point within ``security`` m at q (C++, stops at
         the first hit, distal objects first)."""
-        if self._broadphase_security != security:
-            for request in self._broadphase_data.collisionRequests:
+        scratch = self._scratch.get()
+        if scratch.broadphase_security != security:
+            for request in scratch.broadphase_data.collisionRequests:
                 request.security_margin = security
-            self._broadphase_security = security
+            scratch.broadphase_security = security
         model = self.robot.model
-        return bool(pin.computeCollisions(model, self._data, self._broadphase, self._broadphase_data, q, True))
+        return bool(pin.computeCollisions(model, scratch.data, self._broadphase, scratch.broadphase_data, q, True))
 
     def _hits_outside(self) -> bool:
         """After a broadphase hit whose point is not inside its body: True when the hit object sits on a
@@ -341,7 +378,7 @@ class CloudCollision:
         near = np.flatnonzero(bound <= margin)
         if len(near) == 0:
             return True
-        request = self._collision_request
+        request = self._scratch.get().collision_request
         request.security_margin = margin + self.slack
         for g in near:
             result = coal.CollisionResult()

@@ -1,6 +1,7 @@
 """Point-cloud files: load and save (N, 3) clouds as .ply, .pcd, .npy or .npz; saves are atomic.
 
-Loading drops non-finite points (a depth image's no-return pixels) and reports how many it dropped.
+Loading drops non-finite points (a depth image's no-return pixels) and points farther than
+``WORKSPACE_BOUND_M`` (1 km) from the origin (a sensor's sentinel values, e.g. FLT_MAX) and reports how many.
 """
 
 from __future__ import annotations
@@ -8,7 +9,6 @@ from __future__ import annotations
 import logging
 import os
 import re
-import tempfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import BinaryIO
@@ -16,6 +16,8 @@ from typing import BinaryIO
 import numpy as np
 
 from ..errors import InputError, ProblemError
+from ..files import atomic_open
+from ..validate import WORKSPACE_BOUND_M, beyond_workspace
 
 logger = logging.getLogger(__name__)
 
@@ -31,16 +33,25 @@ _PLY_VERTEX = re.compile(rb"^element\s+vertex\s+(\d+)\s*$", re.MULTILINE)
 
 
 def load_cloud(path: str | os.PathLike) -> np.ndarray:
-    """(N, 3) float64 finite points (m) from a .ply, .pcd, .npy or .npz file; logs how many non-finite were dropped."""
+    """(N, 3) float64 finite points (m) from a .ply, .pcd, .npy or .npz file; logs how many non-finite and how
+    many far (sentinel) points were dropped."""
     points, stats = load_cloud_with_stats(path)
     logger.info(
-        "loaded %d points from %s (dropped %d non-finite)", stats["points"], stats["path"], stats["dropped_nonfinite"]
+        "loaded %d points from %s (dropped %d non-finite, %d beyond %g m)",
+        stats["points"],
+        stats["path"],
+        stats["dropped_nonfinite"],
+        stats["dropped_far"],
+        WORKSPACE_BOUND_M,
     )
     return points
 
 
 def load_cloud_with_stats(path: str | os.PathLike) -> tuple[np.ndarray, dict]:
-    """(N, 3) float64 finite points and ``{"path": str, "points": N, "dropped_nonfinite": n}``.
+    """(N, 3) float64 finite points and ``{"path": str, "points": N, "dropped_nonfinite": n, "dropped_far": m}``.
+
+    ``dropped_far``: finite points farther than ``WORKSPACE_BOUND_M`` from the origin (sensor sentinels such as
+    FLT_MAX), dropped with a logged warning: ``planner.solve`` refuses them.
 
     Raises ProblemError naming the file for a missing file, an unknown suffix, an unreadable or truncated file, a
     non-numeric array or a shape other than (N, 3).
@@ -58,8 +69,26 @@ def load_cloud_with_stats(path: str | os.PathLike) -> tuple[np.ndarray, dict]:
         raise ProblemError(f"cannot read point-cloud file '{path}': {type(exc).__name__}: {exc}") from exc
     points = _as_points(raw, path)
     finite = np.isfinite(points).all(axis=1)
-    kept = np.ascontiguousarray(points[finite])
-    stats = {"path": str(path), "points": len(kept), "dropped_nonfinite": int(len(points) - len(kept))}
+    kept = points[finite]
+    far = beyond_workspace(kept)
+    n_far = int(far.sum())
+    if n_far:
+        example = ", ".join(f"{v:.6g}" for v in kept[np.flatnonzero(far)[0]])
+        logger.warning(
+            "%s: dropped %d point(s) farther than %g m from the origin (sensor sentinels?), e.g. [%s]",
+            path,
+            n_far,
+            WORKSPACE_BOUND_M,
+            example,
+        )
+        kept = kept[~far]
+    kept = np.ascontiguousarray(kept)
+    stats = {
+        "path": str(path),
+        "points": len(kept),
+        "dropped_nonfinite": int(len(points) - finite.sum()),
+        "dropped_far": n_far,
+    }
     return kept, stats
 
 
@@ -163,20 +192,13 @@ def save_cloud(points, path: str | os.PathLike) -> None:
     points = _check_points(points)
     if not path.parent.is_dir():
         raise ProblemError(f"cannot save point cloud to '{path}': folder '{path.parent}' does not exist")
-    mode = path.stat().st_mode & 0o777 if path.is_file() else _default_mode()
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
-        with os.fdopen(fd, "wb") as f:
+        with atomic_open(path, "wb") as f:
             _WRITERS[suffix](points, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.chmod(tmp, mode)
-        os.replace(tmp, path)
-    except BaseException as exc:
-        Path(tmp).unlink(missing_ok=True)
-        if isinstance(exc, Exception) and not isinstance(exc, ProblemError):
-            raise ProblemError(f"cannot save point cloud to '{path}': {type(exc).__name__}: {exc}") from exc
-        raise
+    except Exception as exc:
+        if isinstance(exc, ProblemError):
+            raise
+        raise ProblemError(f"cannot save point cloud to '{path}': {type(exc).__name__}: {exc}") from exc
 
 
 def _check_points(points) -> np.ndarray:
@@ -188,13 +210,6 @@ def _check_points(points) -> np.ndarray:
     if arr.ndim != 2 or arr.shape[1] != 3:
         raise InputError(f"points must have shape (N, 3); got {arr.shape}")
     return arr
-
-
-def _default_mode() -> int:
-    """Permissions a new file would get from the umask (mkstemp makes 0600)."""
-    umask = os.umask(0o022)
-    os.umask(umask)
-    return 0o666 & ~umask
 
 
 def _write_ply(points: np.ndarray, f: BinaryIO) -> None:

@@ -11,11 +11,14 @@ pairs in Python.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import coal
 import numpy as np
 import pinocchio as pin
 
 from ..robot.arm import Robot
+from ..scratch import PerThread
 from .obstacle import Obstacle
 
 
@@ -31,6 +34,15 @@ def _scene_model(robot: Robot, obstacles: list[Obstacle], geometries: list) -> t
         placement = pin.SE3(ob.pose[:3, :3].copy(), ob.pose[:3, 3].copy())
         gm.addGeometryObject(pin.GeometryObject(f"obstacle_{i}_{ob.name}", 0, placement, ob.coal_shape()))
     return gm, n_robot
+
+
+@dataclass
+class _Scratch:
+    """One thread's working data: the queries fill it, then read their results back from it."""
+
+    mesh_data: pin.GeometryData
+    broadphase: pin.BroadPhaseManager_DynamicAABBTreeCollisionManager  # holds mesh_data
+    hull_data: pin.GeometryData
 
 
 class SceneCollision:
@@ -51,24 +63,30 @@ class SceneCollision:
         for g in range(n_robot):
             for i in range(n_obst):
                 self._mesh.addCollisionPair(pin.CollisionPair(g, n_robot + i))
-        self._mesh_data = pin.GeometryData(self._mesh)
-        # a dynamic AABB tree over the same objects and pairs: 8x fewer narrow-phase tests (measured, MBM shelf)
-        self._broadphase = pin.BroadPhaseManager_DynamicAABBTreeCollisionManager(
-            robot.model, self._mesh, self._mesh_data
-        )
         # distance model: hulls against obstacles only
         self._hull, _ = _scene_model(robot, self.obstacles, exact.hulls)
         for g in range(n_robot):
             for i in range(n_obst):
                 self._hull.addCollisionPair(pin.CollisionPair(g, n_robot + i))
-        self._hull_data = pin.GeometryData(self._hull)
+        self._scratch = PerThread(self._new_scratch)
         self._pairs = [(p.first, p.second) for p in self._hull.collisionPairs]
         self._is_mesh = [shape is not hull for shape, hull in zip(meshes, exact.hulls)]
         self._request = coal.DistanceRequest()
 
+    def _new_scratch(self) -> _Scratch:
+        mesh_data = pin.GeometryData(self._mesh)
+        # a dynamic AABB tree over the same objects and pairs: 8x fewer narrow-phase tests (measured, MBM shelf)
+        broadphase = pin.BroadPhaseManager_DynamicAABBTreeCollisionManager(self.robot.model, self._mesh, mesh_data)
+        return _Scratch(mesh_data, broadphase, pin.GeometryData(self._hull))
+
+    @property
+    def _hull_data(self) -> pin.GeometryData:
+        return self._scratch.get().hull_data
+
     def collides(self, q: np.ndarray) -> bool:
         """True if the robot at q touches an obstacle or itself (exact meshes, through the AABB tree)."""
-        return bool(pin.computeCollisions(self.robot.model, self.robot.data, self._broadphase, q, True))
+        broadphase = self._scratch.get().broadphase
+        return bool(pin.computeCollisions(self.robot.model, self.robot.data, broadphase, q, True))
 
     def clearance(self, q: np.ndarray) -> float:
         """Certified lower bound (m) on the robot-obstacle distance at q, exact below ``refine_below``."""

@@ -42,6 +42,7 @@ from scipy.spatial.transform import Rotation
 
 from .. import validate
 from ..errors import InputError, PlannerError, ProblemError
+from ..files import write_text
 from ..resources import problems_dir
 from .obstacle import OBSTACLE_KINDS, Obstacle
 
@@ -118,6 +119,21 @@ class Scene:
     def clearance(self, robot: Robot, q: np.ndarray) -> float:
         """Exact minimum distance (m) between the robot at q (n,) and the obstacles; <= 0 is contact, inf if none."""
         return robot.geometry.obstacle_clearance(robot.check_q(q), self.obstacles)
+
+
+def as_scene(value, name: str = "scene") -> Scene | None:
+    """``value`` as a ``Scene`` (or None): a Scene as it is, a list or tuple of ``Obstacle`` wrapped in one;
+    anything else an ``InputError`` saying what it was."""
+    if value is None or isinstance(value, Scene):
+        return value
+    if isinstance(value, (list, tuple)):
+        bad = [i for i, o in enumerate(value) if not isinstance(o, Obstacle)]
+        if not bad:
+            return Scene(list(value))
+        what = f"a {type(value).__name__} whose item {bad[0]} is a {type(value[bad[0]]).__name__}"
+    else:
+        what = type(value).__name__
+    raise InputError(f"{name} must be a planner.Scene, a list of planner.Obstacle or None; got {what}")
 
 
 @dataclass(eq=False)
@@ -362,7 +378,7 @@ def save_problems(
     for p in problems:
         entry = {"name": p.name.removeprefix(f"{scene.name}/"), "start": num(p.start), "goal": num(p.goal)}
         lines.append(f"  - {flow(entry)}")
-    Path(path).write_text("\n".join(lines) + "\n")
+    write_text(path, "\n".join(lines) + "\n")
 
 
 # --- MotionBenchMaker -----------------------------------------------------------------------------------------

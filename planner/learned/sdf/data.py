@@ -17,6 +17,7 @@ import numpy as np
 import trimesh
 from tqdm.auto import tqdm
 
+from ...files import save_npz
 from ...resources import cache_dir
 from ...robot.arm import Robot
 
@@ -95,8 +96,5 @@ def load_or_generate(
             return {"points": f["points"], "distance": f["distance"]}
     data = generate(robot, settings, n_jobs=n_jobs, progress=progress)
     if use_cache:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(".tmp.npz")
-        np.savez(tmp, **data, settings=np.array(json.dumps(asdict(settings))))
-        tmp.replace(path)
+        save_npz(path, **data, settings=np.array(json.dumps(asdict(settings))))
     return data

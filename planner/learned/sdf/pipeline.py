@@ -20,8 +20,11 @@ def train_sdf_model(
     n_jobs: int = 2,
     progress: bool = True,
     use_cache: bool = True,
+    selfcollision: bool | None = None,
 ) -> dict:
-    """Train and save ``sdf.npz`` + ``sdf.json`` into ``folder``; returns the metadata written."""
+    """Train and save ``sdf.npz`` + ``sdf.json`` into ``folder`` (``store.save_sdf``: the arrays, then the metadata,
+    each atomically); returns the metadata written. ``selfcollision``: whether the model has a self-collision
+    part (None: whether ``folder`` holds one already; see ``save_sdf``)."""
     start = time.perf_counter()
     data = load_or_generate(robot, data_settings, n_jobs=n_jobs, progress=progress, use_cache=use_cache)
     data_time = time.perf_counter() - start
@@ -31,5 +34,4 @@ def train_sdf_model(
         "training": log,
         "total_time_s": time.perf_counter() - start,
     }
-    save_sdf(net, robot, meta, folder)
-    return meta
+    return save_sdf(net, robot, meta, folder, selfcollision)

@@ -9,6 +9,8 @@ import torch
 import trimesh
 from skimage.measure import marching_cubes
 
+from ...files import save_figure, write_bytes
+
 COLOURS = np.array(
     [
         [0.55, 0.55, 0.6],
@@ -75,7 +77,7 @@ def reconstruct(
         colour = COLOURS[bodies[idx[:, 0], idx[:, 1], idx[:, 2]] % len(COLOURS)]
         mesh = trimesh.Trimesh(verts + origin, faces, vertex_colors=(255 * colour).astype(np.uint8), process=False)
         path = out.with_name(f"{out.name}_{int(round(level * 1000))}mm.ply")
-        mesh.export(path)
+        write_bytes(path, mesh.export(file_type="ply"))
         written.append(path)
         meshes.append((level, mesh, colour))
     fig = plt.figure(figsize=(5 * len(meshes), 5))
@@ -97,6 +99,6 @@ def reconstruct(
         ax.view_init(elev=20, azim=-60)
     fig.tight_layout()
     png = out.with_suffix(".png")
-    fig.savefig(png, dpi=110)
+    save_figure(fig, png, dpi=110)
     plt.close(fig)
     return [*written, png]
