@@ -18,7 +18,7 @@ from ..errors import PlannerError
 from ..learned.model import shared_model
 from ..planning.result import time_parametrise
 from ..planning.solver import PlanOptions, repair_settings, solve
-from ..planning.timing import TimingOptions, stop_at_waypoints
+from ..planning.timing import TimingOptions, curve_check, stop_at_waypoints, time_trajectory
 from ..planning.verify import PathChecker
 from ..resources import problems_dir
 from ..world.scene import load_mbm_family, load_problems, mbm_families
@@ -69,6 +69,10 @@ def _summary(rows: list[dict]) -> dict:
                 "stops": sum(r["trajectory"] == "stops" for r in timed),
                 "executed_certified": sum(r["executed_certified"] for r in timed),
                 "timing_median_s": med("timing_s"),
+                "added_median_s": med("added_s"),
+                "added_p95_s": float(np.percentile([r["added_s"] for r in timed if "added_s" in r], 95))
+                if any("added_s" in r for r in timed)
+                else None,
             }
         )
     return out
@@ -175,7 +179,26 @@ def _timing_row(robot, result, checker: PathChecker) -> dict:
         "peak_jerk_ratio": peaks["jerk"],
         "executed_certified": bool(checker.verify(traj.q).ok),
         "timing_s": result.timings.get("timing", 0.0),
+        **({"added_s": _added_time(robot, waypoints, checker)} if traj.kind == "spline" else {}),
     }
+
+
+def _added_time(robot, Q: np.ndarray, checker: PathChecker, repeats: int = 3) -> float:
+    """s a smooth trajectory adds to a plan of the waypoints Q, the plan held fixed: the curve's exact check
+    and its time-optimal timing, less the polyline's check and the stop-at-waypoints timing (best of
+    ``repeats`` each, the two measured alternately on the same checker)."""
+    options, resolution = PlanOptions().timing, PlanOptions().verify_resolution
+    smooth, stops = [], []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        found = curve_check(robot, Q, checker, options, resolution, lambda: checker.verify(Q, resolution).ok)
+        time_trajectory(robot, Q, None if found is None else found[1], options)
+        t1 = time.perf_counter()
+        checker.verify(Q, resolution, every_failure=True)
+        time_trajectory(robot, Q, None, options)
+        smooth.append(t1 - t0)
+        stops.append(time.perf_counter() - t1)
+    return min(smooth) - min(stops)
 
 
 def bench_injected_selfcollision(trajectories: int = 20, seed: int = 0, samples: int = 50) -> dict:

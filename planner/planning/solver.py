@@ -223,12 +223,23 @@ class _Attempts:
         key = Q.tobytes()
         if key not in self.checks:
             t0, resolution = time.perf_counter(), self.options.verify_resolution
-            found = curve_check(self.robot, Q, self.checker, self.options.timing, resolution)
+            polyline: list[Verification] = []  # the polyline's check, made once if the curve needs it
+
+            def polyline_check() -> Verification:
+                if not polyline:
+                    polyline.append(self.checker.verify(Q, resolution, every_failure=True))
+                return polyline[0]
+
+            found = curve_check(
+                self.robot, Q, self.checker, self.options.timing, resolution, lambda: polyline_check().ok
+            )
             spline_check, curve = found if found is not None else (None, None)
             if curve is not None:
                 check = spline_check
+                if polyline:  # a curve through more points passed after the polyline's check: count that one too
+                    self.info["exact_checks"] += polyline[0].checks + polyline[0].self_checks
             else:
-                check = self.checker.verify(Q, resolution, every_failure=True)
+                check = polyline_check()
                 if spline_check is not None:
                     self.info["exact_checks"] += spline_check.checks + spline_check.self_checks
                     if check.ok:

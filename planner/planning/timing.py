@@ -220,11 +220,15 @@ class Curve:
     blend: str  # "waypoints" or "less"
 
 
-def curve_check(robot, Q: np.ndarray, checker, options: TimingOptions, resolution: float = 0.01):
+def curve_check(
+    robot, Q: np.ndarray, checker, options: TimingOptions, resolution: float = 0.01, polyline_ok=None
+) -> tuple[Verification, Curve | None] | None:
     """(Verification, ``Curve`` or None) of a spline through Q checked as executed (``certification_polyline``
     inside the joint limits by its per-joint bound, verified with the body bound as margin); the curve is None
     when no spline passed. Blend: "waypoints" (through Q's waypoints) or, when that one fails, "less" (through Q
     with two more points on every segment: the curve hugs the polyline, bending only near its corners).
+    ``polyline_ok()``, if given, is asked before "less": when the polyline Q itself fails, a curve hugging it
+    is not tried (a failing round of the optimiser pays one curve check, not two).
     Interior waypoints on a joint limit are moved ``LIMIT_INSET`` inside it (the spline would cross the limit
     there); the curve is certified as it is, so this changes nothing the check has not seen. None when Q has
     no corner to smooth."""
@@ -234,6 +238,8 @@ def curve_check(robot, Q: np.ndarray, checker, options: TimingOptions, resolutio
     inner[1:-1] = np.clip(Q[1:-1], robot.lower + LIMIT_INSET, robot.upper - LIMIT_INSET)
     check = None
     for blend, knots_q in (("waypoints", inner), ("less", _densify(inner, 3))):
+        if blend == "less" and polyline_ok is not None and not polyline_ok():
+            break
         spline, knots = spline_path(knots_q)
         s, polyline, bound, joint = certification_polyline(robot, spline, knots, options.deviation)
         if not _within_limits(robot, spline, s, polyline, joint):
