@@ -56,6 +56,41 @@ def test_self_collision(panda):
     assert 0.03 < frac < 0.10  # about 6 % for the Panda with fingers at 0.04 m
 
 
+def test_self_clearance_bounds_the_mesh_distance_and_is_exact_near_contact(panda):
+    """The hull pass bounds every self pair's mesh distance from below; under 2 cm it is the meshes' own."""
+    import pinocchio as pin
+
+    geometry = panda.geometry
+    data, meshes = panda.model.createData(), pin.GeometryData(geometry.self_model)
+    near = 0
+    for q in panda.random_configurations(120, np.random.default_rng(3)):
+        bound = geometry.self_clearance(q)
+        assert (bound <= 0) == panda.in_self_collision(q) or (panda.in_self_collision(q) and bound < 1e-4)
+        if bound <= 0:
+            continue
+        pin.computeDistances(panda.model, data, geometry.self_model, meshes, q)
+        exact = min(r.min_distance for r in meshes.distanceResults)
+        assert bound <= exact + 1e-9
+        if exact < 0.02:
+            near += 1
+            assert bound == pytest.approx(exact, abs=1e-9)
+    assert near >= 3  # the exact branch ran
+
+
+def test_self_collision_is_certified_between_samples(panda):
+    """Advancement on the self distance: a short step into self-contact fails wherever along it the contact
+    starts, and the folded arm's approach fails just before the contact, not at a sample beyond it."""
+    folded = READY.copy()
+    folded[1], folded[3], folded[5] = 1.7, panda.lower[3], 2.0
+    check = planner.PathChecker(panda).verify(np.vstack([READY, folded]))
+    assert not check.ok and check.self_collision and check.reason.startswith("self-collision")
+    s = check.positions[0]
+    q_fail = READY + s * (folded - READY)
+    assert not panda.in_self_collision(q_fail)  # stopped before the contact ...
+    assert panda.geometry.self_clearance(q_fail) < 1e-4  # ... within the certification tolerance of it
+    assert planner.PathChecker(panda).verify(np.vstack([READY, READY + 0.9 * s * (folded - READY)])).ok
+
+
 def test_obstacle_clearance_matches_point_distance(panda, rng):
     box = Obstacle("box", (0.2, 0.3, 0.1), np.array([[1, 0, 0, 0.55], [0, 1, 0, 0.0], [0, 0, 1, 0.3], [0, 0, 0, 1.0]]))
     clearance = panda.geometry.obstacle_clearance(READY, [box])

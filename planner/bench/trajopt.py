@@ -187,14 +187,14 @@ def _added_time(robot, Q: np.ndarray, checker: PathChecker, repeats: int = 3) ->
     """s a smooth trajectory adds to a plan of the waypoints Q, the plan held fixed: the curve's exact check
     and its time-optimal timing, less the polyline's check and the stop-at-waypoints timing (best of
     ``repeats`` each, the two measured alternately on the same checker)."""
-    options, resolution = PlanOptions().timing, PlanOptions().verify_resolution
+    options = PlanOptions().timing
     smooth, stops = [], []
     for _ in range(repeats):
         t0 = time.perf_counter()
-        found = curve_check(robot, Q, checker, options, resolution, lambda: checker.verify(Q, resolution).ok)
+        found = curve_check(robot, Q, checker, options, lambda: checker.verify(Q).ok)
         time_trajectory(robot, Q, None if found is None else found[1], options)
         t1 = time.perf_counter()
-        checker.verify(Q, resolution, every_failure=True)
+        checker.verify(Q, every_failure=True)
         time_trajectory(robot, Q, None, options)
         smooth.append(t1 - t0)
         stops.append(time.perf_counter() - t1)

@@ -31,7 +31,6 @@ class PlanOptions:
     seed_attempts: int = 3  # new OMPL seeds after a failed seed or a failed optimisation
     refine_attempts: int = 4  # repairs after a failed verification: re-solves constrained where it failed
     cloud_density: float = 1500.0  # points per m^2 sampled from a scene when no cloud is given
-    verify_resolution: float = 0.01  # m of body motion between exact self-collision checks
     fallback_to_seed: bool = True  # return the exact-verified seed path if optimisation cannot verify
     time_limit: float = 10.0  # s: no new seed or re-solve starts after this
     cloud_radius: float | None = None  # m, r of the cloud certificate; None: estimated from the cloud's spacing
@@ -205,7 +204,7 @@ class _Attempts:
         """The straight line if it verifies (first attempt), else an OMPL path; None when OMPL found none."""
         options, t0 = self.options, time.perf_counter()
         straight = np.vstack([self.start, self.goal])
-        if attempt == 0 and self.checker.verify(straight, options.verify_resolution).ok:
+        if attempt == 0 and self.checker.verify(straight).ok:
             raw = straight
             self.info["straight_line"] = True
         else:
@@ -222,17 +221,15 @@ class _Attempts:
         robot then follows stopping at every waypoint. A failure of both is the polyline's (for the repair)."""
         key = Q.tobytes()
         if key not in self.checks:
-            t0, resolution = time.perf_counter(), self.options.verify_resolution
+            t0 = time.perf_counter()
             polyline: list[Verification] = []  # the polyline's check, made once if the curve needs it
 
             def polyline_check() -> Verification:
                 if not polyline:
-                    polyline.append(self.checker.verify(Q, resolution, every_failure=True))
+                    polyline.append(self.checker.verify(Q, every_failure=True))
                 return polyline[0]
 
-            found = curve_check(
-                self.robot, Q, self.checker, self.options.timing, resolution, lambda: polyline_check().ok
-            )
+            found = curve_check(self.robot, Q, self.checker, self.options.timing, lambda: polyline_check().ok)
             spline_check, curve = found if found is not None else (None, None)
             if curve is not None:
                 check = spline_check

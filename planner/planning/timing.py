@@ -221,7 +221,7 @@ class Curve:
 
 
 def curve_check(
-    robot, Q: np.ndarray, checker, options: TimingOptions, resolution: float = 0.01, polyline_ok=None
+    robot, Q: np.ndarray, checker, options: TimingOptions, polyline_ok=None
 ) -> tuple[Verification, Curve | None] | None:
     """(Verification, ``Curve`` or None) of a spline through Q checked as executed (``certification_polyline``
     inside the joint limits by its per-joint bound, verified with the body bound as margin); the curve is None
@@ -245,7 +245,7 @@ def curve_check(
         if not _within_limits(robot, spline, s, polyline, joint):
             check = Verification(False, np.nan, 0, 0, reason=f"the spline ({blend}) leaves the joint limits")
             continue
-        check = checker.verify(polyline, resolution, every_failure=False, margin=bound)
+        check = checker.verify(polyline, every_failure=False, margin=bound)
         if check.ok:
             return check, Curve(spline, knots, bound, s, polyline, blend)
     return check, None

@@ -3,8 +3,9 @@
 Obstacle clearance is certified continuously by conservative advancement: at a configuration
 with exact clearance c, no point of the robot can reach an obstacle before some body point moves
 by c, and a joint step dq moves no body point by more than sum_j lever_j |dq_j| (lever_j bounds the
-distance from joint j to any point downstream of it). Self-collision is checked at steps of at most
-``resolution`` metres of body-point motion, and joint limits at every waypoint.
+distance from joint j to any point downstream of it). Self-collision is certified the same way, on the
+distance between the SRDF-filtered self pairs (``ExactGeometry.self_clearance``): two bodies of one chain move
+relative to each other by at most the motion of the joints between them. Joint limits hold at every waypoint.
 
 Against a point cloud the certificate has a radius r (DESIGN §7, ``planner.world.cloud``): every robot point
 stays at least rho from every cloud point, where rho = r along the path and, near an endpoint that sits
@@ -103,7 +104,7 @@ class PathChecker:
     def verify(
         self,
         path: np.ndarray,
-        resolution: float = 0.01,
+        *,
         certify_below: float = 1e-4,
         every_failure: bool = False,
         margin: float = 0.0,
@@ -124,19 +125,48 @@ class PathChecker:
             return _fail(out, "the path starts with a cloud point inside the robot", 0, 0.0)
         carry: dict = {}  # the last point certified: the next segment starts there (a polyline of many vertices)
         for seg, (qa, qb) in enumerate(zip(path[:-1], path[1:])):
-            if seg + 2 < len(path):  # the next segment's first self-collision step (body motion)
-                L_next = self.motion_bound(path[seg + 2] - qb)
-                next_step = L_next / max(1, int(np.ceil(L_next / resolution)))
-            else:
-                next_step = np.inf  # the path's end is always checked
-            failure = self._segment(out, seg, qa, qb, resolution, certify_below, ramp, margin, carry, next_step)
+            failure = self._self_segment(out, seg, qa, qb, certify_below, carry)
+            if failure is None:
+                failure = self._segment(out, seg, qa, qb, certify_below, ramp, margin, carry)
             if failure is not None:
                 _fail(out, *failure)
                 carry.clear()  # the failing segment certified nothing for the next one to build on
-                carry["self_motion"] = np.inf  # its first sample is checked whatever came before
                 if not every_failure:
                     return out
+        if len(path) == 1:
+            failure = self._self_segment(out, 0, path[0], path[0], certify_below, carry)
+            if failure is not None:
+                _fail(out, *failure)
         return out
+
+    def _self_segment(self, out: Verification, seg: int, qa, qb, certify_below: float, carry: dict):
+        """(reason, segment, position) where the self pairs come within ``certify_below`` on qa -> qb, or None.
+
+        Conservative advancement on ``ExactGeometry.self_clearance``: two bodies of one chain move relative to
+        each other only by the joints between them, at most ``motion_bound`` of the step, so a distance d at s
+        certifies the path up to s + d / L; the whole segment is certified, not samples of it. ``carry``: the
+        bound certified at this segment's start by the previous one."""
+        geometry = self.robot.geometry
+        dq = qb - qa
+        L = self.motion_bound(dq)
+        s, checks = 0.0, 0
+        while True:
+            q = qa + s * dq
+            reuse = s == 0.0 and carry.get("self_q") is not None and np.array_equal(carry["self_q"], q)
+            d = carry["self_d"] if reuse else geometry.self_clearance(q)
+            out.self_checks += 0 if reuse else 1
+            if d < certify_below:
+                out.self_collision = True
+                why = "self-collision" if d <= 0 else f"self-collision: pairs {d * 1e3:.3f} mm apart, too close to certify"
+                return f"{why} on segment {seg} at s={s:.3f}", seg, seg + s
+            rest = 1.0 - s
+            if d - L * rest >= certify_below:  # the rest of the segment inside what q certified
+                carry.update(self_q=qb.copy(), self_d=d - L * rest)
+                return None
+            checks += 1
+            if checks > self.max_checks:
+                return f"self clearance too close to certify segment {seg} (at s={s:.3f})", seg, seg + s
+            s = min(1.0, s + d / L)
 
     def _cloud_ramp(self, path: np.ndarray, arc: np.ndarray, out: Verification, certify_below: float):
         """rho(seg, s): the clearance the cloud must keep at s on segment seg; None when the path starts with
@@ -164,31 +194,15 @@ class PathChecker:
         seg: int,
         qa,
         qb,
-        resolution: float,
         certify_below: float,
         rho,
         extra,
         carry: dict,
-        next_step: float = np.inf,
     ):
-        """(reason, segment, position) of the first failure on the segment qa -> qb, or None. ``carry``: what the
-        previous segment certified at its end (this one's start), reused instead of checked again."""
+        """(reason, segment, position) of the first obstacle or cloud failure on the segment qa -> qb, or None.
+        ``carry``: what the previous segment certified at its end (this one's start), reused, not checked again."""
         dq = qb - qa
         L = self.motion_bound(dq)
-        steps = max(1, int(np.ceil(L / resolution)))  # self-collision at <= resolution of body motion
-        moved, previous = carry.get("self_motion", 0.0) if seg else 0.0, 0.0  # body motion since the last check
-        for s in np.linspace(0.0, 1.0, steps + 1)[(1 if seg else 0) :]:
-            moved += L * (s - previous)
-            previous = s
-            ahead = L / steps if s < 1.0 else next_step  # the motion to the next sample
-            if seg and moved + ahead <= resolution:
-                continue  # the next sample is still within ``resolution`` of the last check: skip this one
-            moved = 0.0
-            out.self_checks += 1
-            if self.robot.geometry.in_self_collision(qa + s * dq):
-                out.self_collision = True
-                return f"self-collision on segment {seg} at s={s:.3f}", seg, seg + s
-        carry["self_motion"] = moved
         if not (self.obstacles or self.cloud is not None):
             return None
         cloud = self.cloud_collision

@@ -96,6 +96,14 @@ class ExactGeometry:
         # per collision object as an OBB tree (meshes converted; primitives as they are): coal collides BVHs
         # of one kind only, and the cloud's is an OBB tree (``planner.world.cloud``)
         self.obb_trees = [_obb_tree(geom.geometry) for geom in robot.collision_model.geometryObjects]
+        # the self pairs between convex hulls: lower bounds on the meshes' distances, one C++ pass (``self_clearance``)
+        hull_model = gm.copy()
+        for geom, hull in zip(hull_model.geometryObjects, self.hulls):
+            geom.geometry = hull
+        self.self_hull_model = hull_model
+        self._self_hull_data = PerThread(lambda: pin.GeometryData(hull_model))
+        self._self_pairs = [(p.first, p.second) for p in gm.collisionPairs]
+        self._distance_request = coal.DistanceRequest()
 
     def _remove_adjacent_pairs(self, gm: pin.GeometryModel) -> None:
         """Objects on the same or on directly connected joints always touch; never check them."""
@@ -149,6 +157,45 @@ class ExactGeometry:
     # --- self-collision -----------------------------------------------------------------------
     def in_self_collision(self, q: np.ndarray) -> bool:
         return bool(pin.computeCollisions(self.robot.model, self.robot.data, self.self_model, self.self_data, q, True))
+
+    def self_clearance(self, q: np.ndarray, refine_below: float = 0.02) -> float:
+        """Certified lower bound (m) on the distance between the robot's SRDF-filtered self pairs at q; exact
+        (the meshes) where it is below ``refine_below``, <= 0 in self-contact.
+
+        Each body's convex hull contains its mesh, so hull distances (one C++ pass, ~50 us for the Panda's 44
+        pairs, about a boolean check's cost) bound the mesh distances from below; pairs whose hull distance is
+        under ``refine_below`` are refined with the meshes in increasing hull distance. Along a joint step the
+        distance of two bodies of one chain changes by at most the motion of the joints between them, so
+        ``PathChecker`` advances by it (certified between samples, unlike a boolean check at a resolution)."""
+        robot, data = self.robot, self._self_hull_data.get()
+        pin.computeDistances(robot.model, robot.data, self.self_hull_model, data, q)
+        hull = np.array([r.min_distance for r in data.distanceResults])
+        if len(hull) == 0:
+            return np.inf
+        best = float(hull.min())
+        if best >= refine_below:
+            return best
+        exact, unrefined = np.inf, np.inf  # exact minimum over refined pairs; lower bound of the others
+        meshes = self.robot.collision_model.geometryObjects
+        for idx in np.argsort(hull):
+            if hull[idx] >= min(exact, refine_below):
+                unrefined = float(hull[idx])
+                break
+            a, b = self._self_pairs[idx]
+            if meshes[a].geometry is self.hulls[a] and meshes[b].geometry is self.hulls[b]:
+                exact = min(exact, float(hull[idx]))  # two primitives: their own hulls, the distance is exact
+                continue
+            M_a, M_b = data.oMg[a], data.oMg[b]
+            d = coal.distance(
+                meshes[a].geometry,
+                coal.Transform3s(M_a.rotation, M_a.translation),
+                meshes[b].geometry,
+                coal.Transform3s(M_b.rotation, M_b.translation),
+                self._distance_request,
+                coal.DistanceResult(),
+            )
+            exact = min(exact, float(d))
+        return min(exact, unrefined)
 
     # --- obstacles ----------------------------------------------------------------------------
     def obstacle_clearance(self, q: np.ndarray, obstacles: Sequence[Primitive]) -> float:
