@@ -336,3 +336,14 @@ def test_bad_mbm_requests_say_what_is_wrong(tmp_path, robot):
         with pytest.raises(ProblemError, match=message) as info:
             load_mbm_problem(scene, path, robot)
         assert str(path) in str(info.value)
+
+
+def test_pointcloud_is_sampled_once_per_scene_and_follows_its_obstacles():
+    scene = Scene([Obstacle("box", (0.2, 0.2, 0.2), name="a")])
+    first = scene.pointcloud(2000.0, seed=3)
+    first[:] = 0.0  # the caller's copy: the next call is not affected
+    again = scene.pointcloud(2000.0, seed=3)
+    assert np.array_equal(again, Scene(list(scene.obstacles)).pointcloud(2000.0, seed=3))
+    assert not np.array_equal(again, first)
+    scene.obstacles.append(Obstacle("sphere", (0.1,), name="b"))
+    assert len(scene.pointcloud(2000.0, seed=3)) > len(again)  # a new obstacle: sampled anew

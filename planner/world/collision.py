@@ -92,12 +92,12 @@ class SceneCollision:
         """Certified lower bound (m) on the robot-obstacle distance at q, exact below ``refine_below``."""
         if not self.obstacles:
             return np.inf
-        robot = self.robot
-        pin.computeDistances(robot.model, robot.data, self._hull, self._hull_data, q)
-        hull = np.array([r.min_distance for r in self._hull_data.distanceResults])
-        best = float(hull.min())
+        robot, results = self.robot, self._hull_data.distanceResults
+        nearest = pin.computeDistances(robot.model, robot.data, self._hull, self._hull_data, q)  # its pair index
+        best = float(results[nearest].min_distance)
         if best >= self.refine_below:
-            return best
+            return best  # most calls: no pair near, and no Python pass over every pair's result
+        hull = np.array([r.min_distance for r in results])
         exact, unrefined = np.inf, np.inf  # exact minimum over refined pairs; lower bound of the others
         for idx in np.argsort(hull):
             if hull[idx] >= min(exact, self.refine_below):

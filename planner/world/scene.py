@@ -32,7 +32,7 @@ import math
 import os
 import re
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -78,6 +78,7 @@ class Scene:
     obstacles: list[Obstacle]
     name: str = ""
     source: str = ""
+    _samples: dict = field(default_factory=dict, init=False, repr=False)  # pointcloud() by arguments, obstacles
 
     def pointcloud(
         self,
@@ -99,6 +100,16 @@ class Scene:
             raise InputError(f"count must be >= 0; got {count}")
         if not self.obstacles:
             return np.zeros((0, 3))
+        key = None
+        if isinstance(seed, (int, np.integer)):  # sampled once per scene: ``solve`` asks for it on every call
+            key = (
+                float(density_per_m2),
+                count,
+                int(seed),
+                tuple((o.kind, o.size, o.pose.tobytes()) for o in self.obstacles),
+            )
+            if key in self._samples:
+                return self._samples[key].copy()
         areas = np.array([surface_area(o) for o in self.obstacles])
         total = count if count is not None else round(density_per_m2 * areas.sum())
         share = total * areas / areas.sum()
@@ -106,7 +117,10 @@ class Scene:
         counts[np.argsort(counts - share)[: total - counts.sum()]] += 1  # largest remainders get the leftovers
         rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
         parts = [o.sample_surface(int(c), rng) for o, c in zip(self.obstacles, counts, strict=True) if c > 0]
-        return np.vstack(parts) if parts else np.zeros((0, 3))
+        points = np.vstack(parts) if parts else np.zeros((0, 3))
+        if key is not None:
+            self._samples[key] = points.copy()
+        return points
 
     def signed_distance(self, points: np.ndarray) -> np.ndarray:
         """(N,) exact signed distance (m, negative inside) from world points (N, 3) to the nearest obstacle."""
