@@ -61,3 +61,41 @@ def test_reactive_scenarios_for_the_ur5(ur5):
     assert set(scenario.aims) <= set(ur5.bodies[settings.shoulder :])
     with pytest.raises(planner.InputError, match="not bodies of ur5"):
         make_scenario(ur5, 3, build_servo(ur5), ScenarioSettings(duration=0.3, aim_bodies=("panda_hand",)))
+
+
+def _erd_robot(*parts):
+    from planner.resources import example_robot_data_share
+
+    return example_robot_data_share() / "example-robot-data" / "robots" / "/".join(parts)
+
+
+def test_an_arm_naming_a_joint_like_a_link_loads(rng):
+    """Unitree's Z1 has a fixed joint and a link both called "gripperStator": the link keeps the name."""
+    z1 = planner.Robot.load(_erd_robot("z1_description", "urdf", "z1.urdf"))
+    assert z1.srdf_path is not None and z1.srdf_path.name == "z1.srdf"  # found beside the URDF, in ../srdf
+    names = [f.name for f in z1.model.frames]
+    assert len(names) == len(set(names)) and "gripperStator:FIXED_JOINT" in names
+    assert "gripperStator" in z1.bodies
+    import pinocchio as pin
+
+    q = z1.random_configurations(1, rng)[0]
+    data = z1.model.createData()
+    pin.framesForwardKinematics(z1.model, data, q)
+    for body in z1.bodies_info:  # each body frame is the link's (BODY) frame
+        assert z1.model.frames[body.frame_id].type == pin.FrameType.BODY
+        np.testing.assert_allclose(z1.body_poses(q)[z1.bodies.index(body.name)], data.oMf[body.frame_id].homogeneous)
+
+
+def test_srdf_is_found_beside_a_urdf_only_when_there_is_one(tmp_path):
+    from planner.robot.arm import _srdf_beside
+
+    (tmp_path / "urdf").mkdir()
+    urdf = tmp_path / "urdf" / "arm.urdf"
+    assert _srdf_beside(urdf) is None
+    (tmp_path / "srdf").mkdir()
+    (tmp_path / "srdf" / "other.srdf").write_text("<robot/>")
+    assert _srdf_beside(urdf) == tmp_path / "srdf" / "other.srdf"
+    (tmp_path / "srdf" / "third.srdf").write_text("<robot/>")
+    assert _srdf_beside(urdf) is None  # two, neither named like the URDF: none is guessed
+    (tmp_path / "urdf" / "arm.srdf").write_text("<robot/>")
+    assert _srdf_beside(urdf) == tmp_path / "urdf" / "arm.srdf"

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import logging
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
@@ -17,6 +18,8 @@ from ..errors import RobotError
 from ..resources import example_robot_data_share
 from ..scratch import PerThread
 from .kinematics import Chain, TorchFK, batch_kinematics, chain_from_pinocchio, fk_casadi, joints_casadi
+
+_LOG = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -80,6 +83,7 @@ class Robot:
             collision = pin.buildGeomFromUrdf(full, str(urdf), pin.GeometryType.COLLISION, package_dirs=package_dirs)
         except (RuntimeError, ValueError) as exc:
             raise RobotError(f"could not parse URDF {urdf}: {exc}") from exc
+        _unique_frame_names(full)
         unknown = sorted(set(locked) - set(full.names))
         if unknown:
             raise RobotError(f"locked joints {unknown} are not in {urdf.name}; joints: {list(full.names)[1:]}")
@@ -87,7 +91,10 @@ class Robot:
         for joint, value in locked.items():
             q_lock[full.joints[full.getJointId(joint)].idx_q] = value
         lock_ids = [full.getJointId(j) for j in locked]
-        self.model, self.collision_model = pin.buildReducedModel(full, collision, lock_ids, q_lock)
+        try:
+            self.model, self.collision_model = pin.buildReducedModel(full, collision, lock_ids, q_lock)
+        except (RuntimeError, ValueError) as exc:
+            raise RobotError(f"could not build the model of {urdf}: {exc}") from exc
         self._scratch = PerThread(self.model.createData)
         self.name = name
         self.urdf_path, self.srdf_path = urdf, srdf
@@ -140,7 +147,7 @@ class Robot:
         path = Path(key)
         if path.suffix.lower() != ".urdf":
             raise RobotError(f"unknown robot '{key}'; available: {sorted(ROBOTS)}, or a path to a .urdf file")
-        return cls(path.stem, path, None if srdf is None else Path(srdf), tool_frame, locked or {})
+        return cls(path.stem, path, Path(srdf) if srdf is not None else _srdf_beside(path), tool_frame, locked or {})
 
     def _collect_bodies(self, full: pin.Model, locked: set[str]) -> list[Body]:
         """Group collision geometry by URDF link; links behind a locked joint merge into their parent link."""
@@ -245,6 +252,32 @@ class Robot:
 
     def __repr__(self) -> str:
         return f"Robot({self.name!r}, n={self.n}, bodies={self.bodies})"
+
+
+def _srdf_beside(urdf: Path) -> Path | None:
+    """The SRDF that belongs to a URDF given alone: the one ``.srdf`` in its folder or in ``../srdf`` (the
+    example-robot-data layout), or the one of those named like the URDF; None when there is none or no single
+    one (then every non-adjacent pair of bodies is checked for self-collision)."""
+    found = sorted({*urdf.parent.glob("*.srdf"), *(urdf.parent.parent / "srdf").glob("*.srdf")})
+    same = [p for p in found if p.stem == urdf.stem]
+    if len(same) == 1 or len(found) == 1:
+        chosen = same[0] if len(same) == 1 else found[0]
+        _LOG.info("%s: using the SRDF beside it, %s", urdf.name, chosen)
+        return chosen
+    return None
+
+
+def _unique_frame_names(model: pin.Model) -> None:
+    """Give every frame a name of its own: a URDF may name a joint like a link (Unitree's Z1: the fixed joint
+    and the link "gripperStator"), and Pinocchio's lookups by name alone then fail. The link (BODY) keeps its
+    name; the other frames of that name get their type appended ("gripperStator:FIXED_JOINT")."""
+    counts: dict[str, int] = {}
+    for frame in model.frames:
+        counts[frame.name] = counts.get(frame.name, 0) + 1
+    for i, frame in enumerate(model.frames):
+        if counts[frame.name] > 1 and frame.type != pin.FrameType.BODY:
+            frame.name = f"{frame.name}:{frame.type.name}"  # ``frame`` is a copy: written back below
+            model.frames[i] = frame
 
 
 shared_robot: Cache[str, Robot] = Cache(lambda name: Robot.load(name), "robots by name")
