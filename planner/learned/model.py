@@ -13,11 +13,12 @@ from __future__ import annotations
 
 import logging
 import threading
+from functools import cached_property
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pinocchio as pin
-import torch
 
 from .. import validate
 from ..cache import Cache
@@ -26,11 +27,24 @@ from ..resources import models_dir
 from ..robot.arm import Robot, shared_robot
 from ..robot.kinematics import point_jacobian
 from .sdf.kernel import NumpySDF
-from .sdf.network import SPHERE_EPS, FrozenSDF, LinkSDF
-from .sdf.store import load_sdf
+from .sdf.store import load_weights
+from .sdf.weights import SPHERE_EPS, SdfWeights
 
-_NUMPY_DTYPES = {torch.float32: np.float32, torch.float64: np.float64}
+if TYPE_CHECKING:
+    import torch
+
+    from .sdf.network import LinkSDF
+
+NUMPY_DTYPES = ("float32", "float64")  # the dtypes the NumPy kernel evaluates in
 BACKENDS = ("numpy", "torch")  # numpy: the CPU default (cheaper per call); torch: CUDA
+
+
+def _dtype_name(dtype) -> str:
+    """ "float32" for None, else the name of a torch dtype (torch.float64), a NumPy dtype or a name."""
+    if dtype is None:
+        return "float32"
+    name = str(dtype)
+    return name.removeprefix("torch.") if name.startswith("torch.") else np.dtype(dtype).name
 
 
 class CollisionModel:
@@ -39,31 +53,59 @@ class CollisionModel:
     def __init__(
         self,
         robot: Robot,
-        sdf: LinkSDF,
+        sdf: SdfWeights | LinkSDF,
         selfcollision=None,
         meta: dict | None = None,
         device: str | torch.device | None = None,
-        dtype: torch.dtype = torch.float32,
+        dtype: torch.dtype | str | None = None,
         cutoff: float | None = 0.3,
         backend: str | None = None,
     ):
+        """``sdf``: the link networks, as plain ``SdfWeights`` or a torch ``LinkSDF``. ``device``: "cpu" (the
+        default) or a torch device ("cuda"); ``dtype``: float32 (the default) or float64 (a torch dtype or a
+        name). Torch is imported only when something needs it (the torch backend, ``net``, tensors): planning
+        on the CPU never does."""
         self.robot = robot
         self.selfcollision = selfcollision
         self.meta = meta or {}
-        self.device = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
-        self.dtype = dtype
+        self.weights = sdf if isinstance(sdf, SdfWeights) else SdfWeights(sdf.to_arrays(), sdf.act_name)
+        self._device = "cpu" if device is None else str(device)
+        self._dtype_name = _dtype_name(dtype)
         self.cutoff = cutoff  # m; None evaluates every body for every point
-        self.net = sdf.to(self.device)
-        self._frozen = FrozenSDF(self.net, dtype, self.device)
-        numpy_capable = self.device.type == "cpu" and dtype in _NUMPY_DTYPES
+        numpy_capable = self._device == "cpu" and self._dtype_name in NUMPY_DTYPES
         self.backend = backend or ("numpy" if numpy_capable else "torch")
         if self.backend not in BACKENDS or (self.backend == "numpy" and not numpy_capable):
             raise ModelError(
                 f"backend {backend!r} is not available here; valid: 'torch', and 'numpy' on CPU in float32/float64"
-                f" (this model: {self.device}, {dtype})"
+                f" (this model: {self._device}, {self._dtype_name})"
             )
-        self._kernel = NumpySDF(self.net, _NUMPY_DTYPES[dtype]) if self.backend == "numpy" else None
+        self._kernel = NumpySDF(self.weights, np.dtype(self._dtype_name)) if self.backend == "numpy" else None
         self._prepare()
+
+    @property
+    def device(self) -> torch.device:
+        import torch
+
+        return torch.device(self._device)
+
+    @property
+    def dtype(self) -> torch.dtype:
+        import torch
+
+        return getattr(torch, self._dtype_name)
+
+    @cached_property
+    def net(self) -> LinkSDF:
+        """The link networks as a torch module on the model's device (built on first use)."""
+        from .sdf.network import LinkSDF
+
+        return LinkSDF.from_weights(self.weights).to(self.device)
+
+    @cached_property
+    def _frozen(self):
+        from .sdf.network import FrozenSDF
+
+        return FrozenSDF(self.net, self.dtype, self.device)
 
     def _prepare(self) -> None:
         chain = self.robot.chain
@@ -75,17 +117,18 @@ class CollisionModel:
         self.ancestors = ancestors  # (K, n) bool: body k moves with joint j (the chain rule's mask)
         self._scratch = threading.local()  # Pinocchio data per thread (``body_frames``)
 
-    def to(self, device=None, dtype: torch.dtype | None = None, backend: str | None = None) -> CollisionModel:
+    def to(self, device=None, dtype=None, backend: str | None = None) -> CollisionModel:
         """The same model on another device, in another precision or with another backend."""
-        device = torch.device(device) if device is not None else self.device
-        same_place = device == self.device and (dtype or self.dtype) == self.dtype
+        device = self._device if device is None else str(device)
+        dtype = self._dtype_name if dtype is None else _dtype_name(dtype)
+        same_place = device == self._device and dtype == self._dtype_name
         return CollisionModel(
             self.robot,
-            self.net.cpu(),
+            self.weights,
             self.selfcollision,
             self.meta,
             device,
-            dtype or self.dtype,
+            dtype,
             self.cutoff,
             backend or (self.backend if same_place else None),
         )
@@ -111,6 +154,8 @@ class CollisionModel:
 
     def body_frames_tensor(self, q: np.ndarray, with_joints: bool = False):
         """``body_frames`` as tensors in the model's dtype and on its device."""
+        import torch
+
         return tuple(
             None if a is None else torch.as_tensor(a, dtype=self.dtype, device=self.device)
             for a in self.body_frames(q, with_joints)
@@ -131,6 +176,8 @@ class CollisionModel:
             dt = self._kernel.dtype
             out = self._kernel.nearest(T.astype(dt), P.astype(dt), self.cutoff, grad)
         else:
+            import torch
+
             T = torch.as_tensor(T, dtype=self.dtype, device=self.device)
             with torch.no_grad():
                 out = self._nearest(T, torch.as_tensor(P, dtype=self.dtype, device=self.device), grad)
@@ -146,6 +193,8 @@ class CollisionModel:
         if self.backend == "numpy":
             dt = self._kernel.dtype
             return self._kernel.per_body(T.astype(dt), np.asarray(P, dt), cutoff).astype(np.float64)
+        import torch
+
         T = torch.as_tensor(T, dtype=self.dtype, device=self.device)
         with torch.no_grad():
             d = self.body_frame_distances(
@@ -155,6 +204,8 @@ class CollisionModel:
 
     def points_in_body_frames(self, T: torch.Tensor, P: torch.Tensor) -> torch.Tensor:
         """(K, N, 3) points in each body frame: R^T (p - t)."""
+        import torch
+
         return torch.matmul(P[None] - T[:, None, :3, 3], T[:, :3, :3])
 
     def body_frame_distances(self, p_body: torch.Tensor, cutoff: float | str | None = "model") -> torch.Tensor:
@@ -163,6 +214,8 @@ class CollisionModel:
         Pairs farther than ``cutoff`` (m; "model": the model's own, None: none) from a body's bounding sphere
         get the sphere bound instead of the network.
         """
+        import torch
+
         cutoff = self._cutoff(cutoff)
         frozen = self._frozen
         rel = p_body - frozen.centre[:, None, :]
@@ -177,6 +230,8 @@ class CollisionModel:
 
     def _slots(self, k_idx: torch.Tensor, n_idx: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Pack (body, point) pairs sorted by body into a padded (K, M) table of point indices, and each pair's slot."""
+        import torch
+
         counts = torch.bincount(k_idx, minlength=self.robot.K)
         slot = torch.arange(k_idx.numel(), device=self.device) - (torch.cumsum(counts, 0) - counts)[k_idx]
         order = torch.zeros(self.robot.K, int(counts.max()), dtype=torch.long, device=self.device)
@@ -187,6 +242,8 @@ class CollisionModel:
 
     def _networks(self, rel: torch.Tensor) -> torch.Tensor:
         """Network distances (K, M) for points relative to body centres (K, M, 3), in L2-sized chunks."""
+        import torch
+
         M = rel.shape[1]
         if M <= self.CHUNK:
             return self._frozen.value(rel)
@@ -201,6 +258,8 @@ class CollisionModel:
         product), the body transforms are folded into each network's first layer, and only the (body,
         point) pairs within ``cutoff`` of a sphere go through the networks.
         """
+        import torch
+
         frozen = self._frozen
         R, t = T[:, :3, :3], T[:, :3, 3]
         c_world = torch.baddbmm(t[:, :, None], R, frozen.centre[:, :, None]).squeeze(-1)  # (K, 3)
@@ -266,6 +325,8 @@ class CollisionModel:
         points = validate.points(points)
         if len(Q) == 0:
             return np.zeros((0, len(points)))
+        import torch
+
         P = torch.as_tensor(points, dtype=self.dtype, device=self.device)
         with torch.no_grad():
             T = self.robot.fk_torch.to(self.device)(torch.as_tensor(Q, dtype=torch.float64, device=self.device))
@@ -293,8 +354,8 @@ class CollisionModel:
 
     def __repr__(self) -> str:
         return (
-            f"CollisionModel({self.robot.name!r}, device={self.device}, dtype={self.dtype}, cutoff={self.cutoff},"
-            f" backend={self.backend!r})"
+            f"CollisionModel({self.robot.name!r}, device={self._device}, dtype={self._dtype_name}, "
+            f"cutoff={self.cutoff}, backend={self.backend!r})"
         )
 
 
@@ -312,7 +373,7 @@ def load_model(robot: str | Robot = "panda", folder: str | Path | None = None, *
             f"no model folder for '{robot.name}' at {folder}; available: "
             f"{sorted(p.name for p in models_dir().iterdir() if p.is_dir())}"
         )
-    sdf, meta = load_sdf(folder, robot)
+    sdf, meta = load_weights(folder, robot)
     selfcollision = None
     sc_arrays, sc_meta = folder / "selfcollision.npz", folder / "selfcollision.json"
     if meta.get("selfcollision", True) or sc_arrays.is_file() or sc_meta.is_file():

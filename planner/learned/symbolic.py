@@ -12,7 +12,7 @@ import numpy as np
 
 from ..cache import Cache
 from ..errors import InputError
-from .sdf.network import SPHERE_EPS
+from .sdf.weights import SPHERE_EPS
 
 
 class SymbolicModel:
@@ -21,11 +21,11 @@ class SymbolicModel:
     def __init__(self, model):
         self.model = model
         self.robot = model.robot
-        arrays = model.net.to_arrays()
-        self.act = model.net.act  # the same Activation the torch and NumPy evaluators use, on casadi
+        arrays = model.weights.to_arrays()
+        self.act = model.weights.act  # the same Activation the torch and NumPy evaluators use, on casadi
         self.layers = [
             (arrays[f"W{i}"].astype(np.float64), arrays[f"b{i}"].astype(np.float64))
-            for i in range(model.net.layers + 1)
+            for i in range(model.weights.layers + 1)
         ]
         self.centre = arrays["centre"].astype(np.float64)
         self.radius = arrays["radius"].astype(np.float64)

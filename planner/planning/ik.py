@@ -19,7 +19,7 @@ solutions near the goal, then uniform random configurations):
 1. project: damped least-squares steps (Pinocchio) move the seed onto the pose, ignoring obstacles;
    IPOPT then polishes it without rows (seeds the projection cannot bring to the pose are dropped, up
    to ``skip_unprojected`` of them: a fresh seed is cheaper than rescuing one);
-2. check: the learned distance of the whole cloud at the solution (torch fast path, KD-tree for the
+2. check: the learned distance of the whole cloud at the solution (NumPy kernel, KD-tree for the
    points near each body) and the exact self-collision check; if clear, the exact geometry judges it;
 3. otherwise it becomes a candidate: after ``pose_only_first`` seeds, candidates are solved with rows
    for the points within ``margin`` of each body (and the S row if in self-collision), least shortfall
@@ -38,7 +38,6 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 import pinocchio as pin
-import torch
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
@@ -359,9 +358,10 @@ class IKSolver:
         if self.model is not None:
             m = self.model
             cutoff = self.settings.clearance + self.settings.margin
-            self._fast = CollisionModel(m.robot, m.net.cpu(), m.selfcollision, m.meta, m.device, m.dtype, cutoff)
-            self._centres = m.net.centre.detach().cpu().numpy().astype(float)[list(self.movable)]  # (k, 3) body frame
-            self._radii = m.net.radius.detach().cpu().numpy().astype(float)[list(self.movable)]  # (k,) m
+            self._fast = CollisionModel(m.robot, m.weights, m.selfcollision, m.meta, m._device, m._dtype_name, cutoff)
+            arrays = m.weights.arrays
+            self._centres = np.asarray(arrays["centre"], dtype=float)[list(self.movable)]  # (k, 3) body frame
+            self._radii = np.asarray(arrays["radius"], dtype=float)[list(self.movable)]  # (k,) m
         self.sc = self.model.selfcollision if self.model is not None else None
         self.problems = IKProblems(self.robot, self.sym, self.settings, self.movable)
         self._clouds: dict[int, tuple[Scene, np.ndarray, cKDTree]] = {}  # by id, the scene kept: no reuse
@@ -389,22 +389,18 @@ class IKSolver:
         """The NLP for ``frame`` with ``layout`` row slots per movable body (``IKProblems.build``, cached)."""
         return self.problems.build(frame, layout, self_row, polish)
 
-    # --- learned distances on the torch fast path ------------------------------------------------
+    # --- learned distances --------------------------------------------------------------------
     def per_body(self, q: np.ndarray, query: _Query) -> np.ndarray:
         """(len(movable), N) learned d_k (m) of the cloud points at q; inf for points beyond eps + margin of
         body k's bounding sphere (found by the KD-tree, so the networks see only the points near the robot)."""
-        m, s = self.model, self.settings
-        with torch.no_grad():
-            T, _, _ = m.body_frames_tensor(q)
-            T_np = T.cpu().numpy().astype(float)[list(self.movable)]
-            centres = np.einsum("kij,kj->ki", T_np[:, :3, :3], self._centres) + T_np[:, :3, 3]
-            near = query.tree.query_ball_point(centres, self._radii + s.clearance + s.margin)
-            out = np.full((len(self.movable), len(query.cloud)), np.inf)
-            idx = np.unique(np.concatenate([np.asarray(i, dtype=int) for i in near]))
-            if idx.size:
-                P = torch.as_tensor(query.cloud[idx], dtype=m.dtype, device=m.device)
-                d = self._fast.body_frame_distances(self._fast.points_in_body_frames(T, P))
-                out[:, idx] = d[list(self.movable)].cpu().numpy().astype(float)
+        s = self.settings
+        T = self.model.body_frames(q)[0][list(self.movable)]
+        centres = np.einsum("kij,kj->ki", T[:, :3, :3], self._centres) + T[:, :3, 3]
+        near = query.tree.query_ball_point(centres, self._radii + s.clearance + s.margin)
+        out = np.full((len(self.movable), len(query.cloud)), np.inf)
+        idx = np.unique(np.concatenate([np.asarray(i, dtype=int) for i in near]))
+        if idx.size:
+            out[:, idx] = self._fast.body_distances(q, query.cloud[idx])[list(self.movable)]
         return out
 
     def _select(self, d: np.ndarray, active: list[np.ndarray] | None) -> list[np.ndarray]:
@@ -688,6 +684,13 @@ def _load_model_or_none(robot: Robot) -> CollisionModel | None:
 
 _model_for: Cache[Robot, CollisionModel | None] = Cache(_load_model_or_none, "IK models by robot")
 _solvers: Cache[tuple, IKSolver] = Cache(lambda key: IKSolver(*key), "IK solvers by (robot or model, settings)")
+
+
+def forget_solutions() -> None:
+    """Every cached IK solver forgets its remembered solutions: the next pose goal is solved as in a fresh process
+    (what makes a pose goal's result independent of what this process solved before, e.g. on a Dask worker)."""
+    for solver in _solvers.values():
+        solver.forget()
 
 
 def ik(

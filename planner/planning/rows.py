@@ -15,7 +15,7 @@ import numpy as np
 
 from ..cache import Cache
 from ..learned.sdf.activations import mlp
-from ..learned.sdf.network import SPHERE_EPS
+from ..learned.sdf.weights import SPHERE_EPS
 from ..robot.kinematics import point_jacobian
 
 
@@ -23,9 +23,9 @@ class BodyNetworks:
     """A ``LinkSDF``'s per-body networks in float64 NumPy, for points in each body's own frame."""
 
     def __init__(self, model):
-        arrays = model.net.to_arrays()
-        count = model.net.layers + 1
-        self.act = model.net.act
+        arrays = model.weights.to_arrays()
+        count = model.weights.layers + 1
+        self.act = model.weights.act
         self.W = [arrays[f"W{i}"].astype(np.float64) for i in range(count)]  # (K, a, b)
         self.b = [arrays[f"b{i}"].astype(np.float64).reshape(len(self.W[i]), 1, -1) for i in range(count)]
         self.centre = arrays["centre"].astype(np.float64)

@@ -157,7 +157,9 @@ class PathChecker:
             out.self_checks += 0 if reuse else 1
             if d < certify_below:
                 out.self_collision = True
-                why = "self-collision" if d <= 0 else f"self-collision: pairs {d * 1e3:.3f} mm apart, too close to certify"
+                why = "self-collision"
+                if d > 0:
+                    why += f": pairs {d * 1e3:.3f} mm apart, too close to certify"
                 return f"{why} on segment {seg} at s={s:.3f}", seg, seg + s
             rest = 1.0 - s
             if d - L * rest >= certify_below:  # the rest of the segment inside what q certified

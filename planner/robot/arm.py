@@ -17,7 +17,7 @@ from ..cache import Cache
 from ..errors import RobotError
 from ..resources import example_robot_data_share
 from ..scratch import PerThread
-from .kinematics import Chain, TorchFK, batch_kinematics, chain_from_pinocchio, fk_casadi, joints_casadi
+from .kinematics import Chain, batch_kinematics, chain_from_pinocchio, fk_casadi, joints_casadi
 
 _LOG = logging.getLogger(__name__)
 
@@ -227,8 +227,10 @@ class Robot:
         return fk_casadi(chain_from_pinocchio(self.model, [self.tool_frame_id]), "tool_fk")
 
     @cached_property
-    def fk_torch(self) -> TorchFK:
+    def fk_torch(self):
         """Batched torch FK: q (B, n) -> (B, K, 4, 4)."""
+        from .torchfk import TorchFK
+
         return TorchFK(self.chain)
 
     def random_configurations(self, count: int, rng: np.random.Generator) -> np.ndarray:

@@ -12,22 +12,25 @@ from __future__ import annotations
 import numpy as np
 
 from .activations import mlp
-from .network import SPHERE_EPS, LinkSDF
+from .weights import SPHERE_EPS
 
 CHUNK = 512  # padded points per body per pass: the (K, CHUNK, H) activations stay in L2
 
 
 class NumpySDF:
-    """A ``LinkSDF``'s weights as NumPy arrays (float32 by default), evaluated for all bodies of one configuration."""
+    """The link networks (``SdfWeights``, or a ``LinkSDF``: anything with ``to_arrays`` and ``act``) as NumPy
+    arrays (float32 by default), evaluated for all bodies of one configuration."""
 
-    def __init__(self, net: LinkSDF, dtype=np.float32):
+    def __init__(self, weights, dtype=np.float32):
         self.dtype = np.dtype(dtype)
-        self.W = [w.detach().cpu().numpy().astype(dtype) for w in net.weights]  # (K, a, b)
-        self.b = [b.detach().cpu().numpy().astype(dtype) for b in net.biases]  # (K, 1, b)
-        self.act = net.act
-        self.centre = net.centre.cpu().numpy().astype(dtype)
-        self.radius = net.radius.cpu().numpy().astype(dtype)
-        self.scale = net.scale.cpu().numpy().astype(dtype)
+        arrays = weights.to_arrays()
+        count = sum(1 for k in arrays if k[:1] == "W" and k[1:].isdigit())
+        self.W = [np.asarray(arrays[f"W{i}"]).astype(dtype) for i in range(count)]  # (K, a, b)
+        self.b = [np.asarray(arrays[f"b{i}"]).astype(dtype) for i in range(count)]  # (K, 1, b)
+        self.act = weights.act
+        self.centre = np.asarray(arrays["centre"]).astype(dtype)
+        self.radius = np.asarray(arrays["radius"]).astype(dtype)
+        self.scale = np.asarray(arrays["scale"]).astype(dtype)
         self.K = len(self.centre)
 
     def per_body(self, T: np.ndarray, P: np.ndarray, cutoff: float | None) -> np.ndarray:

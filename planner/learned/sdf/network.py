@@ -13,8 +13,7 @@ import torch
 
 from ...errors import ModelError
 from .activations import ACTIVATIONS, activation, mlp
-
-SPHERE_EPS = 1e-2  # m; smooths |p - c| at the centre so the prior has second derivatives everywhere
+from .weights import SPHERE_EPS, SdfWeights, check_arrays
 
 
 class LinkSDF(torch.nn.Module):
@@ -67,6 +66,11 @@ class LinkSDF(torch.nn.Module):
         return arrays
 
     @classmethod
+    def from_weights(cls, weights: SdfWeights) -> LinkSDF:
+        """The torch module of checked plain weights (``planner.learned.sdf.weights``)."""
+        return cls.from_arrays(weights.arrays, weights.act_name)
+
+    @classmethod
     def from_arrays(cls, arrays: dict[str, np.ndarray], act: str, where: str = "arrays") -> LinkSDF:
         """The networks stored by ``to_arrays``; a ``ModelError`` naming ``where`` unless ``check_arrays`` accepts
         them (sizes inferred from the arrays themselves) and ``act`` is a known activation."""
@@ -82,40 +86,6 @@ class LinkSDF(torch.nn.Module):
                 net.weights[i].copy_(torch.as_tensor(arrays[f"W{i}"]))
                 net.biases[i].copy_(torch.as_tensor(arrays[f"b{i}"]))
         return net
-
-
-def check_arrays(arrays: dict, K: int, hidden: int, layers: int, where: str, source: str) -> None:
-    """Raise ``ModelError`` (message starting with ``where``) unless ``arrays`` are exactly the stacked networks of
-    ``K`` bodies with ``layers`` hidden layers of width ``hidden`` (``source``: where those sizes come from): every
-    key present and none extra, the shapes ``to_arrays`` writes, one floating dtype, finite values, scale > 0."""
-    sizes = [3] + [hidden] * layers + [1]
-    expected = {"centre": (K, 3), "radius": (K,), "scale": (K,)}
-    for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:])):
-        expected |= {f"W{i}": (K, a, b), f"b{i}": (K, 1, b)}
-    missing = [k for k in expected if k not in arrays]
-    if missing:
-        raise ModelError(f"{where}: array(s) {', '.join(missing)} missing (expected {', '.join(expected)})")
-    extra = sorted(set(arrays) - set(expected))
-    if extra:
-        raise ModelError(f"{where}: unexpected array(s) {', '.join(extra)} for {layers} hidden layers ({source})")
-    dtype = np.asarray(arrays["W0"]).dtype
-    for key, shape in expected.items():
-        a = np.asarray(arrays[key])
-        if a.dtype.kind != "f":
-            raise ModelError(f"{where}: array {key} has dtype {a.dtype}; expected floating point")
-        if a.dtype != dtype:
-            raise ModelError(f"{where}: array {key} has dtype {a.dtype}, W0 has {dtype}; expected one dtype for all")
-        if a.shape != shape:
-            raise ModelError(
-                f"{where}: array {key} has shape {a.shape}, expected {shape} from {source} "
-                f"({K} bodies, hidden {hidden}, layers {layers})"
-            )
-        bad = ~np.isfinite(a)
-        if bad.any():
-            first = tuple(int(i) for i in np.argwhere(bad)[0])
-            raise ModelError(f"{where}: array {key} holds {int(bad.sum())} NaN/inf value(s), the first at {first}")
-    if not (np.asarray(arrays["scale"]) > 0).all():
-        raise ModelError(f"{where}: array scale must be > 0 for every body; got {np.asarray(arrays['scale'])}")
 
 
 class FrozenSDF:

@@ -24,6 +24,7 @@ import json
 import zipfile
 import zlib
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -31,7 +32,10 @@ from ...errors import ModelError
 from ...files import save_npz, write_json
 from ...robot.arm import Robot
 from .activations import ACTIVATIONS
-from .network import LinkSDF, check_arrays
+from .weights import SdfWeights, check_arrays
+
+if TYPE_CHECKING:
+    from .network import LinkSDF
 
 SDF_ARRAYS, SDF_META = "sdf.npz", "sdf.json"
 SC_ARRAYS = "selfcollision.npz"  # ``selfcollision.SC_ARRAYS`` (not imported: that module needs no torch)
@@ -153,7 +157,16 @@ def _architecture(meta: dict, path: Path) -> tuple[int, int, str]:
 
 
 def load_sdf(folder: Path, robot: Robot) -> tuple[LinkSDF, dict]:
-    """The link networks in ``folder`` and their metadata, every part checked (see the module docstring)."""
+    """``load_weights`` as a torch module (for training and the torch evaluator)."""
+    from .network import LinkSDF
+
+    weights, meta = load_weights(folder, robot)
+    return LinkSDF.from_weights(weights), meta
+
+
+def load_weights(folder: Path, robot: Robot) -> tuple[SdfWeights, dict]:
+    """The link networks in ``folder`` as plain arrays and their metadata, every part checked (see the module
+    docstring); torch is not needed."""
     folder = Path(folder)
     meta_path, arrays_path = folder / SDF_META, folder / SDF_ARRAYS
     meta = read_meta(folder, SDF_META, robot)
@@ -179,4 +192,4 @@ def load_sdf(folder: Path, robot: Robot) -> tuple[LinkSDF, dict]:
             "without their metadata or the reverse, an interrupted save, or the architecture edited); re-save or "
             "re-train the model"
         )
-    return LinkSDF.from_arrays(arrays, act, str(arrays_path)), meta
+    return SdfWeights(arrays, act, str(arrays_path)), meta
