@@ -11,7 +11,7 @@ from planner.planning.verify import PathChecker
 from planner.resources import problems_dir
 from planner.robot.geometry import lever_arms
 from planner.world.obstacle import Obstacle
-from planner.world.scene import Scene, load_mbm_problem, mbm_root
+from planner.world.scene import Scene, load_mbm_problem, load_problems, mbm_root
 
 READY = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
 
@@ -199,3 +199,28 @@ def test_a_chain_of_short_segments_is_judged_as_the_one_segment_it_traces(panda)
     free = PathChecker(panda, [planner.Obstacle("sphere", (0.03,), pose, "ball")])
     assert free.verify(np.vstack([a, b])).ok and free.verify(chain).ok
     assert free.verify(chain).checks < 100  # the chain is not checked at each of its 400 vertices
+
+
+def test_a_goal_in_a_shelf_is_backed_out_before_the_seed(panda):
+    """``seed.retreat``: from a goal 4 mm from a shelf, straight back along the tool axis to 4 cm of clearance,
+    every state valid; a state with room already comes back as it is."""
+    from planner.planning.seed import retreat
+    from planner.world.scene import load_mbm_family
+
+    p = load_mbm_family(problems_dir() / "motionbenchmaker" / "bookshelf_tall_panda")[0]
+    checker = PathChecker(panda, p.scene.obstacles)
+    assert checker.clearance(p.goal) < 0.005
+    path = retreat(panda, p.goal, checker.seed_valid, checker.clearance)
+    assert np.array_equal(path[0], p.goal) and len(path) > 2
+    assert checker.clearance(path[-1]) >= 0.04 and all(checker.seed_valid(q) for q in path)
+    assert np.max(np.abs(np.diff(path, axis=0))) < 0.05  # small steps (3 mm of tool motion each)
+    free = retreat(panda, path[-1], checker.seed_valid, checker.clearance)
+    assert free.shape == (1, panda.n)
+
+
+def test_min_clearance_is_an_exact_value_on_the_path(panda):
+    p = load_problems(problems_dir() / "complex.yaml")[0]
+    result = planner.solve(p.start, p.goal, robot=p.robot, scene=p.scene)
+    ends = min(p.scene.clearance(panda, p.start), p.scene.clearance(panda, p.goal))
+    assert result.success and result.min_clearance <= ends + 1e-9
+    assert result.min_clearance > 0.5 * ends  # not a bound decayed along a chain of segments

@@ -33,7 +33,8 @@ class PlanResult:
     q: np.ndarray  # (M, n) rad, waypoints from start to goal (empty when planning failed)
     t: np.ndarray  # (M,) s, time from start of each waypoint (velocity limits respected)
     joint_names: list[str]
-    min_clearance: float  # m, exact clearance along the checked path (nan if not checked)
+    min_clearance: float  # m, smallest exact clearance the check evaluated along the path (``Verification``; nan
+    # if not checked); the certificate itself holds everywhere between
     cost: float  # eq. 10 cost: sum over steps and bodies of squared body-origin displacement, m^2
     timings: dict[str, float] = field(default_factory=dict)  # s: seed, optimise, verify, total
     message: str = ""  # human-readable detail of the status

@@ -8,6 +8,7 @@ from dataclasses import dataclass
 from typing import Literal, get_args
 
 import numpy as np
+import pinocchio as pin
 from ompl import base as ob
 from ompl import geometric as og
 from ompl import util as ou
@@ -53,8 +54,12 @@ def _plan(
     robot: Robot, start: np.ndarray, goal: np.ndarray, is_valid: Callable[[np.ndarray], bool], settings: SeedSettings
 ) -> np.ndarray | None:
     n = robot.n
-    ou.setLogLevel(ou.LogLevel.LOG_WARN)  # set where a plan runs: importing planner leaves OMPL's level alone
+    # OMPL logs an error when the seed is set after its first sampler ("will not lead to deterministic
+    # sampling"), yet it does reseed the generator every sampler draws from: with the runs taking turns
+    # (``_OMPL_LOCK``) each run is the one it is alone (tests/test_faults.py holds the paths equal), so quiet it
+    ou.setLogLevel(ou.LogLevel.LOG_NONE)
     ou.RNG.setSeed(int(settings.seed) + 1)
+    ou.setLogLevel(ou.LogLevel.LOG_WARN)  # set where a plan runs: importing planner leaves OMPL's level alone
     space = ob.RealVectorStateSpace(n)
     bounds = ob.RealVectorBounds(n)
     for i in range(n):
@@ -84,6 +89,47 @@ def _plan(
     if settings.simplify:
         og.PathSimplifier(si).simplify(path, settings.simplify_time)
     return np.array([[path.getState(k)[i] for i in range(n)] for k in range(path.getStateCount())])
+
+
+def retreat(
+    robot: Robot,
+    q: np.ndarray,
+    is_valid: Callable[[np.ndarray], bool],
+    clearance: Callable[[np.ndarray], float],
+    want: float = 0.04,
+    step: float = 0.003,
+    most: float = 0.15,
+) -> np.ndarray:
+    """(k, n) joint path from q (first row) backing the tool out of a tight spot: straight along one of its own
+    axes (-z first: out of a grasp), in ``step`` m of tool motion by damped least squares, while every state is
+    valid, until the exact ``clearance`` reaches ``want`` (m) or ``most`` m are travelled. The axis that ends
+    with the most clearance wins; just [q] when q already has ``want`` or no axis raises its clearance.
+
+    A goal 4-9 mm inside a shelf is where RRTConnect spends seconds (MotionBenchMaker's bookshelves: 100k+
+    state checks); planning to the retreated state and appending the retreat takes tens of ms (measured)."""
+    start = clearance(q)
+    if start >= want:
+        return q[None].copy()
+    model, data, fid = robot.model, robot.data, robot.tool_frame_id
+    best, best_c = q[None].copy(), start
+    for axis, sign in ((2, -1.0), (2, 1.0), (0, -1.0), (0, 1.0), (1, -1.0), (1, 1.0)):
+        path, x, c = [q.copy()], q.copy(), start
+        for _ in range(int(round(most / step))):
+            pin.computeJointJacobians(model, data, x)
+            J = pin.getFrameJacobian(model, data, fid, pin.LOCAL_WORLD_ALIGNED)[:3]
+            v = sign * step * pin.updateFramePlacement(model, data, fid).rotation[:, axis]
+            x = np.clip(x + J.T @ np.linalg.solve(J @ J.T + 1e-6 * np.eye(3), v), robot.lower, robot.upper)
+            if not is_valid(x):
+                break
+            path.append(x.copy())
+            c = clearance(x)
+            if c >= want:
+                break
+        if c > best_c:
+            best, best_c = np.array(path), c
+        if best_c >= want:
+            break
+    return best
 
 
 def resample(path: np.ndarray, count: int) -> np.ndarray:

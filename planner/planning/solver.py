@@ -14,7 +14,7 @@ from ..learned.model import CollisionModel, shared_model, warn_if_no_selfcollisi
 from ..world.cloud import estimate_radius, filter_robot, voxel_downsample, within_reach
 from ..world.scene import Scene, as_scene, surface_area
 from .result import PlanResult, path_cost
-from .seed import SeedSettings, plan_joint_path, resample
+from .seed import SeedSettings, plan_joint_path, resample, retreat
 from .timing import Curve, TimingOptions, curve_check, time_trajectory
 from .trajopt import TrajectoryOptimiser, TrajOptSettings
 from .verify import PathChecker, Verification
@@ -163,6 +163,7 @@ class _Attempts:
         self.checks: dict[bytes, Verification] = {}
         self.curves: dict[bytes, Curve | None] = {}  # the certified spline of each checked Q (None: stops)
         self.best_seed: np.ndarray | None = None
+        self.retreats: tuple[np.ndarray, np.ndarray] | None = None  # (start, goal) backed out (``seed.retreat``)
 
     def out_of_time(self) -> bool:
         return time.perf_counter() - self.t_start > self.options.time_limit
@@ -209,7 +210,14 @@ class _Attempts:
             self.info["straight_line"] = True
         else:
             seed_settings = replace(options.seed, seed=options.seed.seed + attempt)
-            raw = plan_joint_path(self.robot, self.start, self.goal, self.valid, seed_settings)
+            if self.retreats is None:  # the endpoints backed out of tight spots, once per solve
+                self.retreats = tuple(
+                    retreat(self.robot, q, self.valid, self.checker.clearance) for q in (self.start, self.goal)
+                )
+            out_of_start, out_of_goal = self.retreats
+            raw = plan_joint_path(self.robot, out_of_start[-1], out_of_goal[-1], self.valid, seed_settings)
+            if raw is not None:
+                raw = np.vstack([out_of_start[:-1], raw, out_of_goal[::-1][1:]])
         self.info["seeds"] += 1
         self.timings["seed"] += time.perf_counter() - t0
         return raw

@@ -30,7 +30,8 @@ from ..world.obstacle import Obstacle
 @dataclass
 class Verification:
     ok: bool
-    min_clearance: float  # m, smallest certified clearance met (exact below 2 cm; inf without obstacles)
+    min_clearance: float  # m, smallest exact obstacle clearance evaluated along the path, both ends included (dense
+    # where the path comes close: advancement steps by the clearance itself); with a cloud, its certified bound
     checks: int  # exact clearance evaluations
     self_checks: int  # exact self-collision evaluations
     reason: str = ""
@@ -137,6 +138,9 @@ class PathChecker:
             failure = self._self_segment(out, 0, path[0], path[0], certify_below, carry)
             if failure is not None:
                 _fail(out, *failure)
+        if out.ok and self.obstacles and len(path) > 1 and carry.get("c") is not None:  # the end, exactly
+            out.min_clearance = min(out.min_clearance, self.scene.clearance(path[-1]) - margin)
+            out.checks += 1
         return out
 
     def _self_segment(self, out: Verification, seg: int, qa, qb, certify_below: float, carry: dict):
@@ -214,7 +218,8 @@ class PathChecker:
             reuse = s == 0.0 and carry.get("q") is not None and np.array_equal(carry["q"], q)  # a lower bound
             c = carry["c"] if reuse else self.scene.clearance(q) - extra  # primitives: certified above certify_below
             out.checks += 0 if reuse else 1
-            out.min_clearance = min(out.min_clearance, c)  # what a curve within ``extra`` of it keeps
+            if not reuse:  # an exact value (a carried bound only decays: it is not the path's clearance)
+                out.min_clearance = min(out.min_clearance, c)  # what a curve within ``extra`` of it keeps
             if c < certify_below:
                 why = "collision" if c <= 0 else f"clearance {c * 1e3:.3f} mm too small to certify"
                 if self.obstacles:
