@@ -3,7 +3,7 @@ VENV ?= .venv
 PYTHON ?= python3
 BIN = $(VENV)/bin
 
-.PHONY: demo test lint setup clean
+.PHONY: demo test lint setup clean notebooks
 
 $(BIN)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -22,6 +22,10 @@ lint: setup
 
 test: lint
 	OMP_NUM_THREADS=1 $(BIN)/pytest
+
+# the walkthroughs, executed in clean kernels and written back with their figures (+ docs/notebook_*.png)
+notebooks: setup
+	OMP_NUM_THREADS=1 $(BIN)/python notebooks/run.py
 
 clean:
 	rm -rf $(VENV) out .pytest_cache
