@@ -60,10 +60,7 @@ def reconstruct(
     model, q: np.ndarray, out: Path, levels: tuple[float, ...] = (0.0, 0.05), resolution: float = 0.01
 ) -> list[Path]:
     """Write ``<out>_<level>.ply`` per level (vertices coloured by nearest body) and ``<out>.png``."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure  # no pyplot: a caller's backend (a notebook's) is left alone
     from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
     q = model.robot.check_q(q, limits=True)
@@ -80,7 +77,7 @@ def reconstruct(
         write_bytes(path, mesh.export(file_type="ply"))
         written.append(path)
         meshes.append((level, mesh, colour))
-    fig = plt.figure(figsize=(5 * len(meshes), 5))
+    fig = Figure(figsize=(5 * len(meshes), 5))
     for i, (level, mesh, colour) in enumerate(meshes):
         ax = fig.add_subplot(1, len(meshes), i + 1, projection="3d")
         tri = mesh.vertices[mesh.faces]
@@ -100,5 +97,4 @@ def reconstruct(
     fig.tight_layout()
     png = out.with_suffix(".png")
     save_figure(fig, png, dpi=110)
-    plt.close(fig)
     return [*written, png]
