@@ -8,6 +8,7 @@
 
 from importlib.metadata import PackageNotFoundError, version
 
+from . import parallel  # planner.parallel.where(scheduler=..., workers=...): where the parallel loops run
 from .cache import clear_caches
 from .errors import InputError, ModelError, PlannerError, ProblemError, RobotError
 from .learned.model import CollisionModel, load_model
@@ -62,6 +63,7 @@ __all__ = [
     "load_model",
     "load_problems",
     "load_scene",
+    "parallel",
     "save_cloud",
     "solve",
     "voxel_downsample",

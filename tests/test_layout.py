@@ -19,7 +19,7 @@ def test_readme_layout_lists_every_module():
 
 # lowest first: a module may import from its own layer and the layers below it, never from one above
 LAYERS = (
-    {"errors", "validate", "resources", "cache", "files", "scratch"},  # the core: no planner imports but each other
+    {"errors", "validate", "resources", "cache", "files", "scratch", "parallel"},  # the core: only each other
     {"robot"},  # the Pinocchio model, kinematics, exact geometry
     {"world"},  # obstacles, scenes, MotionBenchMaker, clouds, cameras
     {"learned"},  # link networks, self-collision SVM, CasADi twin, training

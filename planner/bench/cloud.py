@@ -16,8 +16,8 @@ import time
 
 import numpy as np
 from scipy.spatial import cKDTree
-from tqdm.auto import tqdm
 
+from .. import parallel
 from ..learned.model import shared_model
 from ..planning.solver import solve
 from ..planning.verify import PathChecker
@@ -70,6 +70,38 @@ def _judge(problem: Problem, q: np.ndarray, cloud: np.ndarray | None) -> dict:
     return out
 
 
+def _cloud_problem(family: str, index: int, problem: Problem, sources: tuple[str, ...]) -> list[dict]:
+    """One problem planned from every source (a task, on a Dask worker or here): its rows."""
+    rows = []
+    true_goal = problem.scene.clearance(shared_model(problem.robot).robot, problem.goal)
+    for source in sources:
+        cloud = None if source == "primitives" else make_cloud(problem, source, seed=1000 + index)
+        t = time.perf_counter()
+        if cloud is None:
+            result = solve(problem.start, problem.goal, robot=problem.robot, scene=problem.scene)
+        else:
+            result = solve(problem.start, problem.goal, cloud, robot=problem.robot)
+        elapsed = time.perf_counter() - t
+        row = {
+            "family": family,
+            "problem": problem.name,
+            "source": source,
+            "points": 0 if cloud is None else len(cloud),
+            "success": bool(result.success),
+            "status": result.status,
+            "time_s": elapsed,
+            "goal_true_clearance_m": float(true_goal),
+            "counted_apart": bool(true_goal <= 0 or (source == "rig" and true_goal < RIG_CLOSE_GOAL)),
+            "cloud_radius_m": result.info.get("cloud_radius"),
+            "self_filter_removed": result.info.get("self_filter_removed"),
+            "timings": result.timings,
+        }
+        if result.success:
+            row.update(_judge(problem, result.q, cloud))
+        rows.append(row)
+    return rows
+
+
 def bench_cloud(
     per_family: int = 3,
     first: int = 0,
@@ -82,33 +114,9 @@ def bench_cloud(
     rows = []
     fams = families or tuple(mbm_families())
     jobs = [(f, i, p) for f in fams for i, p in enumerate(load_mbm_family(f)) if first <= i < first + per_family]
-    for family, index, problem in tqdm(jobs, desc="bench cloud", disable=not progress):
-        true_goal = problem.scene.clearance(shared_model(problem.robot).robot, problem.goal)
-        for source in sources:
-            cloud = None if source == "primitives" else make_cloud(problem, source, seed=1000 + index)
-            t = time.perf_counter()
-            if cloud is None:
-                result = solve(problem.start, problem.goal, robot=problem.robot, scene=problem.scene)
-            else:
-                result = solve(problem.start, problem.goal, cloud, robot=problem.robot)
-            elapsed = time.perf_counter() - t
-            row = {
-                "family": family,
-                "problem": problem.name,
-                "source": source,
-                "points": 0 if cloud is None else len(cloud),
-                "success": bool(result.success),
-                "status": result.status,
-                "time_s": elapsed,
-                "goal_true_clearance_m": float(true_goal),
-                "counted_apart": bool(true_goal <= 0 or (source == "rig" and true_goal < RIG_CLOSE_GOAL)),
-                "cloud_radius_m": result.info.get("cloud_radius"),
-                "self_filter_removed": result.info.get("self_filter_removed"),
-                "timings": result.timings,
-            }
-            if result.success:
-                row.update(_judge(problem, result.q, cloud))
-            rows.append(row)
+    tasks = [(family, index, problem, sources) for family, index, problem in jobs]
+    for per_problem in parallel.current().map(_cloud_problem, tasks, desc="bench cloud", progress=progress):
+        rows += per_problem
     out = {"machine": machine(), "threads": 1, "rows": rows, "summary": _summaries(rows, sources)}
     if scaling:
         out["scaling"] = bench_scaling()

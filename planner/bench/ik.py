@@ -6,6 +6,8 @@ tolerances, start and time budget (``IKSettings.time_limit`` per pose). Ours suc
 solution is within tolerance by Pinocchio's FK and exactly collision-free (it verifies that itself); CLIK
 succeeds when it reaches the tolerance within the joint limits, and its solutions are then judged by the
 same exact geometry to count how many are in collision (with the obstacles or, in both scenes, itself).
+Poses go in chunks of ``IK_CHUNK`` (one task each on ``parallel.current()``): each chunk starts with no remembered
+IK solutions and CLIK restarts drawn from its own stream, so the results do not depend on where chunks run.
 """
 
 from __future__ import annotations
@@ -15,9 +17,11 @@ import time
 import numpy as np
 import pinocchio as pin
 import torch
-from tqdm.auto import tqdm
 
-from ..learned.model import CollisionModel, load_model
+from .. import parallel
+from ..cache import Cache
+from ..errors import InputError
+from ..learned.model import CollisionModel, shared_model
 from ..planning.ik import IKSettings, IKSolver
 from ..planning.verify import PathChecker
 from ..resources import problems_dir
@@ -106,6 +110,60 @@ def _times(times: list[float]) -> dict:
     }
 
 
+IK_CHUNK = 50  # poses per task; each chunk starts with no remembered IK solutions and its own CLIK restart stream
+_ik_solvers: Cache[tuple, IKSolver] = Cache(lambda key: IKSolver(*key), "bench ik solvers by (model, settings)")
+
+
+def _ik_chunk(
+    model: CollisionModel | None,
+    scene: Scene | None,
+    goals: np.ndarray,
+    start: np.ndarray,
+    settings: IKSettings,
+    clik_seed: list[int],
+) -> tuple[dict, dict]:
+    """Ours and CLIK on the poses of ``goals`` (a task, on a Dask worker or here; ``model`` None: the shipped one,
+    loaded once per process). The solver's NLPs are built by a warm-up solve first, then its memory is cleared,
+    so a chunk's results do not depend on what the process solved before."""
+    torch.set_num_threads(1)
+    model = model or shared_model("panda")
+    robot = model.robot
+    solver = _ik_solvers((model, settings))
+    checker = PathChecker(robot, scene.obstacles if scene is not None else None)
+    solver.solve(robot.frame_pose(goals[0]), scene=scene, start=start)  # warm-up: builds the pose-only NLPs
+    solver.forget()
+    clik_rng = np.random.default_rng(clik_seed)
+    ours = {"success": 0, "times": [], "attempts": [], "residual_mm": [], "rejected": {}}
+    base = {"success": 0, "in_collision": 0, "times": [], "restarts": []}
+    for qg in goals:
+        T_goal = robot.frame_pose(qg)
+        t0 = time.perf_counter()
+        result = solver.solve(T_goal, scene=scene, start=start)
+        ours["times"].append(time.perf_counter() - t0)
+        ours["attempts"].append(result.attempts)
+        ours["success"] += result.success
+        if result.success:
+            ours["residual_mm"].append(1e3 * result.best_residual[0])
+        for why, count in result.rejected.items():
+            ours["rejected"][why] = ours["rejected"].get(why, 0) + count
+        t0 = time.perf_counter()
+        q, restarts = clik_restarts(
+            robot,
+            T_goal,
+            start,
+            settings.time_limit,
+            clik_rng,
+            position_tolerance=settings.position_tolerance,
+            orientation_tolerance=settings.orientation_tolerance,
+        )
+        base["times"].append(time.perf_counter() - t0)
+        base["restarts"].append(restarts)
+        if q is not None:
+            base["success"] += 1
+            base["in_collision"] += bool(robot.in_self_collision(q) or checker.clearance(q) <= 0)
+    return ours, base
+
+
 def bench_ik(
     poses: int = 1000,
     *,
@@ -117,48 +175,34 @@ def bench_ik(
     """Success rate and median / 95th percentile time per pose, ours and CLIK, in clutter and without obstacles."""
     torch.set_num_threads(1)
     settings = settings or IKSettings()
-    model = model or load_model("panda")
+    given = model is not None
+    model = model or shared_model("panda")
     robot = model.robot
     scene = load_problems(problems_dir() / "complex.yaml")[0].scene
     rng = np.random.default_rng(seed)
-    solver = IKSolver(model, settings)
     rows: dict = {"ours": {}, "clik": {}}
     info: dict = {}
-    for name, sc in (("clutter", scene), ("free", None)):
+    runner = parallel.current()
+    if runner.distributed and given:
+        raise InputError("bench_ik(model=...) runs in this process only: a loaded model does not go to Dask workers")
+    for index, (name, sc) in enumerate((("clutter", scene), ("free", None))):
         goals, drawn = goal_configurations(robot, sc, poses, rng)
         checker = PathChecker(robot, sc.obstacles if sc is not None else None)
         start = READY if checker.clearance(READY) > 0 and not robot.in_self_collision(READY) else goals[0]
         ours = {"success": 0, "times": [], "attempts": [], "residual_mm": [], "rejected": {}}
         base = {"success": 0, "in_collision": 0, "times": [], "restarts": []}
-        clik_rng = np.random.default_rng(seed + 1)
-        solver.solve(robot.frame_pose(goals[0]), scene=sc, start=start)  # warm-up: builds the pose-only NLPs
-        solver.forget()
-        for qg in tqdm(goals, desc=f"bench ik {name}", disable=not progress):
-            T_goal = robot.frame_pose(qg)
-            t0 = time.perf_counter()
-            result = solver.solve(T_goal, scene=sc, start=start)
-            ours["times"].append(time.perf_counter() - t0)
-            ours["attempts"].append(result.attempts)
-            ours["success"] += result.success
-            if result.success:
-                ours["residual_mm"].append(1e3 * result.best_residual[0])
-            for why, count in result.rejected.items():
+        tasks = [
+            (None if runner.distributed else model, sc, goals[part], start, settings, [seed + 1, index, chunk])
+            for chunk, part in enumerate(parallel.chunks(len(goals), IK_CHUNK))
+        ]
+        for part_ours, part_base in runner.map(_ik_chunk, tasks, desc=f"bench ik {name}", progress=progress):
+            for key in ("times", "attempts", "residual_mm"):
+                ours[key] += part_ours[key]
+            ours["success"] += part_ours["success"]
+            for why, count in part_ours["rejected"].items():
                 ours["rejected"][why] = ours["rejected"].get(why, 0) + count
-            t0 = time.perf_counter()
-            q, restarts = clik_restarts(
-                robot,
-                T_goal,
-                start,
-                settings.time_limit,
-                clik_rng,
-                position_tolerance=settings.position_tolerance,
-                orientation_tolerance=settings.orientation_tolerance,
-            )
-            base["times"].append(time.perf_counter() - t0)
-            base["restarts"].append(restarts)
-            if q is not None:
-                base["success"] += 1
-                base["in_collision"] += bool(robot.in_self_collision(q) or checker.clearance(q) <= 0)
+            for key in ("success", "in_collision", "times", "restarts"):
+                base[key] += part_base[key]
         rows["ours"][name] = {
             "poses": poses,
             "success": ours["success"] / poses,
@@ -177,7 +221,7 @@ def bench_ik(
         clik_row["collision_free_success"] = (base["success"] - base["in_collision"]) / poses
         rows["clik"][name] = clik_row
         info[name] = {"configurations_drawn": drawn, "start": start.tolist()}
-    cloud, _ = solver.cloud_for(None, scene)
+    cloud, _ = _ik_solvers((model, settings)).cloud_for(None, scene)
     return {
         "rows": rows,
         "settings": {k: getattr(settings, k) for k in settings.__dataclass_fields__},

@@ -12,8 +12,8 @@ import time
 
 import numpy as np
 import torch
-from tqdm.auto import tqdm
 
+from .. import parallel
 from ..errors import PlannerError
 from ..learned.model import shared_model
 from ..planning.result import time_parametrise
@@ -78,6 +78,46 @@ def _summary(rows: list[dict]) -> dict:
     return out
 
 
+def _trajopt_problem(p, planners: tuple[str, ...], options: PlanOptions, rrtstar_budget: float) -> dict | str:
+    """One problem, every planner (a task, on a Dask worker or here): ``{planner: row}``, or why the problem is
+    counted apart (its start or goal invalid under the exact geometry)."""
+    torch.set_num_threads(1)
+    model = shared_model("panda")  # loaded once per process
+    robot = model.robot
+    rows = {}
+    checker = PathChecker(robot, p.scene.obstacles)
+    ours = solve(p.start, p.goal, robot=model, scene=p.scene, options=options)
+    if ours.status in ("invalid_start", "invalid_goal"):
+        return f"{p.name}: {ours.status} ({ours.message})"
+    cloud = p.scene.pointcloud(1500.0, seed=0)
+    for planner in planners:
+        t = time.perf_counter()
+        if planner == "ours":
+            row = {
+                "success": ours.success,
+                "time_s": ours.timings["total"],
+                "cost": comparable_cost(robot, ours.q) if ours.success else None,
+                "cost_native": ours.cost,
+                "waypoints": ours.info.get("optimised_waypoints", len(ours.q)),
+                "length_rad": float(np.linalg.norm(np.diff(ours.q, axis=0), axis=1).sum()) if ours.success else None,
+                "min_clearance_m": ours.min_clearance if ours.success else None,
+                "source": ours.info.get("source"),
+                "status": ours.status,
+                **(_timing_row(robot, ours, checker) if ours.success else {}),
+            }
+        elif planner == "paper_route":
+            path, secs = paper_route(model, checker, p.start, p.goal, cloud)
+            row = path_metrics(robot, path, checker, secs)
+        else:
+            limit = rrtstar_budget if planner == "rrtstar" else 5.0
+            path, secs = sampling_planner(checker, p.start, p.goal, planner, limit)
+            row = path_metrics(robot, path, checker, secs)
+        row["name"] = p.name
+        row["wall_s"] = time.perf_counter() - t
+        rows[planner] = row
+    return rows
+
+
 def bench_trajopt(
     problems: int = 50,
     families: int = 10,
@@ -95,56 +135,26 @@ def bench_trajopt(
     planners = ("ours",) + tuple(p for p in planners if p != "ours")  # ours decides which problems are valid
     options = PlanOptions(seed_validity=seed_validity, timing=TimingOptions(smooth=smooth))
     torch.set_num_threads(1)
-    model = shared_model("panda")
-    robot = model.robot
     results: dict[str, dict[str, list]] = {p: {} for p in planners}
     invalid: dict[str, list[str]] = {}
     scenes = _scenes(problems, families)
-    total = sum(len(v) for v in scenes.values())
-    bar = tqdm(total=total, desc="bench trajopt", disable=not progress)
+    runner = parallel.current()
+    tasks = [(p, planners, options, rrtstar_budget) for items in scenes.values() for p in items]
+    outcomes = iter(runner.map(_trajopt_problem, tasks, desc="bench trajopt", progress=progress))
     for scene_name, items in scenes.items():
-        for p in items:
-            bar.update()
-            checker = PathChecker(robot, p.scene.obstacles)
-            ours = solve(p.start, p.goal, robot=model, scene=p.scene, options=options)
-            if ours.status in ("invalid_start", "invalid_goal"):
-                invalid.setdefault(scene_name, []).append(f"{p.name}: {ours.status} ({ours.message})")
+        for outcome in (next(outcomes) for _ in items):
+            if isinstance(outcome, str):
+                invalid.setdefault(scene_name, []).append(outcome)
                 continue
-            cloud = p.scene.pointcloud(1500.0, seed=0)
-            for planner in planners:
-                t = time.perf_counter()
-                if planner == "ours":
-                    row = {
-                        "success": ours.success,
-                        "time_s": ours.timings["total"],
-                        "cost": comparable_cost(robot, ours.q) if ours.success else None,
-                        "cost_native": ours.cost,
-                        "waypoints": ours.info.get("optimised_waypoints", len(ours.q)),
-                        "length_rad": float(np.linalg.norm(np.diff(ours.q, axis=0), axis=1).sum())
-                        if ours.success
-                        else None,
-                        "min_clearance_m": ours.min_clearance if ours.success else None,
-                        "source": ours.info.get("source"),
-                        "status": ours.status,
-                        **(_timing_row(robot, ours, checker) if ours.success else {}),
-                    }
-                elif planner == "paper_route":
-                    path, secs = paper_route(model, checker, p.start, p.goal, cloud)
-                    row = path_metrics(robot, path, checker, secs)
-                else:
-                    limit = rrtstar_budget if planner == "rrtstar" else 5.0
-                    path, secs = sampling_planner(checker, p.start, p.goal, planner, limit)
-                    row = path_metrics(robot, path, checker, secs)
-                row["name"] = p.name
-                row["wall_s"] = time.perf_counter() - t
+            for planner, row in outcome.items():
                 results[planner].setdefault(scene_name, []).append(row)
-    bar.close()
     summary = {planner: {scene: _summary(rows) for scene, rows in per.items()} for planner, per in results.items()}
     return {
         "rows": summary,
         "invalid": invalid,
         "machine": machine(),
         "threads": 1,
+        "ran_on": {"where": runner.description, "workers": runner.workers},
         "settings": {
             "problems_per_scene": problems,
             "mbm_per_family": families,
@@ -201,6 +211,37 @@ def _added_time(robot, Q: np.ndarray, checker: PathChecker, repeats: int = 3) ->
     return min(smooth) - min(stops)
 
 
+def _injected_trajectory(start: np.ndarray, q_c: np.ndarray, goal: np.ndarray, samples: int) -> dict:
+    """One trajectory start -> q_c -> goal of the injection run (a task): detected, optimised, repaired."""
+    from ..planning.seed import resample
+    from ..planning.trajopt import TrajectoryOptimiser, TrajOptSettings
+
+    torch.set_num_threads(1)
+    model = shared_model("panda")
+    robot = model.robot
+    checker = PathChecker(robot)
+    half = samples // 2
+    path = np.vstack([resample(np.vstack([start, q_c]), half), resample(np.vstack([q_c, goal]), half)])
+    exact = np.array([robot.in_self_collision(q) for q in path])
+    flagged = np.array([model.is_colliding(q) for q in path])
+    settings = TrajOptSettings(waypoints=24)
+    result = TrajectoryOptimiser(model, start, goal, np.zeros((0, 3)), settings).solve(resample(path, 24))
+    check = checker.verify(result.q, every_failure=True)
+    repaired = check
+    if not check.ok:  # solve's repair after an exact self-collision: a score margin where it failed
+        settings = repair_settings(settings, check)
+        again = TrajectoryOptimiser(model, start, goal, np.zeros((0, 3)), settings).solve(result.q)
+        repaired = checker.verify(again.q)
+    return {
+        "detected": bool(flagged.any()),
+        "exact_colliding_samples": int(exact.sum()),
+        "flagged_samples": int(flagged.sum()),
+        "optimised_free": bool(check.ok),
+        "free_after_repair": bool(repaired.ok),
+        "solver_status": result.status,
+    }
+
+
 def bench_injected_selfcollision(trajectories: int = 20, seed: int = 0, samples: int = 50) -> dict:
     """The paper's experiment: trajectories through an injected self-colliding configuration.
 
@@ -210,44 +251,18 @@ def bench_injected_selfcollision(trajectories: int = 20, seed: int = 0, samples:
     exactly for self-collision; where it still collides, ``solve``'s repair (a score margin at the
     failing positions, one re-solve) is applied and checked again (``free_after_repair``).
     """
-    from ..planning.seed import resample
-    from ..planning.trajopt import TrajectoryOptimiser, TrajOptSettings
-    from ..planning.verify import PathChecker
-
-    model = shared_model("panda")
-    robot = model.robot
+    robot = shared_model("panda").robot
     rng = np.random.default_rng(seed)
-    checker = PathChecker(robot)
-    rows = []
-    while len(rows) < trajectories:
+    tasks = []  # drawn here, in one rng stream; each trajectory is then a task
+    while len(tasks) < trajectories:
         q_c = robot.random_configurations(1, rng)[0]
         if not robot.in_self_collision(q_c):
             continue
         start, goal = (robot.random_configurations(1, rng)[0] for _ in range(2))
         if robot.in_self_collision(start) or robot.in_self_collision(goal):
             continue
-        half = samples // 2
-        path = np.vstack([resample(np.vstack([start, q_c]), half), resample(np.vstack([q_c, goal]), half)])
-        exact = np.array([robot.in_self_collision(q) for q in path])
-        flagged = np.array([model.is_colliding(q) for q in path])
-        settings = TrajOptSettings(waypoints=24)
-        result = TrajectoryOptimiser(model, start, goal, np.zeros((0, 3)), settings).solve(resample(path, 24))
-        check = checker.verify(result.q, every_failure=True)
-        repaired = check
-        if not check.ok:  # solve's repair after an exact self-collision: a score margin where it failed
-            settings = repair_settings(settings, check)
-            again = TrajectoryOptimiser(model, start, goal, np.zeros((0, 3)), settings).solve(result.q)
-            repaired = checker.verify(again.q)
-        rows.append(
-            {
-                "detected": bool(flagged.any()),
-                "exact_colliding_samples": int(exact.sum()),
-                "flagged_samples": int(flagged.sum()),
-                "optimised_free": bool(check.ok),
-                "free_after_repair": bool(repaired.ok),
-                "solver_status": result.status,
-            }
-        )
+        tasks.append((start, q_c, goal, samples))
+    rows = parallel.current().map(_injected_trajectory, tasks, desc="self-collision injection", progress=False)
     return {
         "trajectories": trajectories,
         "detected": float(np.mean([r["detected"] for r in rows])),

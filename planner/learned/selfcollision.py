@@ -22,8 +22,9 @@ from scipy.spatial import cKDTree
 from scipy.special import expit
 from tqdm.auto import tqdm
 
-from .. import validate
-from ..errors import InputError, ModelError
+from .. import parallel, validate
+from ..cache import Cache
+from ..errors import InputError, ModelError, RobotError
 from ..files import save_figure, save_npz, write_json
 from ..resources import cache_dir
 from ..robot.arm import Robot
@@ -128,10 +129,55 @@ class SelfCollisionSettings:
 
 
 # --- data ---------------------------------------------------------------------------------------
+LABEL_CHUNK = 2_000  # configurations per labelling task on a Dask cluster (about 0.2 s of exact checks)
+
+
+def _robot_ref(robot: Robot) -> tuple:
+    """What a worker needs to rebuild ``robot``: name, URDF, SRDF, tool frame, locked joints, fingerprint."""
+    srdf = None if robot.srdf_path is None else str(robot.srdf_path)
+    locked = tuple(sorted(robot.locked.items()))
+    return robot.name, str(robot.urdf_path), srdf, robot.tool_frame, locked, robot.fingerprint
+
+
+def _build_worker_robot(ref: tuple) -> Robot:
+    """The robot of ``ref`` in this (worker) process: the shared named robot when it is the same, else rebuilt from
+    the files (which must be at the same paths on the worker's machine)."""
+    from ..robot.arm import ROBOTS, shared_robot
+
+    name, urdf, srdf, tool_frame, locked, fingerprint = ref
+    if name in ROBOTS:
+        robot = shared_robot(name)
+        own_srdf = None if robot.srdf_path is None else robot.srdf_path.name
+        same_srdf = own_srdf == (None if srdf is None else Path(srdf).name)
+        if robot.fingerprint == fingerprint and robot.tool_frame == tool_frame and same_srdf:
+            return robot
+    robot = Robot(name, Path(urdf), None if srdf is None else Path(srdf), tool_frame, dict(locked))
+    if robot.fingerprint != fingerprint:
+        raise RobotError(f"the worker's {urdf} is not the file the labelling run was given (fingerprints differ)")
+    return robot
+
+
+_worker_robots: Cache[tuple, Robot] = Cache(_build_worker_robot, "robots of labelling tasks")
+
+
+def _label_chunk(ref: tuple, q: np.ndarray) -> np.ndarray:
+    """(B,) bool: exact self-collision of configurations (B, n) (a task: the robot is built once per process)."""
+    robot = _worker_robots(ref)
+    return np.array([robot.in_self_collision(x) for x in q], dtype=bool)
+
+
 def _label(robot: Robot, q: np.ndarray, desc: str, progress: bool) -> np.ndarray:
-    """(B,) int8 labels of configurations (B, n) by the exact check: +1 free, -1 colliding."""
-    hits = [robot.in_self_collision(x) for x in tqdm(q, desc=desc, disable=not progress, unit="cfg", mininterval=0.5)]
-    return np.where(np.array(hits, dtype=bool), COLLIDING, FREE).astype(np.int8)
+    """(B,) int8 labels of configurations (B, n) by the exact check: +1 free, -1 colliding. On a Dask cluster
+    (``parallel.current()``) in chunks of ``LABEL_CHUNK`` configurations; the same labels either way."""
+    runner = parallel.current()
+    if runner.distributed:
+        tasks = [(_robot_ref(robot), q[s]) for s in parallel.chunks(len(q), LABEL_CHUNK)]
+        parts = runner.map(_label_chunk, tasks, desc=desc, progress=progress)
+        hits = np.concatenate(parts) if parts else np.zeros(0, bool)
+    else:
+        bar = tqdm(q, desc=desc, disable=not progress, unit="cfg", mininterval=0.5)
+        hits = np.array([robot.in_self_collision(x) for x in bar], dtype=bool)
+    return np.where(hits, COLLIDING, FREE).astype(np.int8)
 
 
 def _cached(robot: Robot, name: str, spec: dict, make) -> dict[str, np.ndarray]:
@@ -656,14 +702,12 @@ def train_selfcollision(
 
 def plot_scores(model: SelfCollisionModel, q, labels, path: str | Path) -> Path:
     """Histogram of S for free vs colliding configurations (paper Fig. 5a), with the thresholds; a PNG."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure  # no pyplot: a caller's backend (a notebook's) is left alone
 
     s, y = model.score(q), np.asarray(labels)
     bins = np.linspace(np.quantile(s, 0.001), np.quantile(s, 0.999), 120)
-    fig, ax = plt.subplots(figsize=(7, 4))
+    fig = Figure(figsize=(7, 4))
+    ax = fig.subplots()
     ax.hist(s[y == FREE], bins, density=True, alpha=0.6, label=f"free ({np.sum(y == FREE)})", color="tab:blue")
     ax.hist(
         s[y == COLLIDING], bins, density=True, alpha=0.6, label=f"colliding ({np.sum(y == COLLIDING)})", color="tab:red"
@@ -683,5 +727,4 @@ def plot_scores(model: SelfCollisionModel, q, labels, path: str | Path) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     save_figure(fig, path, dpi=120)
-    plt.close(fig)
     return path

@@ -1,8 +1,9 @@
-"""The ``planner`` command: demo, plan, train, eval, reconstruct, react, bench."""
+"""The ``planner`` command: demo, plan, train, eval, reconstruct, react, bench, export."""
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
 import os
@@ -17,15 +18,20 @@ import numpy as np
 from ..errors import InputError, PlannerError
 from ..learned.sdf.activations import ACTIVATIONS
 
+TORCH_COMMANDS = {"train", "eval", "reconstruct", "bench", "react"}  # the others plan without importing torch
 
-def _threads(n: int) -> None:
-    """Thread counts for torch and for numpy's BLAS (idle BLAS threads spin and steal the other core)."""
-    import torch
+
+def _threads(n: int, command: str = "") -> None:
+    """Thread counts for numpy's BLAS (idle BLAS threads spin and steal the other core) and, for the commands
+    that use it, torch (importing torch costs 1.4 s: ``plan``, ``demo``, ``ik`` and ``view`` never do)."""
     from threadpoolctl import threadpool_limits
 
-    torch.set_num_threads(n)
     threadpool_limits(n)
     os.environ.setdefault("OMP_NUM_THREADS", str(n))
+    if command in TORCH_COMMANDS or "torch" in sys.modules:
+        import torch
+
+        torch.set_num_threads(n)
 
 
 def _write_json(data: dict, path: str | None) -> None:
@@ -127,10 +133,16 @@ def _robot_of(name: str):
     return shared_robot(name)
 
 
-def cmd_plan(args) -> int:
-    from tqdm.auto import tqdm
+def _plan_task(start, goal, cloud, robot: str, scene, options):
+    """One problem of ``planner plan`` (a task: on a Dask worker or here; the model is loaded once per process)."""
+    from ..planning.solver import solve
 
-    from ..planning.solver import PlanOptions, solve
+    return solve(start, goal, cloud, robot=robot, scene=scene, options=options)
+
+
+def cmd_plan(args) -> int:
+    from .. import parallel
+    from ..planning.solver import PlanOptions
     from ..world.scene import Problem, Scene, load_any, load_mbm_problem, load_mbm_request
 
     # every output path is checked before anything is loaded or planned
@@ -186,10 +198,10 @@ def cmd_plan(args) -> int:
                 f"valid: 0 to {len(problems) - 1}"
             )
         problems = [problems[args.index]]
-    bar = tqdm(problems, desc="planning", disable=len(problems) == 1)
-    ok, times, rows = 0, [], []
-    for p in bar:
-        r = solve(p.start, p.goal, cloud, robot=p.robot, scene=p.scene, options=options)
+    tasks = [(p.start, p.goal, cloud, p.robot, p.scene, options) for p in problems]
+    ok, times, rows = 0, [], [None] * len(problems)
+    for i, r in parallel.current().imap(_plan_task, tasks, desc="planning", progress=len(problems) > 1):
+        p = problems[i]  # in the order they finish; rows and files are per problem
         ok += r.success
         times.append(r.timings["total"])
         _print_result(p.name, r)
@@ -207,18 +219,16 @@ def cmd_plan(args) -> int:
             plot = Path(args.plot)
             plot = plot if len(problems) == 1 else plot.with_name(f"{plot.stem}_{p.name.replace('/', '_')}.png")
             plot_trajectory(r, options.timing.limits(_robot_of(p.robot)), plot, f"{p.name}: {r.info['trajectory']}")
-        rows.append(
-            {
-                "name": p.name,
-                "success": r.success,
-                "status": r.status,
-                "time_s": r.timings["total"],
-                "cost": r.cost if r.success else None,
-                "min_clearance_m": r.min_clearance if r.success else None,
-                "source": r.info.get("source"),
-                "timings": r.timings,
-            }
-        )
+        rows[i] = {
+            "name": p.name,
+            "success": r.success,
+            "status": r.status,
+            "time_s": r.timings["total"],
+            "cost": r.cost if r.success else None,
+            "min_clearance_m": r.min_clearance if r.success else None,
+            "source": r.info.get("source"),
+            "timings": r.timings,
+        }
     median, p95 = np.median(times), np.percentile(times, 95)
     print(f"{ok}/{len(problems)} exact-verified; planning time median {median:.2f} s, p95 {p95:.2f} s")
     if args.json:
@@ -360,8 +370,23 @@ def cmd_bench(args) -> int:
         out = bench_pose_goals(problems=args.problems)
     elif args.what == "reactive":
         from ..bench.reactive import bench_reactive
+        from ..reactive.sim import Sensing
 
-        out = bench_reactive(trials=args.trials)
+        modes = [m.strip() for m in args.sensing.split(",") if m.strip()]
+        unknown = sorted(set(modes) - {m.value for m in Sensing})
+        if unknown or not modes:
+            raise InputError(f"--sensing: unknown {unknown or modes}; valid: {[m.value for m in Sensing]}")
+        # the figure goes where --plot says, else beside --json (same name, .png), else nowhere
+        plot = args.plot or (str(Path(args.json).with_suffix(".png")) if args.json else None)
+        _check_output(plot, "--plot", (".png",))
+        out = bench_reactive(
+            trials=args.trials, parked=args.parked, sensing=tuple(Sensing(m) for m in modes), plot_path=plot
+        )
+    elif args.what == "scaleout":  # starts its own local clusters: in-process, then 1 and 2 workers
+        from ..bench.scaleout import bench_scaleout, markdown
+
+        out = bench_scaleout(problems=args.problems, families=args.families)
+        print(markdown(out))
     else:
         from ..bench.cloud import SOURCES, bench_cloud
 
@@ -396,7 +421,7 @@ def cmd_react(args) -> int:
     from ..bench.reactive import run_scenario_cli
 
     _check_output(args.out, "--out", (".json",))
-    return run_scenario_cli(args.scenario, args.controller, args.out)
+    return run_scenario_cli(args.scenario, args.controller, args.out, sensing=args.sensing)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -409,6 +434,61 @@ class _Parser(argparse.ArgumentParser):
 EXIT_CODES = """exit codes: 0 done (every plan verified); 1 a plan or run failed; 2 bad input (arguments, files);
 74 a file could not be read or written (OS error); 70 internal error (a bug: --debug shows the traceback);
 130 interrupted (Ctrl-C). Errors are one line on stderr: planner <command>: error: <message>."""
+
+
+def cmd_export(args) -> int:
+    from ..learned.model import load_model
+    from .export import check_name, check_points, export_c, export_casadi
+
+    if args.out is None and args.c is None:
+        raise InputError("give --out F.casadi (a serialised casadi.Function), --c DIR (C sources), or both")
+    check_points(args.points)
+    check_name(args.name)
+    out = _check_output(args.out, "--out", (".casadi",))
+    folder = _check_output(args.c, "--c", folder=True)
+    if (
+        out is not None
+        and folder is not None
+        and out.with_suffix(".json").resolve() == (folder / f"{args.name}.json").resolve()
+    ):
+        raise InputError(f"--out '{out}' and --c '{folder}' would share the sidecar {out.with_suffix('.json')}")
+    model = load_model(args.robot, folder=args.model)
+    written = []
+    if out is not None:
+        written += export_casadi(model, args.points, out, args.name)
+    if folder is not None:
+        written += export_c(model, args.points, folder, args.name)
+    for path in written:
+        print(f"wrote {path}")
+    return 0
+
+
+def _add_where(parser: argparse.ArgumentParser) -> None:
+    """``--scheduler`` / ``--workers``: where the command's parallel loops run (``planner.parallel``)."""
+    group = parser.add_mutually_exclusive_group()
+    group.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="run the parallel work on this Dask scheduler (tcp://HOST:8786; start it with `dask scheduler`, workers "
+        "with `dask worker tcp://HOST:8786`)",
+    )
+    group.add_argument("--workers", type=int, metavar="N", help="run it on a local Dask cluster of N processes")
+
+
+@contextlib.contextmanager
+def _where(args):
+    """The ``parallel.where`` block of ``--scheduler`` / ``--workers`` (in-process when neither is given)."""
+    scheduler, workers = getattr(args, "scheduler", None), getattr(args, "workers", None)
+    if scheduler is None and workers is None:
+        yield None
+        return
+    if workers is not None and workers < 1:
+        raise InputError(f"--workers must be >= 1 (a local Dask cluster of that many processes); got {workers}")
+    from .. import parallel
+
+    with parallel.where(scheduler=scheduler, workers=workers) as runner:
+        print(f"parallel work on: {runner.description} ({runner.workers} worker(s))", file=sys.stderr)
+        yield runner
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -456,6 +536,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--save-failures", action="store_true", help="write failed plans too (default: a failed plan writes no file)"
     )
     pl.add_argument("--json", help="also write every problem's figures and the summary here (.json)")
+    _add_where(pl)
     pl.set_defaults(func=cmd_plan)
 
     t = sub.add_parser("train", help="train the learned SDF or the self-collision SVM")
@@ -479,6 +560,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--small", type=int, help="selfcollision: train on this many configurations (tests)")
     t.add_argument("--jobs", type=int, default=2)
     t.add_argument("--seed", type=int, default=0)
+    _add_where(t)
     t.set_defaults(func=cmd_train)
 
     e = sub.add_parser("eval", help="accuracy of the learned SDF or SVM on independent data")
@@ -490,6 +572,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--configurations", type=int, default=100, help="sdf: whole-robot configurations")
     e.add_argument("--jobs", type=int, default=2)
     e.add_argument("--record", action="store_true", help="sdf: also store the figures in the model's metadata")
+    _add_where(e)
     e.set_defaults(func=cmd_eval)
 
     r = sub.add_parser("reconstruct", help="zero and 5 cm isosurfaces of the learned SDF (mesh + PNG)")
@@ -501,10 +584,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.set_defaults(func=cmd_reconstruct)
 
     b = sub.add_parser("bench", help="benchmarks, JSON out")
-    b.add_argument("what", choices=["distance", "trajopt", "reactive", "ik", "posegoal", "cloud"])
+    b.add_argument("what", choices=["distance", "trajopt", "reactive", "ik", "posegoal", "cloud", "scaleout"])
     b.add_argument("--json", help="write the results here")
     b.add_argument("--repeats", type=int, default=50, help="distance: timed repetitions")
-    b.add_argument("--problems", type=int, default=50, help="trajopt, posegoal: problems per scene")
+    b.add_argument("--problems", type=int, default=50, help="trajopt, posegoal, scaleout: problems per scene")
     b.add_argument("--poses", type=int, default=1000, help="ik: reachable poses per scene")
     b.add_argument("--families", type=int, default=10, help="trajopt: MBM problems per family")
     b.add_argument("--rrtstar-budget", type=float, default=50.0, help="trajopt: RRT* seconds")
@@ -522,11 +605,17 @@ def build_parser() -> argparse.ArgumentParser:
         help="trajopt: our OMPL seed's state validity, exact geometry or the learned D (> 0, exact self-collision)",
     )
     b.add_argument("--trials", type=int, default=50, help="reactive: scenarios")
+    b.add_argument("--parked", type=int, default=5, help="reactive: extra scenarios, an obstacle parked on the target")
+    b.add_argument(
+        "--sensing", default="spheres,samples,camera", help="reactive: comma-separated, from spheres, samples, camera"
+    )
+    b.add_argument("--plot", help="reactive: the distance / pose-error figure (.png; default beside --json)")
     b.add_argument("--first", type=int, default=0, help="cloud: index of the first MBM problem per family")
     b.add_argument(
         "--sources", default="primitives,surface2k,surface20k,rig", help="cloud: comma-separated cloud sources"
     )
     b.add_argument("--no-scaling", action="store_true", help="cloud: skip the 10k / 100k / 1M point timings")
+    _add_where(b)
     b.set_defaults(func=cmd_bench)
 
     k = sub.add_parser("ik", help="collision-aware inverse kinematics for a tool pose")
@@ -548,8 +637,19 @@ def build_parser() -> argparse.ArgumentParser:
     rc = sub.add_parser("react", help="run one reactive-control scenario and write its trajectory")
     rc.add_argument("scenario", type=int, help="scenario seed")
     rc.add_argument("--controller", default="NEO-SS", choices=["NEO", "NEO-SS"])
+    rc.add_argument("--sensing", default="spheres", choices=["spheres", "samples", "camera"], help="what it sees")
     rc.add_argument("--out", default="out/react.json")
     rc.set_defaults(func=cmd_react)
+
+    x = sub.add_parser("export", help="the learned D and dD/dq as a portable casadi.Function file or C sources")
+    x.add_argument("what", choices=["casadi"])
+    x.add_argument("--robot", default="panda")
+    x.add_argument("--model", help="model folder (default the shipped one)")
+    x.add_argument("--points", type=int, required=True, help="N, the fixed number of points per call (>= 1)")
+    x.add_argument("--out", help="write the serialised casadi.Function here (.casadi; a .json sidecar beside it)")
+    x.add_argument("--c", help="write C sources <name>.c, <name>.h and <name>.json into this folder")
+    x.add_argument("--name", default="planner_distance", help="the function's (and C files') name, a C identifier")
+    x.set_defaults(func=cmd_export)
     return p
 
 
@@ -571,8 +671,9 @@ def main(argv: list[str] | None = None) -> int:
             cores = os.cpu_count()
             raise InputError(f"--threads must be >= 1 (valid: 1 or more; {cores} cores here); got {args.threads}")
         logging.basicConfig(level=args.log_level.upper(), format="%(name)s: %(message)s")
-        _threads(args.threads)
-        code = args.func(args)
+        _threads(args.threads, args.command)
+        with _where(args):
+            code = args.func(args)
     except KeyboardInterrupt:
         _report(where, "interrupted", debug)
         return EXIT_INTERRUPTED

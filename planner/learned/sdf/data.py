@@ -2,7 +2,8 @@
 
 Near the surface: surface samples displaced by Gaussian noise at several scales (mm to cm).
 Around the body: uniform samples in a 0.4 m box and in a box reaching past 1.2 m. Work is split
-into (body, chunk) tasks run by joblib, so another joblib backend (Dask, Ray) scales it out.
+into (body, chunk) tasks, each seeded by (seed, body, chunk): in-process they run on local cores with joblib, inside
+``planner.parallel.where(...)`` on a Dask cluster, with the same arrays either way.
 """
 
 from __future__ import annotations
@@ -12,11 +13,10 @@ import json
 from dataclasses import asdict, dataclass
 
 import igl
-import joblib
 import numpy as np
 import trimesh
-from tqdm.auto import tqdm
 
+from ... import parallel
 from ...files import save_npz
 from ...resources import cache_dir
 from ...robot.arm import Robot
@@ -62,7 +62,8 @@ def _chunk_task(components, surface, centre, settings: SdfDataSettings, k: int, 
 def generate(
     robot: Robot, settings: SdfDataSettings, n_jobs: int = 2, backend: str = "loky", progress: bool = True
 ) -> dict[str, np.ndarray]:
-    """``{"points": (K, N, 3), "distance": (K, N)}`` in body frames (m), float32."""
+    """``{"points": (K, N, 3), "distance": (K, N)}`` in body frames (m), float32. Runs on ``parallel.current()``
+    when that is a Dask cluster, else in this process on ``n_jobs`` local cores (joblib ``backend``)."""
     geometry = robot.geometry
     K, N = robot.K, settings.points_per_body
     chunks = [
@@ -74,15 +75,13 @@ def generate(
     distance = np.empty((K, N), np.float32)
     surfaces = [(b.mesh.vertices, b.mesh.faces) for b in robot.bodies_info]
     centres = [b.bounding_sphere[0] for b in robot.bodies_info]
-    tasks = (
-        joblib.delayed(_chunk_task)(geometry.components[k], surfaces[k], centres[k], settings, k, c, n)
-        for k, c, n in chunks
-    )
-    with joblib.parallel_backend(backend, n_jobs=n_jobs):
-        results = joblib.Parallel(return_as="generator_unordered")(tasks)
-        for k, c, p, d in tqdm(results, total=len(chunks), desc="sdf data", disable=not progress):
-            s = c * settings.chunk
-            points[k, s : s + len(d)], distance[k, s : s + len(d)] = p, d
+    tasks = [(geometry.components[k], surfaces[k], centres[k], settings, k, c, n) for k, c, n in chunks]
+    runner = parallel.current()
+    if not runner.distributed:
+        runner = parallel.Runner(n_jobs=n_jobs, backend=backend)
+    for _, (k, c, p, d) in runner.imap(_chunk_task, tasks, desc="sdf data", progress=progress):
+        s = c * settings.chunk
+        points[k, s : s + len(d)], distance[k, s : s + len(d)] = p, d
     return {"points": points, "distance": distance}
 
 
