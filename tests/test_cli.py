@@ -102,3 +102,20 @@ def test_module_entry_point_and_options_after_the_subcommand():
     assert build_parser().parse_args(["demo"]).threads == 1
     bad = run("demo", "--threads", "0")
     assert bad.returncode == 2 and "--threads must be >= 1" in bad.stderr
+
+
+def test_train_an_arm_from_its_urdf_and_srdf(tmp_path):
+    """Unitree's Z1 from example-robot-data: a URDF path and its SRDF on the command line, a tiny SDF budget."""
+    from planner.resources import example_robot_data_share
+
+    robots = example_robot_data_share() / "example-robot-data" / "robots" / "z1_description"
+    out = tmp_path / "z1"
+    r = run(
+        "train", "sdf", "--robot", str(robots / "urdf" / "z1.urdf"), "--srdf", str(robots / "srdf" / "z1.srdf"),
+        "--points", "2000", "--epochs", "1", "--time-budget", "5", "--jobs", "1", "--out", str(out),
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    meta = json.loads((out / "sdf.json").read_text())
+    assert meta["robot"] == "z1" and "gripperStator" in meta["bodies"]
+    bad = run("train", "sdf", "--robot", "panda", "--srdf", str(robots / "srdf" / "z1.srdf"))
+    assert bad.returncode == 2 and "--srdf is for a --robot given as a URDF path" in bad.stderr

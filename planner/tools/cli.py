@@ -127,6 +127,18 @@ def cmd_demo(args) -> int:
     return 0 if ok == len(problems) else 1
 
 
+def _robot_arg(args):
+    """The robot of ``--robot`` (a name, or a URDF path with ``--srdf`` or the SRDF beside it)."""
+    from ..robot.arm import ROBOTS, Robot, shared_robot
+
+    srdf = getattr(args, "srdf", None)
+    if srdf is None:
+        return shared_robot(args.robot)
+    if args.robot in ROBOTS:
+        raise InputError(f"--srdf is for a --robot given as a URDF path; '{args.robot}' brings its own SRDF")
+    return Robot.load(args.robot, srdf)
+
+
 def _robot_of(name: str):
     from ..robot.arm import shared_robot
 
@@ -241,9 +253,8 @@ def cmd_plan(args) -> int:
 
 def cmd_train(args) -> int:
     from ..resources import models_dir
-    from ..robot.arm import Robot
 
-    robot = Robot.load(args.robot)
+    robot = _robot_arg(args)
     shipped = models_dir() / robot.name
     folder = Path(args.out) if args.out else shipped if args.replace_shipped else Path("out/models") / robot.name
     if folder.resolve() == shipped.resolve() and not args.replace_shipped:
@@ -269,7 +280,9 @@ def cmd_train(args) -> int:
         print(json.dumps(meta["training"], indent=1))
         print(f"saved {folder}")
         if not meta["selfcollision"]:
-            print(f"no self-collision model in {folder} yet: `planner train selfcollision --out {folder}` adds one")
+            robot_args = f"--robot {args.robot}" + (f" --srdf {args.srdf}" if args.srdf else "")
+            command = f"planner train selfcollision {robot_args} --out {folder}"
+            print(f"no self-collision model in {folder} yet: `{command}` adds one")
     else:
         from ..learned.selfcollision import SelfCollisionSettings, train_selfcollision
 
@@ -288,7 +301,7 @@ def cmd_eval(args) -> int:
     from ..learned.model import load_model
     from ..resources import models_dir
 
-    model = load_model(args.robot, folder=args.model)
+    model = load_model(_robot_arg(args), folder=args.model)
     if args.what == "sdf":
         from ..learned.sdf.data import SdfDataSettings
         from ..learned.sdf.evaluate import evaluate_sdf
@@ -332,7 +345,7 @@ def cmd_reconstruct(args) -> int:
     from ..learned.sdf.reconstruct import reconstruct
 
     out = _check_output(args.out, "--out")  # a prefix: <out>_<level>mm.ply and <out>.png
-    model = load_model(args.robot)
+    model = load_model(_robot_arg(args))
     q = np.array(args.q, dtype=float) if args.q else 0.5 * (model.robot.lower + model.robot.upper)
     paths = reconstruct(model, q, out, levels=tuple(args.levels), resolution=args.resolution)
     for p in paths:
@@ -405,7 +418,7 @@ def cmd_ik(args) -> int:
 
     pose = Pose(np.array(args.pose[:3]), np.array(args.pose[3:]), frame=args.frame)
     scene = load_scene(args.scene) if args.scene else None
-    result = ik(args.robot, pose, scene=scene)
+    result = ik(_robot_arg(args), pose, scene=scene)
     print(format_solutions(result))
     return 0 if result.success else 1
 
@@ -452,7 +465,7 @@ def cmd_export(args) -> int:
         and out.with_suffix(".json").resolve() == (folder / f"{args.name}.json").resolve()
     ):
         raise InputError(f"--out '{out}' and --c '{folder}' would share the sidecar {out.with_suffix('.json')}")
-    model = load_model(args.robot, folder=args.model)
+    model = load_model(_robot_arg(args), folder=args.model)
     written = []
     if out is not None:
         written += export_casadi(model, args.points, out, args.name)
@@ -541,7 +554,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     t = sub.add_parser("train", help="train the learned SDF or the self-collision SVM")
     t.add_argument("what", choices=["sdf", "selfcollision"])
-    t.add_argument("--robot", default="panda")
+    t.add_argument("--robot", default="panda", help="a shipped robot's name or a URDF path")
+    t.add_argument("--srdf", help="the SRDF of a --robot URDF (default: the one beside it, if only one)")
     t.add_argument(
         "--out",
         help="model folder (default out/models/<robot>, replaced file by file; train sdf and selfcollision into the"
@@ -565,7 +579,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     e = sub.add_parser("eval", help="accuracy of the learned SDF or SVM on independent data")
     e.add_argument("what", choices=["sdf", "selfcollision"])
-    e.add_argument("--robot", default="panda")
+    e.add_argument("--robot", default="panda", help="a shipped robot's name or a URDF path")
+    e.add_argument("--srdf", help="the SRDF of a --robot URDF (default: the one beside it, if only one)")
     e.add_argument("--model", help="model folder (default the shipped one)")
     e.add_argument("--json", help="write the figures here")
     e.add_argument("--points", type=int, default=200_000, help="sdf: test points per body")
@@ -576,7 +591,8 @@ def build_parser() -> argparse.ArgumentParser:
     e.set_defaults(func=cmd_eval)
 
     r = sub.add_parser("reconstruct", help="zero and 5 cm isosurfaces of the learned SDF (mesh + PNG)")
-    r.add_argument("--robot", default="panda")
+    r.add_argument("--robot", default="panda", help="a shipped robot's name or a URDF path")
+    r.add_argument("--srdf", help="the SRDF of a --robot URDF (default: the one beside it, if only one)")
     r.add_argument("--q", type=float, nargs="+", help="configuration (default mid-range)")
     r.add_argument("--levels", type=float, nargs="+", default=[0.0, 0.05])
     r.add_argument("--resolution", type=float, default=0.01, help="grid step, m")
@@ -619,7 +635,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.set_defaults(func=cmd_bench)
 
     k = sub.add_parser("ik", help="collision-aware inverse kinematics for a tool pose")
-    k.add_argument("--robot", default="panda")
+    k.add_argument("--robot", default="panda", help="a shipped robot's name or a URDF path")
+    k.add_argument("--srdf", help="the SRDF of a --robot URDF (default: the one beside it, if only one)")
     k.add_argument("--pose", type=float, nargs=7, required=True, metavar=("X", "Y", "Z", "QX", "QY", "QZ", "QW"))
     k.add_argument("--frame", help="target frame (default the robot's tool frame)")
     k.add_argument("--scene", help="problem/scene YAML whose obstacles to avoid")
@@ -643,7 +660,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     x = sub.add_parser("export", help="the learned D and dD/dq as a portable casadi.Function file or C sources")
     x.add_argument("what", choices=["casadi"])
-    x.add_argument("--robot", default="panda")
+    x.add_argument("--robot", default="panda", help="a shipped robot's name or a URDF path")
+    x.add_argument("--srdf", help="the SRDF of a --robot URDF (default: the one beside it, if only one)")
     x.add_argument("--model", help="model folder (default the shipped one)")
     x.add_argument("--points", type=int, required=True, help="N, the fixed number of points per call (>= 1)")
     x.add_argument("--out", help="write the serialised casadi.Function here (.casadi; a .json sidecar beside it)")
