@@ -96,6 +96,7 @@ def _trajopt_problem(p, planners: tuple[str, ...], options: PlanOptions, rrtstar
             row = {
                 "success": ours.success,
                 "time_s": ours.timings["total"],
+                **{f"{k}_s": ours.timings.get(k, 0.0) for k in ("seed", "optimise", "verify", "timing")},
                 "cost": comparable_cost(robot, ours.q) if ours.success else None,
                 "cost_native": ours.cost,
                 "waypoints": ours.info.get("optimised_waypoints", len(ours.q)),
