@@ -202,7 +202,7 @@ def test_a_chain_of_short_segments_is_judged_as_the_one_segment_it_traces(panda)
 
 
 def test_a_goal_in_a_shelf_is_backed_out_before_the_seed(panda):
-    """``seed.retreat``: from a goal 4 mm from a shelf, straight back along the tool axis to 4 cm of clearance,
+    """``seed.retreat``: from a goal 4 mm from a shelf, straight back along the tool axis to 2.5 cm of clearance,
     every state valid; a state with room already comes back as it is."""
     from planner.planning.seed import retreat
     from planner.world.scene import load_mbm_family
@@ -210,11 +210,11 @@ def test_a_goal_in_a_shelf_is_backed_out_before_the_seed(panda):
     p = load_mbm_family(problems_dir() / "motionbenchmaker" / "bookshelf_tall_panda")[0]
     checker = PathChecker(panda, p.scene.obstacles)
     assert checker.clearance(p.goal) < 0.005
-    path = retreat(panda, p.goal, checker.seed_valid, checker.clearance)
+    path = retreat(panda, p.goal, checker.seed_valid, checker.clear_by)
     assert np.array_equal(path[0], p.goal) and len(path) > 2
-    assert checker.clearance(path[-1]) >= 0.04 and all(checker.seed_valid(q) for q in path)
+    assert checker.clearance(path[-1]) >= 0.025 and all(checker.seed_valid(q) for q in path)
     assert np.max(np.abs(np.diff(path, axis=0))) < 0.05  # small steps (3 mm of tool motion each)
-    free = retreat(panda, path[-1], checker.seed_valid, checker.clearance)
+    free = retreat(panda, path[-1], checker.seed_valid, checker.clear_by)
     assert free.shape == (1, panda.n)
 
 

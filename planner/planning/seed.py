@@ -95,25 +95,24 @@ def retreat(
     robot: Robot,
     q: np.ndarray,
     is_valid: Callable[[np.ndarray], bool],
-    clearance: Callable[[np.ndarray], float],
-    want: float = 0.04,
+    clear_by: Callable[[np.ndarray, float], bool],
+    want: float = 0.025,
     step: float = 0.003,
     most: float = 0.15,
 ) -> np.ndarray:
     """(k, n) joint path from q (first row) backing the tool out of a tight spot: straight along one of its own
     axes (-z first: out of a grasp), in ``step`` m of tool motion by damped least squares, while every state is
-    valid, until the exact ``clearance`` reaches ``want`` (m) or ``most`` m are travelled. The axis that ends
-    with the most clearance wins; just [q] when q already has ``want`` or no axis raises its clearance.
+    valid, until nothing is within ``want`` (m) of the robot (``clear_by(q, want)``, a cheap boolean query) or
+    ``most`` m are travelled. The first axis that gets there wins; just [q] when q already has ``want`` of room or
+    no axis gets it.
 
     A goal 4-9 mm inside a shelf is where RRTConnect spends seconds (MotionBenchMaker's bookshelves: 100k+
     state checks); planning to the retreated state and appending the retreat takes tens of ms (measured)."""
-    start = clearance(q)
-    if start >= want:
+    if clear_by(q, want):
         return q[None].copy()
     model, data, fid = robot.model, robot.data, robot.tool_frame_id
-    best, best_c = q[None].copy(), start
     for axis, sign in ((2, -1.0), (2, 1.0), (0, -1.0), (0, 1.0), (1, -1.0), (1, 1.0)):
-        path, x, c = [q.copy()], q.copy(), start
+        path, x = [q.copy()], q.copy()
         for _ in range(int(round(most / step))):
             pin.computeJointJacobians(model, data, x)
             J = pin.getFrameJacobian(model, data, fid, pin.LOCAL_WORLD_ALIGNED)[:3]
@@ -122,14 +121,9 @@ def retreat(
             if not is_valid(x):
                 break
             path.append(x.copy())
-            c = clearance(x)
-            if c >= want:
-                break
-        if c > best_c:
-            best, best_c = np.array(path), c
-        if best_c >= want:
-            break
-    return best
+            if clear_by(x, want):
+                return np.array(path)
+    return q[None].copy()
 
 
 def resample(path: np.ndarray, count: int) -> np.ndarray:

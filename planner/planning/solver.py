@@ -212,7 +212,7 @@ class _Attempts:
             seed_settings = replace(options.seed, seed=options.seed.seed + attempt)
             if self.retreats is None:  # the endpoints backed out of tight spots, once per solve
                 self.retreats = tuple(
-                    retreat(self.robot, q, self.valid, self.checker.clearance) for q in (self.start, self.goal)
+                    retreat(self.robot, q, self.valid, self.checker.clear_by) for q in (self.start, self.goal)
                 )
             out_of_start, out_of_goal = self.retreats
             raw = plan_joint_path(self.robot, out_of_start[-1], out_of_goal[-1], self.valid, seed_settings)

@@ -84,6 +84,13 @@ class PathChecker:
             c = min(c, self.cloud_collision.signed_clearance(q))
         return c
 
+    def clear_by(self, q: np.ndarray, margin: float) -> bool:
+        """Nothing within ``margin`` (m) of the robot's surfaces at q: a cheap boolean (a margin query against the
+        cloud, no exact distance), for a q known to be free (a point inside the robot is not looked for)."""
+        if self.obstacles and self.scene.clearance(q) < margin:
+            return False
+        return self.cloud_collision is None or self.cloud_collision.surface_clear(q, margin)
+
     def valid(self, q: np.ndarray, margin: float = 0.0) -> bool:
         """q is free of self-collision and of contact with the obstacles, and no cloud point lies within
         ``margin`` of the robot (exact)."""
