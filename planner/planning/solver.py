@@ -29,6 +29,8 @@ class PlanOptions:
     seed_validity: str = "exact"  # "exact" (coal / libigl) or "learned" (D > seed_clearance)
     seed_clearance: float = 0.0  # m, extra clearance the seed's states must keep (learned validity)
     seed_attempts: int = 3  # new OMPL seeds after a failed seed or a failed optimisation
+    seed_quick: float = 0.5  # s: OMPL between the endpoints themselves first; if that finds nothing, between the
+    # endpoints backed out of their tight spots (``seed.retreat``), with the rest of the seed's budget
     refine_attempts: int = 4  # repairs after a failed verification: re-solves constrained where it failed
     cloud_density: float = 1500.0  # points per m^2 sampled from a scene when no cloud is given
     fallback_to_seed: bool = True  # return the exact-verified seed path if optimisation cannot verify
@@ -210,14 +212,17 @@ class _Attempts:
             self.info["straight_line"] = True
         else:
             seed_settings = replace(options.seed, seed=options.seed.seed + attempt)
-            if self.retreats is None:  # the endpoints backed out of tight spots, once per solve
-                self.retreats = tuple(
-                    retreat(self.robot, q, self.valid, self.checker.clear_by) for q in (self.start, self.goal)
-                )
-            out_of_start, out_of_goal = self.retreats
-            raw = plan_joint_path(self.robot, out_of_start[-1], out_of_goal[-1], self.valid, seed_settings)
-            if raw is not None:
-                raw = np.vstack([out_of_start[:-1], raw, out_of_goal[::-1][1:]])
+            quick = replace(seed_settings, time_limit=min(options.seed_quick, seed_settings.time_limit))
+            raw = plan_joint_path(self.robot, self.start, self.goal, self.valid, quick)
+            if raw is None:  # a hard one: back the endpoints out of their tight spots (once per solve), plan between
+                if self.retreats is None:
+                    self.retreats = tuple(
+                        retreat(self.robot, q, self.valid, self.checker.clear_by) for q in (self.start, self.goal)
+                    )
+                out_of_start, out_of_goal = self.retreats
+                raw = plan_joint_path(self.robot, out_of_start[-1], out_of_goal[-1], self.valid, seed_settings)
+                if raw is not None:
+                    raw = np.vstack([out_of_start[:-1], raw, out_of_goal[::-1][1:]])
         self.info["seeds"] += 1
         self.timings["seed"] += time.perf_counter() - t0
         return raw
