@@ -30,6 +30,29 @@ try:
 except PackageNotFoundError:  # a source tree that was not installed
     __version__ = "0.0.0+unknown"
 
+# public names whose modules import torch (training) or matplotlib (rendering): loaded on first use, so that
+# ``import planner`` and planning stay free of both
+_LAZY = {
+    "SdfDataSettings": ("planner.learned.sdf.data", "SdfDataSettings"),
+    "generate_sdf_data": ("planner.learned.sdf.data", "generate"),
+    "SdfTrainSettings": ("planner.learned.sdf.train", "SdfTrainSettings"),
+    "train_sdf": ("planner.learned.sdf.train", "train"),
+    "reconstruct": ("planner.learned.sdf.reconstruct", "reconstruct"),
+    "render_png": ("planner.tools.render", "render_png"),
+}
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        import importlib
+
+        module, attribute = _LAZY[name]
+        value = getattr(importlib.import_module(module), attribute)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'planner' has no attribute {name!r}")
+
+
 __all__ = [
     "CloudCollision",
     "CollisionModel",
@@ -49,6 +72,8 @@ __all__ = [
     "Robot",
     "RobotError",
     "Scene",
+    "SdfDataSettings",
+    "SdfTrainSettings",
     "SeedSettings",
     "TrajOptSettings",
     "TrajectoryOptimiser",
@@ -57,6 +82,7 @@ __all__ = [
     "clear_caches",
     "estimate_radius",
     "filter_robot",
+    "generate_sdf_data",
     "ik",
     "load_cloud",
     "load_mbm_problem",
@@ -64,7 +90,10 @@ __all__ = [
     "load_problems",
     "load_scene",
     "parallel",
+    "reconstruct",
+    "render_png",
     "save_cloud",
     "solve",
+    "train_sdf",
     "voxel_downsample",
 ]
