@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from planner.bench.reactive import run_scenario_cli
+from planner.bench.reactive import bench_reactive, run_scenario_cli
 from planner.errors import InputError
 from planner.learned.model import CollisionModel, load_model
 from planner.learned.sdf.network import LinkSDF
@@ -24,6 +24,7 @@ from planner.reactive import (
     QPSolver,
     ReactiveController,
     ScenarioSettings,
+    Sensing,
     build_neo,
     build_neoss,
     build_servo,
@@ -31,8 +32,9 @@ from planner.reactive import (
     manipulability_and_gradient,
     simulate,
 )
-from planner.reactive.neo import geometry_bodies
-from planner.reactive.neoss import LearnedObstacles, SelfPenalty
+from planner.reactive.neo import ExactCloudObstacles, geometry_bodies
+from planner.reactive.neoss import LearnedObstacles, SelfCollisionDamper, SelfPenalty
+from planner.reactive.sim import reach_exists, target_clearance
 from planner.resources import models_dir
 from planner.world.obstacle import Obstacle
 
@@ -290,7 +292,7 @@ class _Infeasible:
 
 @pytest.mark.parametrize("solver", list(QPSolver))
 def test_solver_failure_holds_still_and_is_counted(panda, solver):
-    settings = ControllerSettings(solver=solver)
+    settings = ControllerSettings(solver=solver, relaxation_cost=0.0)  # hard rows, as in NEO
     controller = ReactiveController(panda, [_Infeasible()], settings)
     q, target, _ = _approach(panda)
     controller.set_target(target)
@@ -302,6 +304,20 @@ def test_solver_failure_holds_still_and_is_counted(panda, solver):
     assert result.ok and feasible.failures == 0 and np.abs(result.qdot).max() > 0
 
 
+@pytest.mark.parametrize("solver", list(QPSolver))
+def test_relaxed_rows_keep_the_qp_feasible(panda, solver):
+    """Rows that cannot all hold: the relaxation r takes the least violation (here 1 rad/s) instead of failing."""
+    controller = ReactiveController(panda, [_Infeasible()], ControllerSettings(solver=solver))
+    q, target, _ = _approach(panda)
+    controller.set_target(target)
+    result = controller.step(q, Observation())
+    assert result.ok and controller.failures == 0
+    assert result.relaxation == pytest.approx(1.0, abs=1e-4) and abs(result.qdot[0]) < 1e-4
+    feasible = build_servo(panda, ControllerSettings(solver=solver))
+    feasible.set_target(target)
+    assert feasible.step(q, Observation()).relaxation < 1e-6  # r = 0 whenever the rows can all be met
+
+
 def test_qp_has_fixed_structure(panda):
     controller = build_neo(panda)
     q, target, centre = _approach(panda)
@@ -309,9 +325,10 @@ def test_qp_has_fixed_structure(panda):
     far, near = Observation(), Observation((_sphere_at(centre),), np.zeros((1, 3)))
     (qp_far, _), (qp_near, _) = controller.build_qp(q, far), controller.build_qp(q, near)
     rows = 6 + 2 * panda.n + controller.settings.obstacle_rows
-    assert qp_far.A.shape == qp_near.A.shape == (rows, panda.n + 6)
+    assert qp_far.A.shape == qp_near.A.shape == (rows, panda.n + 7)  # qdot, the servo slack, the relaxation
     obstacle = slice(6 + 2 * panda.n, rows)
-    assert np.all(qp_far.A[obstacle] == 0) and np.all(np.isinf(qp_far.uba[obstacle]))
+    assert np.all(qp_far.A[obstacle, : panda.n] == 0) and np.all(np.isinf(qp_far.uba[obstacle]))
+    assert np.all(qp_far.A[6:, -1] == -1.0) and np.all(qp_far.A[:6, -1] == 0)
     assert np.isfinite(qp_near.uba[obstacle]).sum() > 0
 
 
@@ -341,3 +358,139 @@ def test_run_scenario_cli_writes_the_trajectory(panda, tmp_path):
     assert data["collided"] is False and "reached" in data
     with pytest.raises(InputError, match="NEO-SS"):
         run_scenario_cli(3, "RRT", str(out), settings=SHORT)
+
+
+# --- reaching the target ----------------------------------------------------------------------------------
+def _free_run(panda, controller, seed, settings):
+    scenario = make_scenario(panda, seed, build_servo(panda, controller.settings), settings)
+    return simulate(panda, controller, scenario.without_obstacles(), "free", settings)
+
+
+def test_free_space_targets_are_reached(panda):
+    """Every reachable target is reached in free space: pose error under 1 cm and 0.02 rad (summed under 0.01)."""
+    settings = ScenarioSettings(duration=6.0)
+    for seed in (3, 6, 30):  # 30: with the reference manipulability weight, a joint limit near a singularity traps it
+        controller = build_neo(panda)
+        run = _free_run(panda, controller, seed, settings)
+        assert run.reached and run.reach_time < 5.0 and not run.collided
+        controller.conf.update(run.q[-1])
+        error = controller.pose_task.compute_error(controller.conf)
+        assert np.linalg.norm(error[:3]) < 0.01 and np.linalg.norm(error[3:]) < 0.02
+        assert run.pose_error[-1] < 1e-3 and run.solver_failures == 0
+
+
+def test_the_manipulability_term_stalls_the_unfaded_servo(panda):
+    """The stall's cause: with NEO's constant manipulability weight (no fade near the target) the slack, priced
+    1/e, pulls the arm towards the target with a force that does not grow as e shrinks, and J_m holds it off."""
+    settings = ScenarioSettings(duration=10.0)
+    stalled = ControllerSettings(gain=1.0, manipulability_weight=1.0, manipulability_fade=0.0, gain_knee=0.0)  # NEO
+    run = _free_run(panda, build_servo(panda, stalled), 6, settings)
+    assert not run.reached and run.pose_error[-1] > 0.03
+
+
+def test_exact_cloud_rows_are_the_exact_distance_gradient(panda, rng):
+    """NEO from points: the worst point per (body, cluster) is the full cloud's (nearly always), and the row is
+    d(exact mesh distance)/dq."""
+    limit = ExactCloudObstacles(panda, ControllerSettings().obstacles, 64)
+    conf = ArmConfiguration(panda)
+    errors = []
+    for _ in range(6):
+        q = _q(panda, rng)
+        conf.update(q)
+        bodies = rng.integers(3, 9, size=2)
+        offsets = rng.normal(size=(2, 3))
+        offsets *= rng.uniform(0.2, 0.3, size=(2, 1)) / np.linalg.norm(offsets, axis=1, keepdims=True)
+        points = np.vstack([_cloud(c, 0.05, 150, rng) for c in conf.body_poses[bodies, :3, 3] + offsets])
+        labels = np.repeat(np.arange(2), 150)
+        worst = limit.worst_points(conf, points, labels)
+        found: dict[tuple[int, int], float] = {}
+        for k, p, D in zip(worst.bodies, worst.points, worst.D):
+            key = (int(k), int(labels[np.flatnonzero((points == p).all(1))[0]]))
+            found[key] = min(found.get(key, np.inf), D)
+        for (k, c), D in found.items():
+            T = conf.body_poses[k]
+            exact = np.abs(panda.geometry.body_distance(k, (points[labels == c] - T[:3, 3]) @ T[:3, :3]))
+            errors.append(D - exact.min())
+        k, p, D, grad = worst.bodies[0], worst.points[0], worst.D[0], worst.grad[0]
+
+        def distance(x, k=k, p=p):
+            conf.update(x)
+            T = conf.body_poses[k]
+            return np.abs(panda.geometry.body_distance(k, ((p - T[:3, 3]) @ T[:3, :3])[None]))
+
+        assert distance(q)[0] == pytest.approx(D, abs=1e-9)
+        assert np.allclose(grad, _fd(distance, q)[0], atol=1e-5)
+    errors = np.array(errors)
+    assert len(errors) > 10 and np.all(errors > -1e-9) and np.mean(errors < 1e-9) > 0.9 and errors.max() < 5e-3
+
+
+def test_self_row_acts_on_the_svm_score(panda, model):
+    """The self row's distance is S(q) - threshold with gradient dS/dq (the penalty P is flat far too long)."""
+    penalty = SelfPenalty(model)
+    damper = SelfCollisionDamper(penalty, ControllerSettings().self_collision)
+    q = np.array([0.1, -0.3, 0.2, -2.2, 0.1, 2.0, 0.8])
+    conf = ArmConfiguration(panda, q)
+    s, ds = model.selfcollision.score_and_gradient(q)
+    value, grad = penalty.score(q)
+    assert value == pytest.approx(s[0] - model.selfcollision.threshold) and np.allclose(grad, ds[0])
+    G, h = damper.compute_qp_inequalities(conf, Observation())
+    assert np.allclose(G, -ds) and np.allclose(h, ControllerSettings().self_collision.bound(np.array([value])))
+
+
+def test_parked_obstacle_leaves_no_reach(panda, servo):
+    settings = ScenarioSettings()
+    parked = make_scenario(panda, 1000, servo, settings, parked=True)
+    assert parked.parked and parked.spheres[0].stop < settings.duration
+    assert target_clearance(panda, parked, settings)[-1] < 0  # the sphere rests on the tool bodies at the target
+    assert not reach_exists(panda, parked, settings, 0.02)
+    assert reach_exists(panda, make_scenario(panda, 3, servo, settings), settings, 0.02)
+
+
+def test_sensed_observations(panda, servo):
+    """Noisy samples and the camera cloud carry points only (no exact primitives), labelled per sphere."""
+    settings = ScenarioSettings(duration=0.3)
+    scenario = make_scenario(panda, 3, servo, settings)
+    rng = np.random.default_rng(0)
+    t = 2.0
+    samples = scenario.observation(t, Sensing.SAMPLES, settings, rng)
+    exact = scenario.observation(t, Sensing.SPHERES, settings, np.random.default_rng(0))
+    assert samples.obstacles == () and len(exact.obstacles) == len(scenario.spheres)
+    assert 0.001 < np.abs(samples.points - exact.points).mean() < 0.01  # the same samples, moved by the noise
+    camera = scenario.observation(t, Sensing.CAMERA, settings, rng)
+    assert camera.obstacles == () and len(camera.points) > 20 and camera.speed_bound == scenario.speed_bound
+    for label in np.unique(camera.labels):
+        sphere = scenario.spheres[label].at(t)
+        d = np.linalg.norm(camera.points[camera.labels == label] - sphere.pose[:3, 3], axis=1) - sphere.size[0]
+        assert np.abs(d).max() < 0.01  # on the sphere's surface, up to the depth noise
+
+
+def test_bench_json_keys_and_plot_where_told(panda, sphere_model, tmp_path, monkeypatch):
+    """The rows carry success, reached and reached_and_free per controller and sensing; the plot goes where it is
+    told (or beside the JSON) and nothing is written into the working directory."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "work").mkdir()
+    monkeypatch.chdir(tmp_path / "work")
+    settings = ScenarioSettings(duration=0.2)
+    out = bench_reactive(
+        1, model=sphere_model, settings=settings, parked=1, plot_path=tmp_path / "p" / "runs.png", progress=False
+    )
+    for rows in [out["rows"], *out["sensed"].values()]:
+        for name in ("NEO", "NEO-SS"):
+            row = rows[name]
+            assert {"success", "reached", "reached_and_free", "no_reach", "step_ms_median", "step_ms_p95"} <= set(row)
+            assert 0 <= row["reached_and_free"] <= min(row["reached"], 1.0)
+    assert set(out["sensed"]) == {"samples", "camera"} and set(out["free_space"]) == {"NEO", "NEO-SS"}
+    assert out["scenarios"]["random"] == 1 and out["scenarios"]["parked"] == 1
+    assert (tmp_path / "p" / "runs.png").stat().st_size > 1000
+    json.dumps(out)
+    bench_reactive(
+        1,
+        model=sphere_model,
+        settings=settings,
+        parked=0,
+        sensing=(Sensing.SPHERES,),
+        json_path=tmp_path / "j" / "bench.json",
+        progress=False,
+    )
+    assert (tmp_path / "j" / "bench.png").is_file() and (tmp_path / "j" / "bench.json").is_file()
+    assert list((tmp_path / "work").iterdir()) == []

@@ -1,9 +1,17 @@
 """The reactive benchmark: NEO vs NEO-SS on the same moving-sphere scenarios (SDF-SC Fig. 7 and §IV-C).
 
-``bench_reactive`` runs both controllers on ``trials`` scenarios (seeds 0..trials-1) and writes JSON;
-``run_scenario_cli`` runs one scenario with one controller and writes its trajectory. Step times are
-the controller alone (kinematics, obstacle rows, QP) on one torch thread, as wall time and as the
-thread's CPU time (the honest number on a shared machine); the exact collision judge is not timed.
+``bench_reactive`` runs both controllers on ``trials`` scenarios (seeds 0..trials-1) plus ``parked``
+scenarios whose target an obstacle occupies (seeds 1000..), under each ``Sensing`` (exact spheres, noisy
+surface samples, a depth-camera cloud), and on the same start and target in free space; it returns (and
+writes) JSON and plots the distance and pose error of a few runs. ``run_scenario_cli`` runs one scenario
+with one controller and writes its trajectory. Step times are the controller alone (kinematics, obstacle
+rows, QP) on one torch thread, as wall time and as the thread's CPU time (the honest number on a shared
+machine); the exact collision judge and the sensing are not timed.
+
+Success as a user counts it: ``success`` = collision-free (no exact obstacle contact or self-collision) over
+all scenarios; ``reached`` = the summed pose error fell below the threshold within the duration, and
+``reached_and_free`` = both, over the scenarios where a collision-free reach exists (``reach_exists``: the
+parked ones, and any whose tool bodies at the target stay blocked to the end, are counted apart).
 """
 
 from __future__ import annotations
@@ -24,11 +32,12 @@ from ..learned.model import CollisionModel, load_model
 from ..reactive.controller import ControllerSettings, ReactiveController, build_servo
 from ..reactive.neo import build_neo
 from ..reactive.neoss import build_neoss
-from ..reactive.sim import RunResult, ScenarioSettings, make_scenario, simulate
+from ..reactive.sim import RunResult, Scenario, ScenarioSettings, Sensing, make_scenario, reach_exists, simulate
 from ..robot.arm import Robot
 from .common import machine
 
 CONTROLLERS = ("NEO", "NEO-SS")
+PARKED_SEEDS = 1000  # parked scenarios use seeds 1000, 1001, ...
 
 
 def _settings_dict(settings) -> dict:
@@ -37,23 +46,37 @@ def _settings_dict(settings) -> dict:
 
 
 def _controller(
-    name: str, robot: Robot, model: CollisionModel | None, settings: ControllerSettings
+    name: str,
+    robot: Robot,
+    model: CollisionModel | None,
+    settings: ControllerSettings,
+    sensing: Sensing = Sensing.SPHERES,
 ) -> ReactiveController:
     if name == "NEO":
-        return build_neo(robot, settings)
+        return build_neo(robot, settings, cloud=sensing is not Sensing.SPHERES)
     if name == "NEO-SS":
         return build_neoss(model if model is not None else load_model(robot), settings)
     raise InputError(f"controller '{name}' is not one of {CONTROLLERS}")
 
 
-def _summary(runs: list[RunResult]) -> dict:
-    """One controller's row: success = no collision (obstacle or self) over the whole run."""
+def _summary(runs: list[RunResult], exists: list[bool]) -> dict:
+    """One controller's row: success = no collision (obstacle or self) over the whole run, over all scenarios;
+    reached and reached_and_free over the scenarios where a reach exists (``exists``), the others apart."""
     wall = np.concatenate([r.step_ms for r in runs])
     cpu = np.concatenate([r.step_cpu_ms for r in runs])
     minima = np.array([r.clearance.min() for r in runs])
+    able = [r for r, e in zip(runs, exists) if e]
+    unable = [r for r, e in zip(runs, exists) if not e]
     return {
         "success": float(np.mean([r.success for r in runs])),
-        "reached": float(np.mean([r.reached for r in runs])),
+        "reached": float(np.mean([r.reached for r in able])) if able else None,
+        "reached_and_free": float(np.mean([r.reached and r.success for r in able])) if able else None,
+        "no_reach": {
+            "scenarios": len(unable),
+            "success": float(np.mean([r.success for r in unable])) if unable else None,
+            "seeds": [r.seed for r in unable],
+        },
+        "reach_time_median": float(np.median(times)) if (times := [r.reach_time for r in able if r.reached]) else None,
         "final_pose_error_median": float(np.median([r.final_error for r in runs])),
         "obstacle_collisions": int(sum(r.collided and not r.self_collided for r in runs)),
         "self_collisions": int(sum(r.self_collided for r in runs)),
@@ -66,38 +89,63 @@ def _summary(runs: list[RunResult]) -> dict:
         "min_distance_m_worst": float(minima.min()),
         "solver_failures": int(sum(r.solver_failures for r in runs)),
         "runs_with_solver_failures": int(sum(r.solver_failures > 0 for r in runs)),
+        "relaxed_steps": int(sum(r.relaxed_steps for r in runs)),
+        "runs_relaxed": int(sum(r.relaxed_steps > 0 for r in runs)),
         "collided_seeds": [r.seed for r in runs if r.collided],
+        "unreached_seeds": [r.seed for r, e in zip(runs, exists) if e and not r.reached],
     }
 
 
-def plot_distance(runs: dict[str, RunResult], path: str | Path, settings: ControllerSettings) -> Path:
-    """Exact minimum robot-obstacle distance over time for one scenario, one line per controller (Fig. 7a)."""
+def _free_summary(runs: list[RunResult], settings: ControllerSettings) -> dict:
+    """Free space (the same starts and targets, no obstacles): every target is reachable."""
+    times = [r.reach_time for r in runs if r.reached]
+    final = [r.pose_error[-1] for r in runs]
+    return {
+        "reached": float(np.mean([r.reached for r in runs])),
+        "collision_free": float(np.mean([r.success for r in runs])),
+        "reach_time_median": float(np.median(times)) if times else None,
+        "reach_time_max": float(np.max(times)) if times else None,
+        "final_pose_error_max": float(np.max(final)),
+        "unreached_seeds": [r.seed for r in runs if not r.reached],
+        "step_ms_median": float(np.median(np.concatenate([r.step_ms for r in runs]))),
+    }
+
+
+def plot_runs(
+    runs: dict[int, dict[str, RunResult]], path: str | Path, settings: ControllerSettings, titles: dict[int, str]
+) -> Path:
+    """The exact minimum robot-obstacle distance (top) and the summed pose error (bottom, log) over time for a
+    few scenarios (columns), one line per controller (Fig. 7a, with the reach it buys)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig, ax = plt.subplots(figsize=(6.4, 3.6), dpi=120)
-    for name, run in runs.items():
-        label = f"{name} ({'collided' if run.collided else 'no collision'})"
-        ax.plot(run.t, run.clearance, label=label)
-        if run.collided:
-            ax.plot(run.t[-1], run.clearance[-1], "x", color=ax.lines[-1].get_color())
-    ax.axhline(settings.obstacles.influence, color="grey", ls=":", lw=0.8, label="d_i")
-    ax.axhline(settings.obstacles.stop, color="grey", ls="--", lw=0.8, label="d_s")
-    ax.axhline(0.0, color="black", lw=0.8)
-    ax.set_xlabel("time (s)")
-    ax.set_ylabel("min distance to obstacles (m)")
-    ax.set_ylim(min(-0.01, min(r.clearance.min() for r in runs.values())), 1.25 * settings.obstacles.influence)
-    seed = next(iter(runs.values())).seed
-    ax.set_title(f"scenario {seed}: exact robot-obstacle distance")
-    ax.legend(fontsize=8)
+    columns = list(runs)
+    fig, axes = plt.subplots(2, len(columns), figsize=(4.2 * len(columns), 5.6), dpi=110, sharex=True, squeeze=False)
+    for c, seed in enumerate(columns):
+        top, bottom = axes[0, c], axes[1, c]
+        for name, run in runs[seed].items():
+            outcome = "reached" if run.reached else "not reached"
+            outcome = ("self-collision" if run.self_collided else "obstacle contact") if run.collided else outcome
+            (line,) = top.plot(run.t, np.minimum(run.clearance, 1.0), label=f"{name} ({outcome})")
+            bottom.semilogy(run.t, np.maximum(run.pose_error, 1e-5), color=line.get_color())
+            if run.collided:
+                top.plot(run.t[-1], run.clearance[-1], "x", color=line.get_color())
+        top.axhline(settings.obstacles.influence, color="grey", ls=":", lw=0.8, label="d_i")
+        top.axhline(settings.obstacles.stop, color="grey", ls="--", lw=0.8, label="d_s")
+        top.axhline(0.0, color="black", lw=0.8)
+        top.set_ylim(-0.02, 1.25 * settings.obstacles.influence)
+        top.set_title(titles.get(seed, f"scenario {seed}"), fontsize=9)
+        top.legend(fontsize=7)
+        bottom.axhline(settings.threshold, color="grey", ls="--", lw=0.8)
+        bottom.set_xlabel("time (s)")
+    axes[0, 0].set_ylabel("min distance to obstacles (m)")
+    axes[1, 0].set_ylabel("summed pose error (m + rad)")
     fig.tight_layout()
     save_figure(fig, path)
     plt.close(fig)
-    return path
+    return Path(path)
 
 
 def bench_reactive(
@@ -107,49 +155,97 @@ def bench_reactive(
     settings: ScenarioSettings | None = None,
     controller_settings: ControllerSettings | None = None,
     json_path: str | Path | None = None,
-    plot_path: str | Path | None = "docs/reactive_distance.png",
+    plot_path: str | Path | None = None,
+    parked: int = 5,
+    sensing: tuple[Sensing, ...] = tuple(Sensing),
     progress: bool = True,
 ) -> dict:
-    """NEO and NEO-SS on scenarios 0..trials-1; returns (and optionally writes) the benchmark JSON.
+    """NEO and NEO-SS on scenarios 0..trials-1 and ``parked`` parked ones, under each ``sensing``, and in free
+    space; returns the benchmark JSON, written to ``json_path`` when given.
 
-    ``model``: a CollisionModel, a model folder, or None for the shipped Panda model. The plotted
-    scenario is the first whose outcomes differ between the controllers, else scenario 0.
+    ``model``: a CollisionModel, a model folder, or None for the shipped Panda model. ``plot_path``: where the
+    distance / pose-error figure goes; None: beside ``json_path`` (same name, .png), or nowhere without one.
+    Plotted: scenario 0, the first whose outcomes differ between the controllers, and the first parked one.
     """
     if trials < 1:
         raise InputError(f"trials must be >= 1; got {trials}")
+    if parked < 0:
+        raise InputError(f"parked must be >= 0; got {parked}")
+    if not sensing:
+        raise InputError(f"sensing must name at least one of {[m.value for m in Sensing]}")
     torch.set_num_threads(1)
     settings = settings or ScenarioSettings()
     controller_settings = controller_settings or ControllerSettings()
+    if plot_path is None and json_path is not None:
+        plot_path = Path(json_path).with_suffix(".png")
     robot = model.robot if isinstance(model, CollisionModel) else Robot.load("panda")
     source = "given" if isinstance(model, CollisionModel) else str(model or "shipped (models/panda)")
     if not isinstance(model, CollisionModel):
         model = load_model(robot, folder=model)
     load_start = os.getloadavg()
     servo = build_servo(robot, controller_settings)
-    controllers = {name: _controller(name, robot, model, controller_settings) for name in CONTROLLERS}
-    runs: dict[str, list[RunResult]] = {name: [] for name in CONTROLLERS}
-    naive_hit, naive_reached = [], []
-    for seed in tqdm(range(trials), desc="reactive scenarios", disable=not progress):
-        scenario = make_scenario(robot, seed, servo, settings)
-        naive_hit.append(scenario.naive_collision_time is not None)
-        naive_reached.append(scenario.naive_reach_time is not None)
-        for name, controller in controllers.items():
-            runs[name].append(simulate(robot, controller, scenario, name, settings))
-    rows = {name: _summary(r) for name, r in runs.items()}
-    learned = controllers["NEO-SS"].limits[1]
-    differs = [i for i in range(trials) if len({runs[n][i].collided for n in CONTROLLERS}) > 1]
-    plot_seed = differs[0] if differs else 0
+    controllers = {
+        m: {name: _controller(name, robot, model, controller_settings, m) for name in CONTROLLERS} for m in sensing
+    }
+    free_controllers = {name: _controller(name, robot, model, controller_settings) for name in CONTROLLERS}
+    runs: dict[Sensing, dict[str, list[RunResult]]] = {m: {name: [] for name in CONTROLLERS} for m in sensing}
+    free: dict[str, list[RunResult]] = {name: [] for name in CONTROLLERS}
+    draws = [(seed, False) for seed in range(trials)] + [(PARKED_SEEDS + i, True) for i in range(parked)]
+    scenarios: list[Scenario] = []
+    exists: list[bool] = []
+    for seed, park in tqdm(draws, desc="reactive scenarios", disable=not progress):
+        scenario = make_scenario(robot, seed, servo, settings, parked=park)
+        scenarios.append(scenario)
+        exists.append(reach_exists(robot, scenario, settings, controller_settings.obstacles.stop))
+        for m in sensing:
+            for name in CONTROLLERS:
+                runs[m][name].append(simulate(robot, controllers[m][name], scenario, name, settings, m))
+        for name in CONTROLLERS:
+            free[name].append(simulate(robot, free_controllers[name], scenario.without_obstacles(), name, settings))
+    rows = {m: {name: _summary(r, exists) for name, r in runs[m].items()} for m in sensing}
+    first = sensing[0]
+    outcome = [{(runs[first][n][i].collided, runs[first][n][i].reached) for n in CONTROLLERS} for i in range(trials)]
+    differs = [i for i in range(trials) if len(outcome[i]) > 1]
+    columns = list(dict.fromkeys([0] + differs[:1] + ([trials] if parked else [])))
+    titles = {
+        i: f"scenario {scenarios[i].seed}" + (" (parked on the target)" if scenarios[i].parked else "") for i in columns
+    }
     if plot_path is not None:
-        plot_distance({n: runs[n][plot_seed] for n in CONTROLLERS}, plot_path, controller_settings)
+        lines = {
+            i: {
+                **{f"{n} ({first.value})": runs[first][n][i] for n in CONTROLLERS},
+                **(
+                    {"NEO-SS (camera)": runs[Sensing.CAMERA]["NEO-SS"][i]}
+                    if Sensing.CAMERA in sensing and first is not Sensing.CAMERA
+                    else {}
+                ),
+            }
+            for i in columns
+        }
+        plot_runs(lines, plot_path, controller_settings, titles)
+    learned = controllers[first]["NEO-SS"].limits[1]
     result = {
-        "rows": rows,
+        "rows": rows[first],
+        "sensing": first.value,
+        "sensed": {m.value: rows[m] for m in sensing if m is not first},
+        "free_space": {name: _free_summary(r, controller_settings) for name, r in free.items()},
+        "scenarios": {
+            "random": trials,
+            "parked": parked,
+            "reach_exists": int(sum(exists)),
+            "no_reach_seeds": [sc.seed for sc, e in zip(scenarios, exists) if not e],
+            "note": "no reach: from the naive arrival to the end a sphere stays within d_s of the tool bodies at the "
+            "target (every configuration reaching the target pose has them there)",
+        },
         "naive": {
-            "collided": float(np.mean(naive_hit)),
-            "reached": float(np.mean(naive_reached)),
-            "note": "the same QP without obstacle rows; spheres are aimed at its motion",
+            "collided": float(np.mean([sc.naive_collision_time is not None for sc in scenarios])),
+            "reached": float(np.mean([sc.naive_reach_time is not None for sc in scenarios])),
+            "note": "the same QP without obstacle rows, in free space; spheres are aimed at its motion",
         },
         "settings": {
             "trials": trials,
+            "parked": parked,
+            "sensing": [m.value for m in sensing],
             "scenario": _settings_dict(settings),
             "controller": _settings_dict(controller_settings),
             "model": {
@@ -160,12 +256,24 @@ def bench_reactive(
             },
             "neoss_rows": f"worst point per (body part, cluster): {learned.parts.radii.shape[1]} parts per body, "
             f"{learned.candidates} network evaluations per (part, cluster)",
+            "neo_cloud_rows": "the same worst points, the exact mesh distance (libigl AABB) in place of the network",
+            "sensings": {
+                "spheres": "NEO: exact primitives and velocities; NEO-SS: exact surface samples "
+                f"({settings.points_per_sphere} per sphere per step)",
+                "samples": f"surface samples, Gaussian noise of {settings.sample_noise} m per axis, both from points",
+                "camera": f"{settings.cameras} depth cameras {settings.camera_pixels[0]}x{settings.camera_pixels[1]} "
+                f"on a {settings.camera_radius} m circle at {settings.camera_height} m (noise 0.0005 z^2), "
+                "segmented per sphere, the arm not cast; both from points",
+            },
             "threads": torch.get_num_threads(),
-            "success": "no exact obstacle contact and no exact self-collision at any step of the run",
-            "reached": f"summed pose error below {controller_settings.threshold} within {settings.duration} s",
-            "step_time": "controller.step only (kinematics, rows, QP), excluding the exact judge",
+            "success": "no exact obstacle contact and no exact self-collision at any step of the run, all scenarios",
+            "reached": f"summed pose error below {controller_settings.threshold} (m + rad) within "
+            f"{settings.duration} s, over the scenarios where a reach exists",
+            "reached_and_free": "reached and collision-free, over the scenarios where a reach exists",
+            "step_time": "controller.step only (kinematics, rows, QP), excluding the exact judge and the sensing",
             "min_distance_m": "median over runs of each run's minimum exact clearance (worst: the minimum)",
-            "plot_seed": plot_seed,
+            "plot": str(plot_path) if plot_path is not None else None,
+            "plot_seeds": [scenarios[i].seed for i in columns],
         },
         "machine": {**machine(), "loadavg_start": load_start, "loadavg_end": os.getloadavg()},
     }
@@ -181,13 +289,19 @@ def run_scenario_cli(
     *,
     model: CollisionModel | str | Path | None = None,
     settings: ScenarioSettings | None = None,
+    sensing: Sensing | str = Sensing.SPHERES,
 ) -> int:
-    """Run scenario ``seed`` with ``controller`` ("NEO" or "NEO-SS"), write the trajectory JSON to ``out``.
+    """Run scenario ``seed`` with ``controller`` ("NEO" or "NEO-SS") seeing the obstacles as ``sensing``, write
+    the trajectory JSON to ``out``.
 
     Returns 0 when the run was collision-free, 1 when it collided (the JSON is written either way).
     """
     if controller not in CONTROLLERS:
         raise InputError(f"controller '{controller}' is not one of {CONTROLLERS}")
+    try:
+        sensing = Sensing(sensing)
+    except ValueError:
+        raise InputError(f"sensing '{sensing}' is not one of {[m.value for m in Sensing]}") from None
     torch.set_num_threads(1)
     settings = settings or ScenarioSettings()
     controller_settings = ControllerSettings()
@@ -195,7 +309,8 @@ def run_scenario_cli(
     if controller == "NEO-SS" and not isinstance(model, CollisionModel):
         model = load_model(robot, folder=model)
     scenario = make_scenario(robot, seed, build_servo(robot, controller_settings), settings)
-    run = simulate(robot, _controller(controller, robot, model, controller_settings), scenario, controller, settings)
+    built = _controller(controller, robot, model, controller_settings, sensing)
+    run = simulate(robot, built, scenario, controller, settings, sensing)
     Path(out).parent.mkdir(parents=True, exist_ok=True)
     run.save(out)
     return 1 if run.collided else 0

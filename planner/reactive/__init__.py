@@ -2,16 +2,17 @@
 
 Both controllers are one QP (``ReactiveController``) built once and assembled from small terms: the
 pose servo and manipulability objective (``tasks``), joint-limit and obstacle velocity dampers
-(``limits``, ``neo``, ``neoss``). ``sim`` draws and simulates moving-sphere scenarios, judged by the
-exact geometry; ``planner.bench.reactive`` compares the controllers.
+(``limits``, ``neo``, ``neoss``). ``sim`` draws and simulates moving-sphere scenarios, seen as exact
+spheres, noisy surface samples or a depth-camera cloud (``Sensing``) and judged by the exact geometry;
+``planner.bench.reactive`` compares the controllers.
 """
 
 from .configuration import ArmConfiguration
 from .controller import ControllerSettings, QPData, QPSolver, ReactiveController, StepResult, build_servo
 from .limits import Constraint, DamperSettings, JointLimitDamper, Limit, damper_constraint
-from .neo import ClosestPointObstacles, build_neo
+from .neo import ClosestPointObstacles, ExactCloudObstacles, build_neo
 from .neoss import LearnedObstacles, SelfCollisionDamper, SelfPenalty, WorstPoints, build_neoss
-from .sim import MovingSphere, RunResult, Scenario, ScenarioSettings, make_scenario, simulate
+from .sim import MovingSphere, RunResult, Scenario, ScenarioSettings, Sensing, make_scenario, reach_exists, simulate
 from .tasks import ManipulabilityTask, PoseTask, manipulability_and_gradient
 from .world import Observation
 
@@ -21,6 +22,7 @@ __all__ = [
     "Constraint",
     "ControllerSettings",
     "DamperSettings",
+    "ExactCloudObstacles",
     "JointLimitDamper",
     "LearnedObstacles",
     "Limit",
@@ -36,6 +38,7 @@ __all__ = [
     "ScenarioSettings",
     "SelfCollisionDamper",
     "SelfPenalty",
+    "Sensing",
     "StepResult",
     "WorstPoints",
     "build_neo",
@@ -44,5 +47,6 @@ __all__ = [
     "damper_constraint",
     "make_scenario",
     "manipulability_and_gradient",
+    "reach_exists",
     "simulate",
 ]

@@ -1,10 +1,14 @@
 """The reactive QP (NEO, Haviland & Corke 2021), built once as a CasADi ``conic`` problem and re-solved every step.
 
-Decision x = (qdot, delta) in R^(n+6). Minimise 1/2 x^T Q x + c^T x with Q = diag(lambda_q I_n, 1/e I_6)
-(e the summed pose error, so the slack grows dear as the target nears) and c = (-J_m, 0); subject to
-J_e qdot + delta = nu (the pose servo), the limits' rows G qdot <= h, |qdot| <= the velocity limits
-and |delta| <= the slack bound. The sparsity is fixed when the controller is built (6 equality rows
-plus each limit's ``max_rows``); unused rows get G = 0, h = +inf, so only numbers change per step.
+Decision x = (qdot, delta, r) in R^(n+7). Minimise 1/2 x^T Q x + c^T x with Q = diag(lambda_q I_n, 1/e I_6, w_r)
+(e the summed pose error, so the slack grows dear as the target nears) and c = (-J_m, 0, c_r); subject to
+J_e qdot + delta = nu (the pose servo), the limits' rows G qdot - r <= h, |qdot| <= the velocity limits,
+|delta| <= the slack bound and r >= 0. r relaxes every damper row at once, at a linear price c_r far above
+any multiplier the rows carry, so r = 0 whenever the rows can all be met (an exact penalty) and otherwise
+the QP moves with the least violation of the worst row instead of failing (dampers that demand retreats in
+opposing directions, between two obstacles). ``relaxation_cost = 0`` drops r: the rows are hard, as in NEO.
+The sparsity is fixed when the controller is built (6 equality rows plus each limit's ``max_rows``);
+unused rows get G = 0, h = +inf, so only numbers change per step.
 """
 
 from __future__ import annotations
@@ -37,15 +41,25 @@ class QPSolver(Enum):
 class ControllerSettings:
     """NEO's settings (the robotics-toolbox example's values unless noted) and the paper's damper values."""
 
-    gain: float = 1.0  # 1/s, pose servo gain (reference: 0.5-1.0)
+    gain: float = 2.0  # 1/s, pose servo gain above the knee (reference: 0.5-1.0; 2 halves the time to arrive)
+    gain_knee: float = 0.5  # summed error (m + rad) below which the gain grows as sqrt(knee / e) (0: constant)
+    max_gain: float = 10.0  # 1/s, cap of the grown gain (dt = 0.01 s: Euler steps stay monotone below 100)
     threshold: float = 0.01  # summed |pose error| (m + rad) below which the target is reached
     joint_weight: float = 0.01  # lambda_q, weight of qdot in Q
     min_error: float = 1e-3  # floor of e in the slack weight 1/e (keeps Q finite at the target)
-    manipulability_weight: float = 1.0  # c = -weight * J_m
+    # c = -weight * J_m (reference: 1). 3 keeps the arm off the singular configurations where a joint limit
+    # traps the servo short of a reachable target (1 of 50 free-space targets at 1; 0 of 55 at 3)
+    manipulability_weight: float = 3.0
+    # summed error (m + rad) below which the manipulability weight falls linearly to 0 (0: never, as in NEO, where
+    # it stalls the servo short of the target: the slack's pull, J^T delta / e, does not grow as e shrinks)
+    manipulability_fade: float = 1.0
     slack_bound: float = 10.0  # |delta| bound (m/s, rad/s)
+    relaxation_cost: float = 1e4  # c_r, linear price of the row relaxation r (0: hard rows, no r)
+    relaxation_weight: float = 1.0  # w_r, its quadratic weight (keeps Q positive definite)
     joints: DamperSettings = field(default_factory=lambda: DamperSettings(0.9, 0.05, 1.0))  # rad, rad, rad/s
     obstacles: DamperSettings = field(default_factory=lambda: DamperSettings(0.4, 0.02, 1.0))  # m, m, m/s (paper)
-    self_collision: DamperSettings = field(default_factory=lambda: DamperSettings(-0.01, -0.1, 1.0))  # P units
+    # SVM score minus its colliding threshold, score units and score / s (NEO-SS's self row, ``SelfCollisionDamper``)
+    self_collision: DamperSettings = field(default_factory=lambda: DamperSettings(3.0, -0.6, 5.0))
     obstacle_rows: int = 64  # fixed maximum number of obstacle rows (NEO: 16 moving Panda collision objects x 3)
     solver: QPSolver = QPSolver.QPOASES
 
@@ -54,9 +68,9 @@ class ControllerSettings:
 class QPData:
     """One step's QP: minimise 1/2 x^T diag(H) x + g^T x s.t. lba <= A x <= uba, lbx <= x <= ubx."""
 
-    H: np.ndarray  # (n + 6,) diagonal of Q
-    g: np.ndarray  # (n + 6,)
-    A: np.ndarray  # (6 + rows, n + 6): the servo equality, then each limit's rows in order
+    H: np.ndarray  # (nx,) diagonal of Q; nx = n + 6, plus 1 with the row relaxation
+    g: np.ndarray  # (nx,)
+    A: np.ndarray  # (6 + rows, nx): the servo equality, then each limit's rows in order
     lba: np.ndarray
     uba: np.ndarray
     lbx: np.ndarray
@@ -74,6 +88,7 @@ class StepResult:
     ok: bool  # False: the QP solve failed, the arm holds still, and the failure was counted
     status: str  # the solver's return status
     active_rows: int  # inequality rows with a finite bound
+    relaxation: float = 0.0  # r: how far the worst row was violated (its unit / s); 0 when all rows held
 
 
 class ReactiveController:
@@ -85,19 +100,24 @@ class ReactiveController:
         self.limits = list(limits)
         self.conf = ArmConfiguration(robot)
         s, n = self.settings, robot.n
-        self.pose_task = PoseTask(robot.tool_frame_id, s.gain, s.threshold)
+        self.pose_task = PoseTask(robot.tool_frame_id, s.gain, s.threshold, s.gain_knee, s.max_gain)
         self.manipulability = ManipulabilityTask(robot.tool_frame_id, s.manipulability_weight)
         self.rows = sum(limit.max_rows for limit in self.limits)
-        self._mask = np.zeros((6 + self.rows, n + 6), dtype=bool)
+        self.relaxed = s.relaxation_cost > 0
+        self.nx = n + 6 + int(self.relaxed)  # decision size
+        self._mask = np.zeros((6 + self.rows, self.nx), dtype=bool)
         self._mask[:, :n] = True
         self._mask[np.arange(6), n + np.arange(6)] = True
+        self._mask[6:, n + 6 :] = True  # the relaxation column
         rows, cols = np.nonzero(self._mask)
         self._a_sparsity = ca.Sparsity.triplet(*self._mask.shape, rows.tolist(), cols.tolist())
-        self._h_sparsity = ca.Sparsity.diag(n + 6)
+        self._h_sparsity = ca.Sparsity.diag(self.nx)
         self._messages = io.StringIO()
         self.solver = self._build_solver()
-        self.lbx = -np.concatenate([robot.velocity_limits, np.full(6, s.slack_bound)])
-        self.ubx = -self.lbx
+        self.lbx = -np.concatenate([robot.velocity_limits, np.full(6, s.slack_bound), np.zeros(int(self.relaxed))])
+        self.ubx = np.concatenate(
+            [robot.velocity_limits, np.full(6, s.slack_bound), np.full(int(self.relaxed), np.inf)]
+        )
         self.failures = 0  # solves that failed (the arm held still instead)
         self.steps = 0  # solves attempted
 
@@ -137,12 +157,22 @@ class ReactiveController:
         s, n = self.settings, self.robot.n
         error = self.pose_task.compute_error(self.conf)
         e = max(float(np.abs(error).sum()), s.min_error)
-        H = np.concatenate([np.full(n, s.joint_weight), np.full(6, 1.0 / e)])
-        g = np.concatenate([-s.manipulability_weight * self.manipulability.compute_gradient(self.conf), np.zeros(6)])
-        A = np.zeros((6 + self.rows, n + 6))
+        H = np.concatenate(
+            [np.full(n, s.joint_weight), np.full(6, 1.0 / e), np.full(int(self.relaxed), s.relaxation_weight)]
+        )
+        weight = s.manipulability_weight * (min(1.0, e / s.manipulability_fade) if s.manipulability_fade > 0 else 1.0)
+        g = np.concatenate(
+            [
+                -weight * self.manipulability.compute_gradient(self.conf),
+                np.zeros(6),
+                np.full(int(self.relaxed), s.relaxation_cost),
+            ]
+        )
+        A = np.zeros((6 + self.rows, self.nx))
         A[:6, :n] = self.pose_task.compute_jacobian(self.conf)
-        A[:6, n:] = np.eye(6)
-        nu = self.pose_task.gain * error
+        A[:6, n : n + 6] = np.eye(6)
+        A[6:, n + 6 :] = -1.0
+        nu = self.pose_task.twist(error)
         upper = np.full(6 + self.rows, np.inf)
         upper[:6] = nu
         row = 6
@@ -159,7 +189,7 @@ class ReactiveController:
         return QPData(H, g, A, lower, upper, self.lbx, self.ubx), error
 
     def solve(self, qp: QPData) -> tuple[np.ndarray, bool, str]:
-        """x (n + 6,), success, solver status. A failed solve is reported, never hidden."""
+        """x (nx,), success, solver status. A failed solve is reported, never hidden."""
         with contextlib.redirect_stdout(self._messages):  # qpOASES reports failures on stdout; the status says it
             sol = self.solver(
                 h=ca.DM(self._h_sparsity, qp.H),
@@ -187,9 +217,11 @@ class ReactiveController:
         if not ok:
             self.failures += 1
             self.reset()
-            x = np.zeros(n + 6)
+            x = np.zeros(self.nx)
         active = int(np.isfinite(qp.uba[6:]).sum())
-        return StepResult(x[:n], x[n:], error, self.pose_task.arrived(error), ok, status, active)
+        relaxation = float(x[n + 6]) if self.relaxed else 0.0
+        arrived = self.pose_task.arrived(error)
+        return StepResult(x[:n], x[n : n + 6], error, arrived, ok, status, active, relaxation)
 
 
 def build_servo(robot: Robot, settings: ControllerSettings | None = None) -> ReactiveController:

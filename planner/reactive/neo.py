@@ -10,13 +10,15 @@ Jacobian taken at the shape's origin; this is the consistent form.)
 from __future__ import annotations
 
 import coal
+import igl
 import numpy as np
 import pinocchio as pin
 
 from ..robot.arm import Robot
 from .configuration import ArmConfiguration
 from .controller import ControllerSettings, ReactiveController
-from .limits import Constraint, DamperSettings, JointLimitDamper, damper_constraint
+from .limits import Constraint, DamperSettings, JointLimitDamper, Limit, damper_constraint
+from .neoss import BodyParts, LearnedObstacles
 from .world import Observation
 
 
@@ -108,11 +110,86 @@ class ClosestPointObstacles:
         return damper_constraint(d, grad, rate, self.settings)
 
 
-def build_neo(robot: Robot, settings: ControllerSettings | None = None) -> ReactiveController:
-    """The NEO baseline: pose servo, manipulability, joint-limit dampers and exact closest-point obstacle rows."""
+class _NoPenalty:
+    """NEO has no self-collision term: P = 0."""
+
+    def __init__(self, n: int):
+        self._value = (0.0, np.zeros(n))
+
+    def __call__(self, q: np.ndarray) -> tuple[float, np.ndarray]:
+        return self._value
+
+
+class ExactCloudObstacles(LearnedObstacles):
+    """NEO's obstacle rows from a point cloud: eq. 14 with the exact distance from each body's collision meshes
+    to the points in place of the learned d_k, so the two controllers differ only in the distance they use.
+
+    The worst point per (body part, cluster) is found as NEO-SS finds it (part spheres rank the points, the
+    ``candidates`` best per part and cluster are measured), here by libigl AABB trees built once per body, in
+    the body frame, over all its meshes (the Panda hand's mesh and its eight finger boxes); the distance is
+    unsigned (a point inside a body is a collision already) and its gradient in the point is the unit vector
+    from the closest surface point. The rows are -dd/dq qdot <= xi (d - d_s) / (d_i - d_s) - v_p, as NEO-SS's:
+    a cloud carries no velocities, only the speed bound.
+    """
+
+    def __init__(
+        self, robot: Robot, settings: DamperSettings, max_rows: int, parts: BodyParts | None = None, candidates: int = 8
+    ):
+        self.model = None
+        self.robot = robot
+        self.settings = settings
+        self.max_rows = max_rows
+        self.penalty = _NoPenalty(robot.n)
+        self.candidates = candidates
+        self._moving = np.flatnonzero([j >= 0 for j in robot.chain.body_joint])
+        self.parts = parts or BodyParts.build(robot)
+        self._centres = self.parts.centres[self._moving]
+        self._radii = self.parts.radii[self._moving]
+        self._meshes, self._trees = [], []
+        for k in self._moving:
+            V, F, offset = [], [], 0
+            for vertices, faces in robot.geometry.components[k]:
+                V.append(vertices)
+                F.append(faces + offset)
+                offset += len(vertices)
+            V, F = np.ascontiguousarray(np.vstack(V)), np.ascontiguousarray(np.vstack(F))
+            tree = igl.AABB()
+            tree.init(V, F)
+            self._meshes.append((V, F))
+            self._trees.append(tree)
+
+    def _closest(self, i: int, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Distance (m,) and closest surface points (m, 3) of body-frame points p (m, 3) to moving body i."""
+        V, F = self._meshes[i]
+        sq, _, closest = self._trees[i].squared_distance(V, F, np.ascontiguousarray(p, dtype=np.float64))
+        return np.sqrt(np.ravel(sq)), np.reshape(closest, (-1, 3))
+
+    def body_distances(self, p_body: np.ndarray, valid: np.ndarray, index: np.ndarray) -> np.ndarray:
+        out = np.full(valid.shape, np.inf)
+        for i in np.flatnonzero(valid.any(1)):
+            used = np.flatnonzero(valid[i])
+            _, first, inverse = np.unique(index[i, used], return_index=True, return_inverse=True)
+            out[i, used] = self._closest(i, p_body[i, used[first]])[0][inverse]
+        return out
+
+    def body_gradients(self, p_body: np.ndarray, b: np.ndarray, g: np.ndarray) -> np.ndarray:
+        out = np.zeros((len(b), 3))
+        for i in np.unique(b):
+            rows = np.flatnonzero(b == i)
+            p = p_body[i, g[rows]]
+            d, closest = self._closest(i, p)
+            out[rows] = (p - closest) / np.maximum(d, 1e-9)[:, None]
+        return out
+
+
+def build_neo(robot: Robot, settings: ControllerSettings | None = None, cloud: bool = False) -> ReactiveController:
+    """The NEO baseline: pose servo, manipulability, joint-limit dampers and exact obstacle rows: closest points
+    to the exact primitives (``cloud=False``, the paper's NEO) or to the points of a cloud (``cloud=True``)."""
     settings = settings or ControllerSettings()
-    limits = [
-        JointLimitDamper(robot.lower, robot.upper, settings.joints),
-        ClosestPointObstacles(robot, settings.obstacles, settings.obstacle_rows),
-    ]
+    rows: Limit = (
+        ExactCloudObstacles(robot, settings.obstacles, settings.obstacle_rows)
+        if cloud
+        else ClosestPointObstacles(robot, settings.obstacles, settings.obstacle_rows)
+    )
+    limits = [JointLimitDamper(robot.lower, robot.upper, settings.joints), rows]
     return ReactiveController(robot, limits, settings)

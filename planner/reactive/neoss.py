@@ -28,23 +28,33 @@ from .world import Observation
 
 
 class SelfPenalty:
-    """P(S(q)) and dP/dq (n,) of a model's self-collision SVM, cached for the last q (both limits need it)."""
+    """P(S(q)) and dP/dq (n,) of a model's self-collision SVM, and the score S with dS/dq, cached for the last q
+    (the obstacle rows and the self row both need them)."""
 
     def __init__(self, model: CollisionModel):
         self.selfcollision = model.selfcollision
         self.n = model.robot.n
         self._q: np.ndarray | None = None
         self._value: tuple[float, np.ndarray] = (0.0, np.zeros(self.n))
+        self._score: tuple[float, np.ndarray] = (np.inf, np.zeros(self.n))
 
-    def __call__(self, q: np.ndarray) -> tuple[float, np.ndarray]:
-        if self.selfcollision is None:
-            return 0.0, np.zeros(self.n)
-        if self._q is None or not np.array_equal(q, self._q):
+    def _update(self, q: np.ndarray) -> None:
+        if self.selfcollision is not None and (self._q is None or not np.array_equal(q, self._q)):
             s, ds = self.selfcollision.score_and_gradient(q)
             value = float(self.selfcollision.penalty(s)[0])
             self._value = (value, self.selfcollision.penalty_derivative(s)[0] * ds[0])
+            self._score = (float(s[0]), ds[0])
             self._q = q.copy()
+
+    def __call__(self, q: np.ndarray) -> tuple[float, np.ndarray]:
+        self._update(q)
         return self._value
+
+    def score(self, q: np.ndarray) -> tuple[float, np.ndarray]:
+        """S(q) - the SVM's colliding threshold (< 0: the SVM says colliding) and dS/dq (n,); inf without an SVM."""
+        self._update(q)
+        offset = self.selfcollision.threshold if self.selfcollision is not None else 0.0
+        return self._score[0] - offset, self._score[1]
 
 
 @dataclass(frozen=True)
@@ -109,6 +119,7 @@ class LearnedObstacles:
         candidates: int = 8,
     ):
         self.model = model
+        self.robot = model.robot
         self.settings = settings
         self.max_rows = max_rows
         self.penalty = penalty
@@ -125,9 +136,21 @@ class LearnedObstacles:
         full[self._moving] = x
         return torch.as_tensor(full, dtype=self.model.dtype, device=self.model.device)
 
+    def body_distances(self, p_body: np.ndarray, valid: np.ndarray, index: np.ndarray) -> np.ndarray:
+        """(B, M) distance of body-frame points (B, M, 3) to their moving body (the learned d_k). ``valid`` (B, M)
+        marks the points whose value is used and ``index`` (B, M) their cloud indices (repeats are one point);
+        the network evaluates all of them in one batch."""
+        with torch.no_grad():
+            return self.model.net(self._tensor(p_body)).cpu().numpy().astype(np.float64)[self._moving]
+
+    def body_gradients(self, p_body: np.ndarray, b: np.ndarray, g: np.ndarray) -> np.ndarray:
+        """(m, 3) gradient of that distance in the point, body frame, at the points p_body[b, g] of (B, M, 3)."""
+        _, g_body = value_and_gradient(self.model.net, self._tensor(p_body))
+        return g_body.cpu().numpy().astype(np.float64)[self._moving][b, g]
+
     def worst_points(self, conf: ArmConfiguration, points: np.ndarray, labels: np.ndarray) -> WorstPoints:
         """Worst points of the cloud (N, 3) m with cluster labels (N,) at the configuration of ``conf``."""
-        model, d_i, n = self.model, self.settings.influence, self.model.robot.n
+        d_i, n = self.settings.influence, self.robot.n
         empty = WorstPoints(np.zeros(0, dtype=int), np.zeros((0, 3)), np.zeros(0), np.zeros((0, n)))
         if len(points) == 0:
             return empty
@@ -153,23 +176,21 @@ class LearnedObstacles:
         top = np.stack(top).reshape(C, B, P, s).transpose(1, 2, 0, 3).reshape(B, P * C, s)
         valid = np.stack(valid).reshape(C, B, P, s).transpose(1, 2, 0, 3).reshape(B, P * C, s)
         p_body = (points[top.reshape(B, -1)] - t[:, None]) @ R  # (B, P C s, 3): R^T (p - t)
-        with torch.no_grad():
-            value = model.net(self._tensor(p_body)).cpu().numpy().astype(np.float64)[self._moving]
-            value = np.where(valid, value.reshape(B, P * C, s) + pen, np.inf)
-            slot = value.argmin(2)  # (B, P C)
-            rows, cols = np.arange(B)[:, None], np.arange(P * C)[None]
-            D, index = value[rows, cols, slot], top[rows, cols, slot]  # (B, P C): each group's worst point
-            b, g = np.nonzero(d_i > D)
-            # parts of one body often share a winner: one row per (body, point)
-            _, first = np.unique(b * len(points) + index[b, g], return_index=True)
-            b, g = b[first], g[first]
-            keep = np.argsort(D[b, g])[: self.max_rows]
-            b, g = b[keep], g[keep]
-            if len(b) == 0:
-                return empty
-            winners = p_body.reshape(B, P * C, s, 3)[rows, cols, slot]
-            _, g_body = value_and_gradient(model.net, self._tensor(winners))
-        g_body = g_body.cpu().numpy().astype(np.float64)[self._moving][b, g]
+        value = self.body_distances(p_body, valid.reshape(B, -1), top.reshape(B, -1))
+        value = np.where(valid, value.reshape(B, P * C, s) + pen, np.inf)
+        slot = value.argmin(2)  # (B, P C)
+        rows, cols = np.arange(B)[:, None], np.arange(P * C)[None]
+        D, index = value[rows, cols, slot], top[rows, cols, slot]  # (B, P C): each group's worst point
+        b, g = np.nonzero(d_i > D)
+        # parts of one body often share a winner: one row per (body, point)
+        _, first = np.unique(b * len(points) + index[b, g], return_index=True)
+        b, g = b[first], g[first]
+        keep = np.argsort(D[b, g])[: self.max_rows]
+        b, g = b[keep], g[keep]
+        if len(b) == 0:
+            return empty
+        winners = p_body.reshape(B, P * C, s, 3)[rows, cols, slot]
+        g_body = self.body_gradients(winners, b, g)
         bodies, index = self._moving[b], index[b, g]
         g_world = (R[b] @ g_body[..., None])[..., 0]
         J = conf.point_jacobians(bodies, points[index])  # (m, 3, n)
@@ -181,7 +202,15 @@ class LearnedObstacles:
 
 
 class SelfCollisionDamper:
-    """One row from the self-collision penalty: -dP/dq qdot <= xi (P - P_s) / (P_i - P_s), P = P(S(q)) in [-1, 0]."""
+    """One row from the self-collision SVM: -dS/dq qdot <= xi (s - s_s) / (s_i - s_s), s = S(q) - threshold.
+
+    The damper acts on the score itself, not on P(S): P is flat (above -0.001) down to scores where the SVM
+    already says colliding (P(threshold) is about -2e-5 for the shipped Panda SVM), so a damper on P wakes up
+    only inside the colliding region, too late to stop the arm (contacts at P = -0.003 and -0.015 were seen).
+    On the score, s_i = +3 and s_s = -0.6 span about 8 cm to 2 cm of exact self distance for the Panda SVM
+    (random contacts: 95 % below s = -2.0, but a hand sliding past link 0 was in contact at s = -0.95; the
+    lowest start or goal score of the scenarios: s = -0.39, so every target stays reachable).
+    """
 
     max_rows = 1
 
@@ -190,7 +219,7 @@ class SelfCollisionDamper:
         self.settings = settings
 
     def compute_qp_inequalities(self, conf: ArmConfiguration, world: Observation) -> Constraint:
-        value, grad = self.penalty(conf.q)
+        value, grad = self.penalty.score(conf.q)
         return damper_constraint(np.array([value]), grad[None], np.zeros(1), self.settings)
 
 

@@ -4,15 +4,20 @@ A scenario: the arm servos from a start configuration to a reachable tool pose (
 collision-free configuration) while 1-3 spheres fly at it. Each sphere is aimed so that it would hit
 the arm along the naive motion (the same QP without obstacle rows): its centre passes through a
 point on an arm body at the instant the naive motion reaches it. Spheres start 0.5-1.0 m from that
-point and never pass near the shoulder (links 0-2), which cannot dodge. Controllers see the spheres
-as surface point clouds (re-sampled every step) with a known speed bound, or, for NEO, as exact
-primitives with their velocities. Nothing here names a robot's bodies: any arm's model works.
+point and never pass near the shoulder (links 0-2), which cannot dodge. A parked scenario has one
+sphere sitting on the target's tool bodies throughout: no collision-free reach exists.
+
+What the controllers see (``Sensing``): the exact primitives with their velocities (NEO) or their exact
+surface samples (NEO-SS), re-sampled every step; noisy surface samples; or the cloud of a simulated
+depth-camera rig (``planner.world.camera``), segmented per sphere. Clouds come with a known speed bound.
+Nothing here names a robot's bodies: any arm's model works.
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from enum import Enum
 from pathlib import Path
 
 import numpy as np
@@ -22,9 +27,18 @@ import trimesh
 from ..errors import InputError
 from ..files import write_json
 from ..robot.arm import Robot
+from ..world.camera import DepthCamera, camera_rig, capture_cloud
 from ..world.obstacle import Obstacle
 from .controller import ReactiveController
 from .world import Observation
+
+
+class Sensing(Enum):
+    """How the controllers see the spheres."""
+
+    SPHERES = "spheres"  # NEO: exact primitives and velocities; NEO-SS: exact surface samples
+    SAMPLES = "samples"  # surface samples with Gaussian noise, both controllers from the points
+    CAMERA = "camera"  # the cloud of a depth-camera rig, both controllers from the points
 
 
 @dataclass(frozen=True)
@@ -48,24 +62,48 @@ class ScenarioSettings:
     shoulder: int = 3  # the first bodies of the chain (Panda: link0-2) cannot move out of the way
     aim_bodies: tuple[str, ...] | None = None  # bodies the spheres are aimed at; None: all after the shoulder
     attempts: int = 1000  # draws allowed for the configurations and for each sphere before giving up
+    sample_noise: float = 0.005  # m, standard deviation of the noise on surface samples (Sensing.SAMPLES)
+    cameras: int = 4  # depth cameras on a circle around the workspace (Sensing.CAMERA)
+    # the rig sees every sphere within d_i of the arm's start or target with >= 10 points (245 of 245 checks)
+    camera_pixels: tuple[int, int] = (128, 96)  # width, height of each camera
+    camera_center: tuple[float, float, float] = (0.2, 0.0, 0.6)  # m, what the rig looks at
+    camera_radius: float = 1.6  # m, the rig circle's radius
+    camera_height: float = 1.2  # m, the cameras' height
+    camera_fov: float = 80.0  # degrees, horizontal field of view
 
     @property
     def steps(self) -> int:
         return round(self.duration / self.dt)
 
+    def camera_rig(self) -> list[DepthCamera]:
+        width, height = self.camera_pixels
+        return camera_rig(
+            self.camera_center,
+            self.camera_radius,
+            self.camera_height,
+            count=self.cameras,
+            width=width,
+            height=height,
+            fov=self.camera_fov,
+        )
+
 
 @dataclass(frozen=True)
 class MovingSphere:
-    """A sphere moving at constant velocity: centre(t) = centre + velocity t."""
+    """A sphere at constant velocity until ``stop`` (s), then at rest: centre(t) = centre + velocity min(t, stop)."""
 
     centre: np.ndarray  # (3,) m at t = 0
     velocity: np.ndarray  # (3,) m/s
     radius: float  # m
+    stop: float = np.inf  # s
 
     def at(self, t: float) -> Obstacle:
         pose = np.eye(4)
-        pose[:3, 3] = self.centre + self.velocity * t
+        pose[:3, 3] = self.centre + self.velocity * min(t, self.stop)
         return Obstacle("sphere", (self.radius,), pose, "moving sphere")
+
+    def velocity_at(self, t: float) -> np.ndarray:
+        return self.velocity if t < self.stop else np.zeros(3)
 
 
 @dataclass(frozen=True)
@@ -80,20 +118,62 @@ class Scenario:
     aims: tuple[str, ...]  # body each sphere was aimed at
     naive_collision_time: float | None  # s, when the naive motion first collides (None: never)
     naive_reach_time: float | None  # s, when the naive motion reaches the target (None: not within the duration)
+    parked: bool = False  # the first sphere comes to rest on the target's tool bodies
 
     def obstacles_at(self, t: float) -> list[Obstacle]:
         return [s.at(t) for s in self.spheres]
 
-    def observe(self, t: float, count: int, rng: np.random.Generator) -> Observation:
-        """What the controllers see at time t: exact spheres and velocities, and fresh surface samples."""
+    @property
+    def speed_bound(self) -> float:
+        """m/s, the fastest sphere's speed: the bound a point-cloud controller is given."""
+        return max((float(np.linalg.norm(s.velocity)) for s in self.spheres), default=0.0)
+
+    def observe(self, t: float, count: int, rng: np.random.Generator, noise: float = 0.0) -> Observation:
+        """What the controllers see at time t: exact spheres and velocities, and fresh surface samples
+        (``count`` per sphere, each moved by Gaussian noise of ``noise`` m per axis)."""
         obstacles = self.obstacles_at(t)
         v = rng.normal(size=(len(obstacles), count, 3))
         v /= np.linalg.norm(v, axis=2, keepdims=True)
-        points = np.concatenate([o.pose[:3, 3] + o.size[0] * u for o, u in zip(obstacles, v)]).reshape(-1, 3)
+        points = (
+            np.zeros((0, 3))
+            if not obstacles
+            else np.concatenate([o.pose[:3, 3] + o.size[0] * u for o, u in zip(obstacles, v)])
+        )
+        if noise > 0:
+            points = points + rng.normal(scale=noise, size=points.shape)
         labels = np.repeat(np.arange(len(obstacles)), count)
-        velocities = np.array([s.velocity for s in self.spheres]).reshape(-1, 3)
-        speed = float(np.linalg.norm(velocities, axis=1).max()) if len(velocities) else 0.0
-        return Observation(tuple(obstacles), velocities, points, labels, speed)
+        velocities = np.array([s.velocity_at(t) for s in self.spheres]).reshape(-1, 3)
+        return Observation(tuple(obstacles), velocities, points, labels, self.speed_bound)
+
+    def capture(self, t: float, cameras: list[DepthCamera], seed: int) -> Observation:
+        """The depth-camera rig's cloud at time t (no exact primitives), each point labelled with the sphere whose
+        surface is nearest (the segmentation a tracker would give). The arm is not cast: it neither occludes the
+        spheres nor needs filtering out (an ideal self filter)."""
+        obstacles = self.obstacles_at(t)
+        points = capture_cloud(cameras, obstacles, seed=seed)
+        if len(obstacles) and len(points):
+            centres = np.array([o.pose[:3, 3] for o in obstacles])
+            radii = np.array([o.size[0] for o in obstacles])
+            labels = np.argmin(np.linalg.norm(points[:, None] - centres[None], axis=2) - radii[None], axis=1)
+        else:
+            labels = np.zeros(len(points), dtype=int)
+        return Observation(points=points, labels=labels, speed_bound=self.speed_bound)
+
+    def observation(
+        self, t: float, sensing: Sensing, settings: ScenarioSettings, rng: np.random.Generator, cameras=None
+    ) -> Observation:
+        """What the controllers see at time t under ``sensing`` (``cameras``: the rig, for Sensing.CAMERA)."""
+        if sensing is Sensing.CAMERA:
+            return self.capture(t, cameras if cameras is not None else settings.camera_rig(), int(rng.integers(2**31)))
+        noise = settings.sample_noise if sensing is Sensing.SAMPLES else 0.0
+        world = self.observe(t, settings.points_per_sphere, rng, noise)
+        if sensing is Sensing.SAMPLES:  # the points only
+            return Observation(points=world.points, labels=world.labels, speed_bound=world.speed_bound)
+        return world
+
+    def without_obstacles(self) -> Scenario:
+        """The same start and target in free space."""
+        return replace(self, spheres=(), aims=(), naive_collision_time=None)
 
 
 @dataclass
@@ -115,6 +195,9 @@ class RunResult:
     solver_failures: int
     step_ms: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (S - 1,) controller wall time per step
     step_cpu_ms: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (S - 1,) its thread CPU time
+    pose_error: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (S,) summed |pose error| (m + rad)
+    relaxed_steps: int = 0  # steps whose QP had to relax its rows (they could not all be met)
+    sensing: str = Sensing.SPHERES.value
 
     @property
     def success(self) -> bool:
@@ -136,6 +219,9 @@ class RunResult:
             "within_limits": self.within_limits,
             "solver_failures": self.solver_failures,
             "step_ms_median": float(np.median(self.step_ms)) if len(self.step_ms) else None,
+            "pose_error": self.pose_error.round(6).tolist(),
+            "relaxed_steps": self.relaxed_steps,
+            "sensing": self.sensing,
         }
 
     def save(self, path: str | Path) -> Path:
@@ -174,7 +260,7 @@ def _base_clear(robot: Robot, q: np.ndarray, sphere: MovingSphere, settings: Sce
     """The sphere's whole path keeps ``base_clearance`` from the shoulder bodies at q (exact, on 5 cm steps)."""
     length = np.linalg.norm(sphere.velocity) * settings.duration
     t = np.linspace(0.0, settings.duration, max(2, int(length / 0.05) + 1))
-    path = sphere.centre + t[:, None] * sphere.velocity
+    path = sphere.centre + np.minimum(t, sphere.stop)[:, None] * sphere.velocity
     poses = robot.body_poses(q)
     for k in range(settings.shoulder):
         T = poses[k]
@@ -200,10 +286,46 @@ def first_collision(robot: Robot, Q: np.ndarray, spheres: tuple[MovingSphere, ..
     return None
 
 
+def tool_bodies(robot: Robot) -> list[int]:
+    """Bodies rigid with the tool frame: the target pose fixes them, whatever configuration reaches it."""
+    joint = robot.model.frames[robot.tool_frame_id].parentJoint - 1
+    return [k for k, j in enumerate(robot.chain.body_joint) if j == joint]
+
+
+def target_clearance(robot: Robot, scenario: Scenario, settings: ScenarioSettings) -> np.ndarray:
+    """(S + 1,) m, exact clearance between the spheres and the tool bodies at the target, at every step."""
+    t = np.arange(settings.steps + 1) * settings.dt
+    poses = robot.body_poses(scenario.q_goal)
+    out = np.full(len(t), np.inf)
+    for sphere in scenario.spheres:
+        path = sphere.centre + np.minimum(t, sphere.stop)[:, None] * sphere.velocity
+        for k in tool_bodies(robot):
+            T = poses[k]
+            d = robot.geometry.body_distance(k, (path - T[:3, 3]) @ T[:3, :3]) - sphere.radius
+            out = np.minimum(out, d)
+    return out
+
+
+def reach_exists(robot: Robot, scenario: Scenario, settings: ScenarioSettings, clearance: float) -> bool:
+    """False when no collision-free reach exists: from the naive motion's arrival (t = 0 if it never arrives) to the
+    end, some sphere stays within ``clearance`` (the obstacle dampers' stop distance) of the tool bodies at the
+    target, which every configuration reaching the target pose shares (an obstacle parked on the target)."""
+    start = round((scenario.naive_reach_time or 0.0) / settings.dt)
+    return bool((target_clearance(robot, scenario, settings)[start:] >= clearance).any())
+
+
 def make_scenario(
-    robot: Robot, seed: int, servo: ReactiveController, settings: ScenarioSettings | None = None
+    robot: Robot,
+    seed: int,
+    servo: ReactiveController,
+    settings: ScenarioSettings | None = None,
+    parked: bool = False,
 ) -> Scenario:
-    """A deterministic scenario for ``seed``; ``servo`` (``build_servo``) gives the naive motion spheres aim at."""
+    """A deterministic scenario for ``seed``; ``servo`` (``build_servo``) gives the naive motion spheres aim at.
+
+    ``parked``: the first sphere sits still, from the start to the end, with its centre on the surface of the
+    tool bodies at the target, so no collision-free reach exists; the others are drawn as usual.
+    """
     settings = settings or ScenarioSettings()
     aim_bodies = _aim_bodies(robot, settings)
     rng = np.random.default_rng([seed, 0])
@@ -221,20 +343,25 @@ def make_scenario(
     target = robot.frame_pose(q_goal)
     Q, naive_reach = naive_motion(robot, servo, q_start, target, settings)
     spheres, aims = [], []
-    for _ in range(rng.integers(1, settings.max_spheres + 1)):
+    tool = [robot.bodies[k] for k in tool_bodies(robot)]
+    for i in range(rng.integers(1, settings.max_spheres + 1)):
+        park = parked and i == 0
         for _ in range(settings.attempts):
             radius = rng.uniform(*settings.radius)
             speed = rng.uniform(*settings.speed)
             distance = rng.uniform(*settings.distance)
             step = min(round(distance / speed / settings.dt), settings.steps)
-            body = str(rng.choice(aim_bodies))
+            body = str(rng.choice(tool if park else aim_bodies))
             k = robot.bodies.index(body)
             point, _ = trimesh.sample.sample_surface(robot.bodies_info[k].mesh, 1, seed=int(rng.integers(2**31)))
-            T = robot.body_poses(Q[step])[k]
+            T = robot.body_poses(q_goal if park else Q[step])[k]
             aim = T[:3, :3] @ point[0] + T[:3, 3]
             direction = rng.normal(size=3)
             direction /= np.linalg.norm(direction)
-            sphere = MovingSphere(aim - distance * direction, speed * direction, radius)
+            if park:
+                sphere = MovingSphere(aim, np.zeros(3), radius, 0.0)
+            else:
+                sphere = MovingSphere(aim - distance * direction, speed * direction, radius)
             start = robot.geometry.obstacle_clearance(q_start, [sphere.at(0.0)])
             if start >= settings.start_clearance and _base_clear(robot, q_start, sphere, settings):
                 break
@@ -252,6 +379,7 @@ def make_scenario(
         tuple(aims),
         first_collision(robot, Q, spheres, settings.dt),
         naive_reach,
+        parked,
     )
 
 
@@ -261,22 +389,26 @@ def simulate(
     scenario: Scenario,
     name: str,
     settings: ScenarioSettings | None = None,
+    sensing: Sensing = Sensing.SPHERES,
 ) -> RunResult:
     """Run ``controller`` on ``scenario``: q += qdot dt, the exact judge at every step, stop at the first collision.
 
-    The step time is the controller's ``step`` alone (kinematics, obstacle rows, QP), not the judge.
+    The controller sees the spheres as ``sensing`` says (``Scenario.observation``); the judge always uses the
+    exact spheres. The step time is the controller's ``step`` alone (kinematics, obstacle rows, QP), not the
+    judge nor the sensing.
     """
     settings = settings or ScenarioSettings()
     rng = np.random.default_rng([scenario.seed, 1])  # the point-cloud stream: the same for every controller
+    cameras = settings.camera_rig() if sensing is Sensing.CAMERA else None
     controller.reset()
     controller.set_target(scenario.target)
     failures0 = controller.failures
     q = scenario.q_start.copy()
-    ts, qs, clear, wall, cpu = [], [], [], [], []
+    ts, qs, clear, wall, cpu, errors = [], [], [], [], [], []
     collided = self_hit = False
     reach_time = None
-    error = np.zeros(6)
     within = True
+    relaxed = 0
     for i in range(settings.steps + 1):
         t = i * settings.dt
         ts.append(t)
@@ -284,17 +416,18 @@ def simulate(
         clear.append(robot.geometry.obstacle_clearance(q, scenario.obstacles_at(t)))
         self_hit = robot.geometry.in_self_collision(q)
         within &= bool(np.all((q >= robot.lower) & (q <= robot.upper)))
-        if clear[-1] <= 0 or self_hit:
-            collided = True
+        if clear[-1] <= 0 or self_hit or i == settings.steps:
+            collided = clear[-1] <= 0 or self_hit
+            controller.conf.update(q)
+            errors.append(float(np.abs(controller.pose_task.compute_error(controller.conf)).sum()))
             break
-        if i == settings.steps:
-            break
-        world = scenario.observe(t, settings.points_per_sphere, rng)
+        world = scenario.observation(t, sensing, settings, rng, cameras)
         w0, c0 = time.perf_counter(), time.thread_time()
         result = controller.step(q, world)
         cpu.append(time.thread_time() - c0)
         wall.append(time.perf_counter() - w0)
-        error = result.error
+        errors.append(float(np.abs(result.error).sum()))
+        relaxed += result.relaxation > 1e-6
         if result.arrived and reach_time is None:
             reach_time = t
         q = q + settings.dt * result.qdot
@@ -309,9 +442,12 @@ def simulate(
         ts[-1] if collided else None,
         reach_time is not None,
         reach_time,
-        float(np.abs(error).sum()),
+        errors[-1],
         within,
         controller.failures - failures0,
         1e3 * np.array(wall),
         1e3 * np.array(cpu),
+        np.array(errors),
+        relaxed,
+        sensing.value,
     )

@@ -16,11 +16,23 @@ class PoseTask:
     The rotation error is the rotation vector (log map), not the reference code's roll-pitch-yaw.
     """
 
-    def __init__(self, frame_id: int, gain: float, threshold: float):
+    def __init__(self, frame_id: int, gain: float, threshold: float, knee: float = 0.0, max_gain: float = np.inf):
         self.frame_id = frame_id
         self.gain = gain  # 1/s
         self.threshold = threshold  # summed |e| (m + rad) below which the target counts as reached
+        self.knee = knee  # summed |e| below which the gain grows as sqrt(knee / |e|) (0: a constant gain)
+        self.max_gain = max_gain  # 1/s, cap of the grown gain
         self.target = pin.SE3.Identity()
+
+    def twist(self, error: np.ndarray) -> np.ndarray:
+        """(6,) nu = k(|e|) e: k = gain above the knee, gain sqrt(knee / |e|) below it (at most max_gain), |e| the
+        summed error. A constant gain closes the last centimetre as exp(-gain t), the slowest part of the motion;
+        the square-root law closes the error below the knee in finite time, 2 sqrt(knee) / gain."""
+        e = float(np.abs(error).sum())
+        k = self.gain
+        if 0.0 < e < self.knee:
+            k = min(self.gain * np.sqrt(self.knee / e), max(self.max_gain, self.gain))
+        return k * error
 
     def set_target(self, T_world_target: np.ndarray) -> None:
         """Target pose (4, 4), world-from-tool."""
