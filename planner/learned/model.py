@@ -12,7 +12,6 @@ torch (CUDA, or any device and activation); the tests hold them equal.
 from __future__ import annotations
 
 import logging
-import threading
 from functools import cached_property
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -115,7 +114,6 @@ class CollisionModel:
                 ancestors[k, j] = True
                 j = chain.parents[j]
         self.ancestors = ancestors  # (K, n) bool: body k moves with joint j (the chain rule's mask)
-        self._scratch = threading.local()  # Pinocchio data per thread (``body_frames``)
 
     def to(self, device=None, dtype=None, backend: str | None = None) -> CollisionModel:
         """The same model on another device, in another precision or with another backend."""
@@ -139,9 +137,7 @@ class CollisionModel:
         None, None; float64 NumPy. Pinocchio, on scratch data of the calling thread's own (one configuration:
         27 us, where ``Robot.batch_kinematics`` takes 121 us for a batch of one, measured)."""
         robot = self.robot
-        data = getattr(self._scratch, "data", None)
-        if data is None:
-            data = self._scratch.data = robot.model.createData()
+        data = robot.data  # the calling thread's own (``Robot.data``)
         pin.forwardKinematics(robot.model, data, q)
         poses = np.empty((robot.K, 4, 4))
         for k, body in enumerate(robot.bodies_info):

@@ -11,9 +11,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from ...errors import ModelError
-from .activations import ACTIVATIONS, activation, mlp
-from .weights import SPHERE_EPS, SdfWeights, check_arrays
+from .activations import activation, mlp
+from .weights import SPHERE_EPS, SdfWeights
 
 
 class LinkSDF(torch.nn.Module):
@@ -68,24 +67,19 @@ class LinkSDF(torch.nn.Module):
     @classmethod
     def from_weights(cls, weights: SdfWeights) -> LinkSDF:
         """The torch module of checked plain weights (``planner.learned.sdf.weights``)."""
-        return cls.from_arrays(weights.arrays, weights.act_name)
-
-    @classmethod
-    def from_arrays(cls, arrays: dict[str, np.ndarray], act: str, where: str = "arrays") -> LinkSDF:
-        """The networks stored by ``to_arrays``; a ``ModelError`` naming ``where`` unless ``check_arrays`` accepts
-        them (sizes inferred from the arrays themselves) and ``act`` is a known activation."""
-        if act not in ACTIVATIONS:
-            raise ModelError(f"{where}: activation {act!r} is not one of {tuple(ACTIVATIONS)}")
-        W0, centre = np.asarray(arrays.get("W0", np.empty(0))), np.asarray(arrays.get("centre", np.empty(0)))
-        layers = sum(1 for k in arrays if k[:1] == "W" and k[1:].isdigit()) - 1
-        hidden = W0.shape[2] if W0.ndim == 3 else 0
-        check_arrays(arrays, len(centre) if centre.ndim else 0, hidden, layers, where, "the arrays' own sizes")
-        net = cls(arrays["centre"], arrays["radius"], arrays["scale"], hidden, layers, act)
+        arrays, layers = weights.arrays, weights.layers
+        net = cls(arrays["centre"], arrays["radius"], arrays["scale"], weights.hidden, layers, weights.act_name)
         with torch.no_grad():
             for i in range(layers + 1):
                 net.weights[i].copy_(torch.as_tensor(arrays[f"W{i}"]))
                 net.biases[i].copy_(torch.as_tensor(arrays[f"b{i}"]))
         return net
+
+    @classmethod
+    def from_arrays(cls, arrays: dict[str, np.ndarray], act: str, where: str = "arrays") -> LinkSDF:
+        """The networks stored by ``to_arrays``; a ``ModelError`` naming ``where`` unless ``SdfWeights`` accepts
+        them (sizes inferred from the arrays themselves, ``act`` a known activation)."""
+        return cls.from_weights(SdfWeights(arrays, act, where))
 
 
 class FrozenSDF:
