@@ -44,6 +44,11 @@ ROBOTS: dict[str, RobotSpec] = {
         "example-robot-data/robots/ur_description/srdf/ur5_joint_limited_robot.srdf",
         tool_frame="tool0",
     ),
+    "xarm7": RobotSpec(
+        "example-robot-data/robots/xarm_description/urdf/xarm7.urdf",
+        "example-robot-data/robots/xarm_description/srdf/xarm7.srdf",
+        tool_frame="link_eef",
+    ),
 }
 
 

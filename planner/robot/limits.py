@@ -4,6 +4,7 @@
   rad/s^3 (Franka Control Interface, "Robot and interface specifications", joint space limits).
 - ur5: acceleration 3.14 rad/s^2 and jerk 100 rad/s^3 for every joint: this project's conservative choice
   (Universal Robots publish joint speeds but no per-joint acceleration or jerk limits).
+- xarm7: the UR5's conservative choice (3.14 rad/s^2, 100 rad/s^3), for the same reason.
 
 The URDF velocities are the manufacturers' (Panda: 2.175 / 2.61 rad/s). A user with other figures passes
 them (``TimingOptions.acceleration`` / ``.jerk``), or scales the table (``vel_scale``, ``acc_scale``).
@@ -27,6 +28,11 @@ TABLE: dict[str, dict] = {
         "acceleration": (3.14,) * 6,
         "jerk": (100.0,) * 6,
         "source": "chosen (Universal Robots publish no per-joint acceleration or jerk limits)",
+    },
+    "xarm7": {
+        "acceleration": (3.14,) * 7,
+        "jerk": (100.0,) * 7,
+        "source": "chosen (the xArm7's URDF gives 3.14 rad/s per joint and no acceleration or jerk limits)",
     },
 }
 
