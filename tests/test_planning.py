@@ -218,6 +218,24 @@ def test_a_goal_in_a_shelf_is_backed_out_before_the_seed(panda):
     assert free.shape == (1, panda.n)
 
 
+def test_a_retreat_holds_the_tool_orientation_out_of_a_deep_bay(panda):
+    """bookshelf_small 0005: the goal's hand sits 6 mm inside a bay; turning while backing out (a position-only
+    retreat) met a wall within 6 steps on every axis, and RRTConnect then took seconds. Held upright it gets out."""
+    from planner.planning.seed import retreat
+    from planner.world.scene import load_mbm_family
+
+    p = load_mbm_family(problems_dir() / "motionbenchmaker" / "bookshelf_small_panda")[4]
+    checker = PathChecker(panda, p.scene.obstacles)
+    assert checker.clearance(p.goal) < 0.007
+    path = retreat(panda, p.goal, checker.seed_valid, checker.clear_by)
+    assert len(path) > 2 and checker.clearance(path[-1]) >= 0.025 and all(checker.seed_valid(q) for q in path)
+    import pinocchio as pin
+
+    R0 = panda.frame_pose(path[0])[:3, :3]  # the tool frame's
+    turned = max(np.linalg.norm(pin.log3(R0.T @ panda.frame_pose(q)[:3, :3])) for q in path)
+    assert turned < np.radians(2.0)  # the hand backs out without turning (a position-only retreat: 4 degrees)
+
+
 def test_min_clearance_is_an_exact_value_on_the_path(panda):
     p = load_problems(problems_dir() / "complex.yaml")[0]
     result = planner.solve(p.start, p.goal, robot=p.robot, scene=p.scene)

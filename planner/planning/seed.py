@@ -101,7 +101,8 @@ def retreat(
     most: float = 0.15,
 ) -> np.ndarray:
     """(k, n) joint path from q (first row) backing the tool out of a tight spot: straight along one of its own
-    axes (-z first: out of a grasp), in ``step`` m of tool motion by damped least squares, while every state is
+    axes (-z first: out of a grasp) with its orientation held (a hand that turns as it backs out meets the walls
+    of a shelf bay within millimetres), in ``step`` m of tool motion by damped least squares, while every state is
     valid, until nothing is within ``want`` (m) of the robot (``clear_by(q, want)``, a cheap boolean query) or
     ``most`` m are travelled. The first axis that gets there wins; just [q] when q already has ``want`` of room or
     no axis gets it.
@@ -113,11 +114,14 @@ def retreat(
     model, data, fid = robot.model, robot.data, robot.tool_frame_id
     for axis, sign in ((2, -1.0), (2, 1.0), (0, -1.0), (0, 1.0), (1, -1.0), (1, 1.0)):
         path, x = [q.copy()], q.copy()
+        pin.framesForwardKinematics(model, data, q)
+        held = data.oMf[fid].rotation.copy()
         for _ in range(int(round(most / step))):
             pin.computeJointJacobians(model, data, x)
-            J = pin.getFrameJacobian(model, data, fid, pin.LOCAL_WORLD_ALIGNED)[:3]
-            v = sign * step * pin.updateFramePlacement(model, data, fid).rotation[:, axis]
-            x = np.clip(x + J.T @ np.linalg.solve(J @ J.T + 1e-6 * np.eye(3), v), robot.lower, robot.upper)
+            J = pin.getFrameJacobian(model, data, fid, pin.LOCAL_WORLD_ALIGNED)  # (6, n): translation, rotation
+            R = pin.updateFramePlacement(model, data, fid).rotation
+            v = np.r_[sign * step * R[:, axis], pin.log3(held @ R.T)]  # the step, and back to the held orientation
+            x = np.clip(x + J.T @ np.linalg.solve(J @ J.T + 1e-6 * np.eye(6), v), robot.lower, robot.upper)
             if not is_valid(x):
                 break
             path.append(x.copy())

@@ -44,6 +44,9 @@ class PlanOptions:
     # values (2.5 cm cells, r + 1 cm, 1.5 cm, floor r + 3 mm) planned 10-20 % faster on MBM 0001-0003 but let
     # 1 of 45 surface-cloud paths on 0004-0010 touch a true surface between samples: kept conservative
     cloud_floor: float = 0.005  # m beyond r: the learned clearance asked wherever the seed ran closer
+    cloud_max_iter: int = 10  # IPOPT iterations per trust-region round with a cloud: its rounds stop at the
+    # budget a little short of IPOPT's tolerance whatever the budget (the rounds accept within 1 mm); 10 instead
+    # of 20 planned MBM 0001-0003 from 2k/m^2 surface clouds in 0.84 s median instead of 0.97 s, none lost
     self_filter: bool = True  # remove the cloud points on the robot at the start configuration
     self_filter_padding: float = 0.02  # m
     timing: TimingOptions = field(default_factory=TimingOptions)  # the executed trajectory: spline, limits, rate
@@ -53,6 +56,8 @@ class PlanOptions:
             raise InputError(f"seed_validity must be 'exact' or 'learned'; got {self.seed_validity!r}")
         if self.cloud_radius is not None and not (np.isfinite(self.cloud_radius) and self.cloud_radius >= 0):
             raise InputError(f"cloud_radius must be None (estimate) or a length >= 0 in m; got {self.cloud_radius}")
+        if not (isinstance(self.cloud_max_iter, int) and self.cloud_max_iter >= 1):
+            raise InputError(f"cloud_max_iter must be an int >= 1 (IPOPT iterations); got {self.cloud_max_iter!r}")
         for name in ("cloud_cell", "cloud_clearance", "cloud_ramp", "cloud_floor", "self_filter_padding"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value >= (0 if name != "cloud_cell" else 1e-4)):
@@ -273,7 +278,8 @@ class _Attempts:
             ramp=max(settings.ramp, options.cloud_ramp),
             # the seed keeps no margin: without a floor at r the rows could never ask more than it had
             floor=None if settings.floor is None else max(settings.floor, self.radius + options.cloud_floor),
-            extra_locations=settings.extra_locations + ends,
+            end_locations=settings.end_locations + ends,
+            max_iter=min(settings.max_iter, options.cloud_max_iter),
         )
 
     def optimise_and_repair(self, raw: np.ndarray) -> PlanResult | None:

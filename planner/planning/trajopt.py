@@ -68,7 +68,10 @@ class TrajOptSettings:
     min_gain: float = 0.03  # stop when an accepted round lowers the cost by less than this fraction
     max_time: float = 4.0  # s: no new round starts after this
     trust_region: float = 0.15  # rad per joint and waypoint, the first round's region (see ``solve``)
-    extra_locations: tuple[float, ...] = ()  # taus (waypoint units) constrained besides waypoints and midpoints
+    extra_locations: tuple[float, ...] = ()  # taus (waypoint units) where an exact check failed: constrained
+    # besides waypoints and midpoints, with eps raised above the initial trajectory's distance there (push away)
+    end_locations: tuple[float, ...] = ()  # taus constrained besides the others at the ordinary eps (a cloud's
+    # certificate near the endpoints)
     temperature: float | None = 0.001  # m: soft-minimum rows per (location, body); None: a row per point
     rows: RowsBackend = "numpy"  # "numpy" (``TrajectoryRows``) or "casadi" (the twin's expressions): same values
 
@@ -260,6 +263,11 @@ class TrajectoryOptimiser:
     def _min_distance(self, q: np.ndarray) -> float:
         return float(self._per_body(q).min()) if len(self.cloud) else np.inf
 
+    def _locations(self, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(L,) taus and (L, n) configurations of every constrained location of trajectory Q (T, n)."""
+        s = self.settings
+        return _location_configs(Q, s.midpoints, s.extra_locations + s.end_locations)
+
     def eps(self, taus: np.ndarray) -> np.ndarray:
         """(L,) required clearance at each location: eps, shrunk towards the endpoints."""
         s, T = self.settings, self.settings.waypoints
@@ -272,7 +280,7 @@ class TrajectoryOptimiser:
         """Grow the active set at trajectory Q (T, n): (the set, the worst clearance shortfall (m) of all points,
         whether some location's self-collision verdict is violated outside the set's S rows)."""
         s = self.settings
-        taus, configs = _location_configs(Q, s.midpoints, s.extra_locations)
+        taus, configs = self._locations(Q)
         eps = self.eps(taus)
         active = {} if active is None else {key: val.copy() for key, val in active.items()}
         worst, verdict = 0.0, False
@@ -321,7 +329,7 @@ class TrajectoryOptimiser:
         steps, steps_jac = steps_fn(x, self.start, self.goal)
         lbg, ubg = [np.full(2 * (T - 1), -np.inf)], [np.tile([s.step_max**2, s.ee_step_max**2], T - 1)]
         rows = {"collision": 0, "self": 0, "step": T - 1, "ee_step": T - 1}
-        taus = _location_configs(Q0, s.midpoints, s.extra_locations)[0]
+        taus = self._locations(Q0)[0]
         eps = self.eps(taus)
         if s.rows == "numpy":
             rows_fn, lb_rows = self._numpy_rows(T, taus, eps, active, steps_fn, rows)
@@ -456,10 +464,10 @@ class TrajectoryOptimiser:
         active, worst, verdict = self.select(Q0)
         if s.floor is not None:  # where Q0 runs closer than eps, ask only that it keep its distance (or floor)
             self.cap = np.maximum(self.last_min - s.slack, s.floor)
-            taus = _location_configs(Q0, s.midpoints, s.extra_locations)[0]
+            taus = self._locations(Q0)[0]
             extra = np.isin(taus, np.round(s.extra_locations, 6))  # where the exact check failed: push away
             self.cap[extra] = np.maximum(self.last_min[extra] + s.floor, s.floor)
-            eps = self.eps(_location_configs(Q0, s.midpoints, s.extra_locations)[0])
+            eps = self.eps(taus)
             worst = float(np.max(eps - self.last_min, initial=0.0))
         current_worst, current_verdict = worst, verdict
         tol = s.shortfall  # m
