@@ -6,12 +6,11 @@ import time
 from dataclasses import dataclass, field, replace
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from .. import validate
 from ..errors import InputError
 from ..learned.model import CollisionModel, shared_model, warn_if_no_selfcollision
-from ..world.cloud import estimate_radius, filter_robot, voxel_downsample, within_reach
+from ..world.cloud import estimate_radius, filter_robot, point_tree, voxel_downsample, within_reach
 from ..world.scene import Scene, as_scene, surface_area
 from .result import PlanResult, path_cost
 from .seed import SeedSettings, plan_joint_path, resample, retreat
@@ -359,7 +358,7 @@ def _prepare_cloud(robot, cloud: np.ndarray, start: np.ndarray, options: PlanOpt
     cloud = cloud[reach]
     if len(cloud) == 0:
         return cloud, 0.0, cloud, None
-    tree = cKDTree(cloud)
+    tree = point_tree(cloud)
     radius = estimate_radius(cloud, tree=tree) if given is None else float(given)
     info["cloud_radius"] = radius
     info["cloud_radius_source"] = "estimated" if given is None else "given"
