@@ -136,3 +136,22 @@ def test_plan_over_a_problem_file_on_two_workers_writes_the_in_process_plans(tmp
         differ = sorted(k for k in here[name].keys() | there[name].keys() if here[name].get(k) != there[name].get(k))
         assert not differ, f"{name}: {differ} differ ({here[name]['status']} here, {there[name]['status']} on workers)"
     assert "local Dask cluster, 2 worker process(es)" in capsys.readouterr().err
+
+
+def test_reactive_bench_on_a_cluster_gives_the_in_process_rows(cluster):
+    """``bench reactive``: one scenario per task; every row but the step times is the in-process one."""
+    from planner.bench.reactive import bench_reactive
+    from planner.reactive.sim import ScenarioSettings, Sensing
+
+    def run():
+        out = bench_reactive(
+            2, settings=ScenarioSettings(duration=0.2), parked=1, sensing=(Sensing.SPHERES,), progress=False
+        )
+        rows = {name: {k: v for k, v in row.items() if "_ms" not in k} for name, row in out["rows"].items()}
+        free = {name: {k: v for k, v in row.items() if "_ms" not in k} for name, row in out["free_space"].items()}
+        return rows, free, out["scenarios"], out["naive"]
+
+    here = run()
+    with parallel.where(cluster=cluster):
+        there = run()
+    assert here == there

@@ -16,16 +16,18 @@ parked ones, and any whose tool bodies at the target stay blocked to the end, ar
 
 from __future__ import annotations
 
+import functools
 import json
 import os
+import threading
 from dataclasses import asdict
 from enum import Enum
 from pathlib import Path
 
 import numpy as np
 import torch
-from tqdm.auto import tqdm
 
+from .. import parallel
 from ..errors import InputError
 from ..files import save_figure, write_json
 from ..learned.model import CollisionModel, load_model
@@ -148,6 +150,61 @@ def plot_runs(
     return Path(path)
 
 
+@functools.lru_cache(maxsize=4)
+def _worker_model(folder: str | None) -> CollisionModel:
+    """The Panda model (shipped, or from ``folder``), once per process."""
+    return load_model(Robot.load("panda"), folder=folder)
+
+
+_CONTROLLERS: dict = {}  # per process: (model id, settings, sensing) -> (controllers, free-space ones, servo)
+_CONTROLLERS_LOCK = threading.Lock()
+
+
+def _controllers(model: CollisionModel, settings: ControllerSettings, sensing: tuple[Sensing, ...]) -> tuple:
+    """({sensing: {name: controller}}, {name: free-space controller}, servo), built once per process and model.
+    Each run starts with ``controller.reset()``, so a reused controller runs a scenario as a new one would."""
+    key = (id(model), settings, sensing)
+    with _CONTROLLERS_LOCK:
+        if key not in _CONTROLLERS:
+            while len(_CONTROLLERS) >= 4:  # a model sent with each task arrives as a new object each time
+                _CONTROLLERS.pop(next(iter(_CONTROLLERS)))
+            robot = model.robot
+            _CONTROLLERS[key] = (
+                {m: {name: _controller(name, robot, model, settings, m) for name in CONTROLLERS} for m in sensing},
+                {name: _controller(name, robot, model, settings) for name in CONTROLLERS},
+                build_servo(robot, settings),
+                model,  # keeps id(model) from being reused while the entry lives
+            )
+        return _CONTROLLERS[key]
+
+
+def _scenario_task(
+    seed: int,
+    park: bool,
+    model_ref: CollisionModel | str | None,
+    settings: ScenarioSettings,
+    controller_settings: ControllerSettings,
+    sensing: tuple[Sensing, ...],
+) -> tuple[Scenario, bool, dict, dict]:
+    """One scenario (a task, here or on a Dask worker): (scenario, whether a reach exists, {sensing: {controller:
+    run}}, {controller: free-space run})."""
+    torch.set_num_threads(1)
+    model = model_ref if isinstance(model_ref, CollisionModel) else _worker_model(model_ref)
+    robot = model.robot
+    controllers, free_controllers, servo, _ = _controllers(model, controller_settings, sensing)
+    scenario = make_scenario(robot, seed, servo, settings, parked=park)
+    exists = reach_exists(robot, scenario, settings, controller_settings.obstacles.stop)
+    runs = {
+        m: {name: simulate(robot, controllers[m][name], scenario, name, settings, m) for name in CONTROLLERS}
+        for m in sensing
+    }
+    free = {
+        name: simulate(robot, free_controllers[name], scenario.without_obstacles(), name, settings)
+        for name in CONTROLLERS
+    }
+    return scenario, exists, runs, free
+
+
 def bench_reactive(
     trials: int = 50,
     *,
@@ -178,30 +235,21 @@ def bench_reactive(
     controller_settings = controller_settings or ControllerSettings()
     if plot_path is None and json_path is not None:
         plot_path = Path(json_path).with_suffix(".png")
-    robot = model.robot if isinstance(model, CollisionModel) else Robot.load("panda")
-    source = "given" if isinstance(model, CollisionModel) else str(model or "shipped (models/panda)")
-    if not isinstance(model, CollisionModel):
-        model = load_model(robot, folder=model)
+    given, folder = isinstance(model, CollisionModel), None if isinstance(model, CollisionModel) else model
+    source = "given" if given else str(model or "shipped (models/panda)")
+    model = model if given else _worker_model(None if folder is None else str(folder))
     load_start = os.getloadavg()
-    servo = build_servo(robot, controller_settings)
-    controllers = {
-        m: {name: _controller(name, robot, model, controller_settings, m) for name in CONTROLLERS} for m in sensing
-    }
-    free_controllers = {name: _controller(name, robot, model, controller_settings) for name in CONTROLLERS}
-    runs: dict[Sensing, dict[str, list[RunResult]]] = {m: {name: [] for name in CONTROLLERS} for m in sensing}
-    free: dict[str, list[RunResult]] = {name: [] for name in CONTROLLERS}
     draws = [(seed, False) for seed in range(trials)] + [(PARKED_SEEDS + i, True) for i in range(parked)]
-    scenarios: list[Scenario] = []
-    exists: list[bool] = []
-    for seed, park in tqdm(draws, desc="reactive scenarios", disable=not progress):
-        scenario = make_scenario(robot, seed, servo, settings, parked=park)
-        scenarios.append(scenario)
-        exists.append(reach_exists(robot, scenario, settings, controller_settings.obstacles.stop))
-        for m in sensing:
-            for name in CONTROLLERS:
-                runs[m][name].append(simulate(robot, controllers[m][name], scenario, name, settings, m))
-        for name in CONTROLLERS:
-            free[name].append(simulate(robot, free_controllers[name], scenario.without_obstacles(), name, settings))
+    # one scenario per task: in-process by default, on Dask workers inside ``planner.parallel.where``; a given
+    # CollisionModel travels with its tasks, a model folder is loaded once per worker
+    model_ref = model if given else (None if folder is None else str(folder))
+    tasks = [(seed, park, model_ref, settings, controller_settings, sensing) for seed, park in draws]
+    results = parallel.current().map(_scenario_task, tasks, desc="reactive scenarios", progress=progress)
+    scenarios = [scenario for scenario, _, _, _ in results]
+    exists = [exist for _, exist, _, _ in results]
+    runs = {m: {name: [r[2][m][name] for r in results] for name in CONTROLLERS} for m in sensing}
+    free = {name: [r[3][name] for r in results] for name in CONTROLLERS}
+    controllers = _controllers(model, controller_settings, sensing)[0]
     rows = {m: {name: _summary(r, exists) for name, r in runs[m].items()} for m in sensing}
     first = sensing[0]
     outcome = [{(runs[first][n][i].collided, runs[first][n][i].reached) for n in CONTROLLERS} for i in range(trials)]
