@@ -53,7 +53,7 @@ def clik(
     damping_matrix = damping * np.eye(6)
     q = q0.copy()
     for i in range(max_iter):
-        pin.computeJointJacobians(model, data, q)  # FK and all joint Jacobians in one pass
+        pin.computeJointJacobians(model, data, robot.pin_q(q))  # FK and all joint Jacobians in one pass
         oMf = pin.updateFramePlacement(model, data, fid)
         iMd = oMf.actInv(oMdes)
         if (
@@ -64,7 +64,7 @@ def clik(
         err = pin.log6(iMd).vector
         J = -pin.Jlog6(iMd.inverse()) @ pin.getFrameJacobian(model, data, fid, pin.LOCAL)  # LOCAL, like log6
         v = -J.T @ np.linalg.solve(J @ J.T + damping_matrix, err)
-        q = np.clip(pin.integrate(model, q, v), robot.lower, robot.upper)
+        q = np.clip(q + v, robot.limit_lower, robot.limit_upper)  # pin.integrate, in one angle per joint
     return q, False, max_iter
 
 

@@ -138,7 +138,7 @@ class CollisionModel:
         27 us, where ``Robot.batch_kinematics`` takes 121 us for a batch of one, measured)."""
         robot = self.robot
         data = robot.data  # the calling thread's own (``Robot.data``)
-        pin.forwardKinematics(robot.model, data, q)
+        pin.forwardKinematics(robot.model, data, robot.pin_q(q))
         poses = np.empty((robot.K, 4, 4))
         for k, body in enumerate(robot.bodies_info):
             poses[k] = pin.updateFramePlacement(robot.model, data, body.frame_id).homogeneous

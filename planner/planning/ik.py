@@ -614,7 +614,7 @@ class IKSolver:
         s = self.settings
         err = np.full(6, np.inf)
         for _ in range(s.projection_steps + 1):
-            pin.computeJointJacobians(model, data, q)  # FK and all joint Jacobians in one pass
+            pin.computeJointJacobians(model, data, robot.pin_q(q))  # FK and all joint Jacobians in one pass
             iMd = pin.updateFramePlacement(model, data, fid).actInv(oMdes)
             err = pin.log6(iMd).vector
             if np.linalg.norm(err) < 1e-6:

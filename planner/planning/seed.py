@@ -114,10 +114,10 @@ def retreat(
     for axis, sign in ((2, -1.0), (2, 1.0), (0, -1.0), (0, 1.0), (1, -1.0), (1, 1.0)):
         path, x = [q.copy()], q.copy()
         for _ in range(int(round(most / step))):
-            pin.computeJointJacobians(model, data, x)
+            pin.computeJointJacobians(model, data, robot.pin_q(x))
             J = pin.getFrameJacobian(model, data, fid, pin.LOCAL_WORLD_ALIGNED)[:3]
             v = sign * step * pin.updateFramePlacement(model, data, fid).rotation[:, axis]
-            x = np.clip(x + J.T @ np.linalg.solve(J @ J.T + 1e-6 * np.eye(3), v), robot.lower, robot.upper)
+            x = np.clip(x + J.T @ np.linalg.solve(J @ J.T + 1e-6 * np.eye(3), v), robot.limit_lower, robot.limit_upper)
             if not is_valid(x):
                 break
             path.append(x.copy())

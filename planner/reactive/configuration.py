@@ -35,7 +35,7 @@ class ArmConfiguration:
     def update(self, q: np.ndarray) -> None:
         """Recompute everything at q (n,) rad; q is trusted (validated by the caller)."""
         self.q = np.array(q, dtype=float)
-        pin.computeJointJacobians(self.model, self.data, self.q)
+        pin.computeJointJacobians(self.model, self.data, self.robot.pin_q(self.q))
         pin.updateFramePlacements(self.model, self.data)
         self.body_poses = np.array([self.data.oMf[b.frame_id].homogeneous for b in self.robot.bodies_info])
         self._jacobians.clear()

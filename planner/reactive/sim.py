@@ -232,7 +232,7 @@ def self_distance(robot: Robot, q: np.ndarray) -> float:
     """Exact minimum distance (m) over the SRDF-filtered self-collision pairs (coal; a few ms)."""
     geometry = robot.geometry
     data = robot.model.createData()
-    pin.computeDistances(robot.model, data, geometry.self_model, geometry.self_data, q)
+    pin.computeDistances(robot.model, data, geometry.self_model, geometry.self_data, robot.pin_q(q))
     return float(min(r.min_distance for r in geometry.self_data.distanceResults))
 
 

@@ -94,7 +94,11 @@ class Robot:
             raise RobotError(f"locked joints {unknown} are not in {urdf.name}; joints: {list(full.names)[1:]}")
         q_lock = pin.neutral(full)
         for joint, value in locked.items():
-            q_lock[full.joints[full.getJointId(joint)].idx_q] = value
+            locked_joint = full.joints[full.getJointId(joint)]
+            if locked_joint.nq == 2:  # continuous: (cos, sin)
+                q_lock[locked_joint.idx_q : locked_joint.idx_q + 2] = np.cos(value), np.sin(value)
+            else:
+                q_lock[locked_joint.idx_q] = value
         lock_ids = [full.getJointId(j) for j in locked]
         try:
             self.model, self.collision_model = pin.buildReducedModel(full, collision, lock_ids, q_lock)
@@ -105,11 +109,25 @@ class Robot:
         self.urdf_path, self.srdf_path = urdf, srdf
         self.locked = dict(locked)
         self.joint_names: list[str] = list(self.model.names)[1:]
-        self.n: int = self.model.nq
-        if self.model.nq != self.model.nv:
-            raise RobotError(f"{urdf.name} has joints with nq != nv (continuous joints); not supported")
-        self.lower = np.array(self.model.lowerPositionLimit, dtype=float)
-        self.upper = np.array(self.model.upperPositionLimit, dtype=float)
+        self.n: int = self.model.nv  # one angle (rad) or length (m) per joint, continuous joints included
+        joints = [self.model.joints[j] for j in range(1, self.model.njoints)]
+        for name, joint in zip(self.joint_names, joints):
+            if joint.nv != 1 or joint.nq not in (1, 2) or (joint.nq == 2 and "RevoluteUnbounded" not in _kind(joint)):
+                raise RobotError(
+                    f"joint '{name}' of {urdf.name} is {joint.shortname()} (nq={joint.nq}, nv={joint.nv}); only 1-dof "
+                    "revolute, prismatic and continuous joints are supported"
+                )
+        self._idx_q = np.array([joint.idx_q for joint in joints])  # joint order = v order (a serial tree)
+        self.continuous: np.ndarray = np.array([joint.nq == 2 for joint in joints])
+        """(n,) bool: the continuous (unbounded revolute) joints, whose angle Pinocchio holds as (cos, sin)."""
+        lower = np.array(self.model.lowerPositionLimit, dtype=float)[self._idx_q]
+        upper = np.array(self.model.upperPositionLimit, dtype=float)[self._idx_q]
+        # sampling and normalising ranges: a continuous joint spans one turn
+        self.lower = np.where(self.continuous, -np.pi, lower)
+        self.upper = np.where(self.continuous, np.pi, upper)
+        # the limits that bind (validation, clipping, certification): none on a continuous joint
+        self.limit_lower = np.where(self.continuous, -np.inf, self.lower)
+        self.limit_upper = np.where(self.continuous, np.inf, self.upper)
         self.velocity_limits = np.array(self.model.velocityLimit, dtype=float)
         if not np.all(np.isfinite(self.lower) & np.isfinite(self.upper) & (self.upper > self.lower)):
             raise RobotError(f"{urdf.name} must give finite joint limits for every actuated joint")
@@ -190,17 +208,34 @@ class Robot:
 
     # --- kinematics -------------------------------------------------------------------------
     def check_q(self, q, name: str = "q", limits: bool = False) -> np.ndarray:
-        """Validate one configuration (n,); optionally require it within the joint limits."""
+        """Validate one configuration (n,); optionally require it within the joint limits (any finite angle of a
+        continuous joint is within them)."""
         q = validate.configuration(q, self.n, name)
         if limits:
-            validate.within_limits(q, self.lower, self.upper, name)
+            validate.within_limits(q, self.limit_lower, self.limit_upper, name)
         return q
+
+    def pin_q(self, q) -> np.ndarray:
+        """Pinocchio's configuration (nq,) or (N, nq) of q (n,) or (N, n): a continuous joint's angle becomes
+        (cos, sin); without continuous joints q itself (float64)."""
+        q = np.asarray(q, dtype=np.float64)
+        if not self.continuous.any():
+            return q
+        out = np.empty(q.shape[:-1] + (self.model.nq,))
+        out[..., self._idx_q] = np.where(self.continuous, np.cos(q), q)
+        out[..., self._idx_q[self.continuous] + 1] = np.sin(q[..., self.continuous])
+        return out
+
+    def wrap(self, q) -> np.ndarray:
+        """q (n,) or (N, n) with every continuous joint's angle brought into [-pi, pi); other joints unchanged."""
+        q = np.asarray(q, dtype=np.float64)
+        return np.where(self.continuous, wrap_angle(q), q)
 
     def body_poses(self, q) -> np.ndarray:
         """(K, 4, 4) world-from-body transforms at q (n,), in ``bodies`` order (Pinocchio FK)."""
         q = self.check_q(q)
         data = self.data
-        pin.framesForwardKinematics(self.model, data, q)
+        pin.framesForwardKinematics(self.model, data, self.pin_q(q))
         return np.array([data.oMf[b.frame_id].homogeneous for b in self.bodies_info])
 
     def batch_kinematics(self, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -213,7 +248,7 @@ class Robot:
         q = self.check_q(q)
         fid = self.tool_frame_id if frame is None else self.model.getFrameId(frame)
         data = self.data
-        pin.framesForwardKinematics(self.model, data, q)
+        pin.framesForwardKinematics(self.model, data, self.pin_q(q))
         return data.oMf[fid].homogeneous.copy()
 
     @cached_property
@@ -239,7 +274,7 @@ class Robot:
         return TorchFK(self.chain)
 
     def random_configurations(self, count: int, rng: np.random.Generator) -> np.ndarray:
-        """(count, n) configurations uniform within the joint limits."""
+        """(count, n) configurations uniform within the joint limits (one turn, [-pi, pi], on a continuous joint)."""
         return rng.uniform(self.lower, self.upper, size=(count, self.n))
 
     # --- exact geometry (the judge) -----------------------------------------------------------
@@ -259,6 +294,18 @@ class Robot:
 
     def __repr__(self) -> str:
         return f"Robot({self.name!r}, n={self.n}, bodies={self.bodies})"
+
+
+def wrap_angle(a):
+    """Angles (rad) brought into [-pi, pi)."""
+    return np.mod(np.asarray(a, dtype=np.float64) + np.pi, 2 * np.pi) - np.pi
+
+
+def _kind(joint) -> str:
+    """A joint's Pinocchio type name ("JointModelRevoluteUnboundedUnaligned"; the short names, "JointModelRUBZ",
+    expanded)."""
+    kind = joint.shortname()
+    return kind.replace("JointModelRUB", "JointModelRevoluteUnbounded")
 
 
 def _srdf_beside(urdf: Path) -> Path | None:
@@ -303,6 +350,12 @@ def object_mesh(geom: pin.GeometryObject) -> trimesh.Trimesh:
         return trimesh.creation.cylinder(radius=shape.radius, height=2 * shape.halfLength, sections=32)
     if kind == "Capsule":
         return trimesh.creation.capsule(radius=shape.radius, height=2 * shape.halfLength)
+    if geom.meshPath and Path(geom.meshPath).suffix.lower() == ".dae" and kind.startswith("BVHModel"):
+        # COLLADA (the Kinova's meshes): the triangles coal loaded, already scaled; the exact check uses these
+        # same triangles, and trimesh would need pycollada
+        vertices = np.asarray(shape.vertices(), dtype=np.float64)
+        faces = [shape.tri_indices(i) for i in range(shape.num_tris)]
+        return trimesh.Trimesh(vertices, np.array([[t[0], t[1], t[2]] for t in faces], dtype=np.int64), process=True)
     if geom.meshPath:
         mesh = trimesh.load(geom.meshPath, force="mesh", process=True)
         return mesh.apply_scale(np.asarray(geom.meshScale))

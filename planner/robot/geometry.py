@@ -156,7 +156,11 @@ class ExactGeometry:
 
     # --- self-collision -----------------------------------------------------------------------
     def in_self_collision(self, q: np.ndarray) -> bool:
-        return bool(pin.computeCollisions(self.robot.model, self.robot.data, self.self_model, self.self_data, q, True))
+        return bool(
+            pin.computeCollisions(
+                self.robot.model, self.robot.data, self.self_model, self.self_data, self.robot.pin_q(q), True
+            )
+        )
 
     def self_clearance(self, q: np.ndarray, refine_below: float = 0.02) -> float:
         """Certified lower bound (m) on the distance between the robot's SRDF-filtered self pairs at q; exact
@@ -168,7 +172,7 @@ class ExactGeometry:
         distance of two bodies of one chain changes by at most the motion of the joints between them, so
         ``PathChecker`` advances by it (certified between samples, unlike a boolean check at a resolution)."""
         robot, data = self.robot, self._self_hull_data.get()
-        pin.computeDistances(robot.model, robot.data, self.self_hull_model, data, q)
+        pin.computeDistances(robot.model, robot.data, self.self_hull_model, data, robot.pin_q(q))
         hull = np.array([r.min_distance for r in data.distanceResults])
         if len(hull) == 0:
             return np.inf
@@ -207,7 +211,7 @@ class ExactGeometry:
         if not obstacles:
             return np.inf
         robot, placed = self.robot, self.collision_data
-        pin.updateGeometryPlacements(robot.model, robot.data, robot.collision_model, placed, q)
+        pin.updateGeometryPlacements(robot.model, robot.data, robot.collision_model, placed, robot.pin_q(q))
         shapes = [(o.coal_shape(), coal.Transform3s(o.pose[:3, :3], o.pose[:3, 3])) for o in obstacles]
         req, candidates = coal.DistanceRequest(), []
         for g, (_geom, hull) in enumerate(zip(robot.collision_model.geometryObjects, self.hulls)):

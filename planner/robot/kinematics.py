@@ -23,8 +23,8 @@ class Chain:
 
     Joint j (0-based, Pinocchio joint j + 1) has parent ``parents[j]`` (-1 = world), a fixed
     placement ``T_parent_joint[j]`` (4, 4), a unit ``axes[j]`` (3,), ``revolute[j]`` (else prismatic)
-    and reads ``q[q_index[j]]``. Body k sits on joint ``body_joint[k]`` (-1 = world) at
-    ``T_joint_body[k]`` (4, 4).
+    and reads ``q[q_index[j]]`` (its idx_v: one angle per joint, continuous joints included). Body k sits
+    on joint ``body_joint[k]`` (-1 = world) at ``T_joint_body[k]`` (4, 4).
     """
 
     parents: tuple[int, ...]
@@ -41,21 +41,28 @@ class Chain:
 
 
 def chain_from_pinocchio(model: pin.Model, body_frames: list[int]) -> Chain:
-    """Read the joint tree and the given body frames from a Pinocchio model (nq == nv, 1-dof joints)."""
+    """Read the joint tree and the given body frames from a Pinocchio model of 1-dof joints (nv = 1 each). A
+    continuous joint (Pinocchio's unbounded revolute, nq = 2: (cos, sin)) is a revolute joint of its angle; every
+    joint reads the user's q (nv,) at its ``idx_v``."""
     parents, placements, axes, revolute, q_index = [], [], [], [], []
     for j in range(1, model.njoints):
         joint = model.joints[j]
         kind = joint.shortname()
-        if joint.nq != 1 or joint.nv != 1:
+        unbounded = kind.startswith("JointModelRUB") or kind == "JointModelRevoluteUnboundedUnaligned"
+        if joint.nv != 1 or joint.nq != (2 if unbounded else 1):
             raise RobotError(
-                f"joint '{model.names[j]}' is {kind} with nq={joint.nq}; only 1-dof revolute and"
-                " prismatic joints are supported (continuous joints need explicit limits)"
+                f"joint '{model.names[j]}' is {kind} with nq={joint.nq}, nv={joint.nv}; only 1-dof revolute,"
+                " prismatic and continuous joints are supported"
             )
         if kind.startswith("JointModelR") and kind[-1] in _AXES:
             axis, is_rev = _AXES[kind[-1]], True
         elif kind.startswith("JointModelP") and kind[-1] in _AXES:
             axis, is_rev = _AXES[kind[-1]], False
-        elif kind in ("JointModelRevoluteUnaligned", "JointModelPrismaticUnaligned"):
+        elif kind in (
+            "JointModelRevoluteUnaligned",
+            "JointModelPrismaticUnaligned",
+            "JointModelRevoluteUnboundedUnaligned",
+        ):
             axis, is_rev = tuple(joint.extract().axis), kind.startswith("JointModelR")
         else:
             raise RobotError(f"joint '{model.names[j]}' has unsupported type {kind}")
@@ -63,7 +70,7 @@ def chain_from_pinocchio(model: pin.Model, body_frames: list[int]) -> Chain:
         placements.append(model.jointPlacements[j].homogeneous)
         axes.append(axis)
         revolute.append(is_rev)
-        q_index.append(joint.idx_q)
+        q_index.append(joint.idx_v)
     body_joint = [model.frames[f].parentJoint - 1 for f in body_frames]
     T_joint_body = [model.frames[f].placement.homogeneous for f in body_frames]
     return Chain(

@@ -283,12 +283,14 @@ class CloudCollision:
         for request in self._surfaces_data.collisionRequests:
             request.security_margin = margin + self.slack
         model = self.robot.model
-        return not pin.computeCollisions(model, self._data, self._surfaces, self._surfaces_data, q, True)
+        return not pin.computeCollisions(
+            model, self._data, self._surfaces, self._surfaces_data, self.robot.pin_q(q), True
+        )
 
     def _place(self, q: np.ndarray, reach: float) -> np.ndarray:
         """Place the robot's objects at q; each object's sphere bound (m, less slack) on its distance to the
         nearest point, exact as a bound up to ``reach`` and capped there (a far k-d query is slow)."""
-        pin.framesForwardKinematics(self.robot.model, self._data, q)
+        pin.framesForwardKinematics(self.robot.model, self._data, self.robot.pin_q(q))
         pin.updateGeometryPlacements(self.robot.model, self._data, self._geometry, self._geometry_data)
         placed = self._geometry_data.oMg
         centres = np.array([M.rotation @ c + M.translation for M, c in zip(placed, self._centres)])
@@ -353,7 +355,11 @@ class CloudCollision:
                 request.security_margin = security
             scratch.broadphase_security = security
         model = self.robot.model
-        return bool(pin.computeCollisions(model, scratch.data, self._broadphase, scratch.broadphase_data, q, True))
+        return bool(
+            pin.computeCollisions(
+                model, scratch.data, self._broadphase, scratch.broadphase_data, self.robot.pin_q(q), True
+            )
+        )
 
     def _hits_outside(self) -> bool:
         """After a broadphase hit whose point is not inside its body: True when the hit object sits on a

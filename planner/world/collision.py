@@ -86,14 +86,16 @@ class SceneCollision:
     def collides(self, q: np.ndarray) -> bool:
         """True if the robot at q touches an obstacle or itself (exact meshes, through the AABB tree)."""
         broadphase = self._scratch.get().broadphase
-        return bool(pin.computeCollisions(self.robot.model, self.robot.data, broadphase, q, True))
+        return bool(pin.computeCollisions(self.robot.model, self.robot.data, broadphase, self.robot.pin_q(q), True))
 
     def clearance(self, q: np.ndarray) -> float:
         """Certified lower bound (m) on the robot-obstacle distance at q, exact below ``refine_below``."""
         if not self.obstacles:
             return np.inf
         robot, results = self.robot, self._hull_data.distanceResults
-        nearest = pin.computeDistances(robot.model, robot.data, self._hull, self._hull_data, q)  # its pair index
+        nearest = pin.computeDistances(
+            robot.model, robot.data, self._hull, self._hull_data, robot.pin_q(q)
+        )  # its pair index
         best = float(results[nearest].min_distance)
         if best >= self.refine_below:
             return best  # most calls: no pair near, and no Python pass over every pair's result
@@ -128,7 +130,7 @@ class SceneCollision:
         """(point (3,), obstacle index): the obstacle point nearest the robot's meshes at q (exact, slow:
         every pair; for the repair after a failed check, where the learned cloud had no point near it)."""
         robot = self.robot
-        pin.computeDistances(robot.model, robot.data, self._hull, self._hull_data, q)
+        pin.computeDistances(robot.model, robot.data, self._hull, self._hull_data, robot.pin_q(q))
         best, point, index = np.inf, np.zeros(3), -1
         n_robot = len(self._is_mesh)
         for g, o in self._pairs:
