@@ -92,7 +92,7 @@ def paper_route(
             cache[key] = constraint(x)
         return cache[key]
 
-    bounds = list(zip(np.tile(robot.lower, waypoints - 2), np.tile(robot.upper, waypoints - 2)))
+    bounds = list(zip(np.tile(robot.limit_lower, waypoints - 2), np.tile(robot.limit_upper, waypoints - 2)))
     res = minimize(
         cost,
         Q0[1:-1].ravel(),

@@ -539,14 +539,17 @@ class IKSolver:
         sol = problem.solver(
             x0=q,
             p=problem.parameters(query.T_goal, q_ref, points),
-            lbx=robot.lower,
-            ubx=robot.upper,
+            lbx=robot.limit_lower,
+            ubx=robot.limit_upper,
             lbg=lbg,
             ubg=ubg,
         )
         timings["solve"] += time.perf_counter() - t0
         iterations = int(problem.solver.stats().get("iter_count", 0))
-        return np.clip(np.array(sol["x"], dtype=float).ravel(), robot.lower, robot.upper), iterations
+        # a continuous joint's solution comes back within one turn: ``solve`` takes the short way to it
+        return robot.wrap(
+            np.clip(np.array(sol["x"], dtype=float).ravel(), robot.limit_lower, robot.limit_upper)
+        ), iterations
 
     def _check(self, q: np.ndarray, cand: _Candidate, query: _Query) -> bool:
         """Whether q needs more rows: grows ``cand``'s active set (learned check over the whole cloud) and
@@ -620,14 +623,14 @@ class IKSolver:
             if np.linalg.norm(err) < 1e-6:
                 break
             J = pin.Jlog6(iMd.inverse()) @ pin.getFrameJacobian(model, data, fid, pin.LOCAL)
-            # all joints are 1-dof (Robot checks nq == nv), so integrating is adding
-            q = np.clip(q + J.T @ np.linalg.solve(J @ J.T + damping, err), robot.lower, robot.upper)
+            # all joints are 1-dof (a continuous joint: one angle), so integrating is adding
+            q = np.clip(q + J.T @ np.linalg.solve(J @ J.T + damping, err), robot.limit_lower, robot.limit_upper)
         # reached: within a tenth of the tolerances (the polish does the rest)
         reached = (
             np.linalg.norm(err[:3]) <= 0.1 * s.position_tolerance
             and np.linalg.norm(err[3:]) <= 0.1 * s.orientation_tolerance
         )
-        return q, bool(reached)
+        return robot.wrap(q), bool(reached)
 
     def _judge(self, q, res, found, checker: PathChecker, timings) -> tuple[str | None, float]:
         """(None, exact clearance m) if q is a new solution within tolerance and exactly collision-free,

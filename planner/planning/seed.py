@@ -62,9 +62,10 @@ def _plan(
     ou.setLogLevel(ou.LogLevel.LOG_WARN)  # set where a plan runs: importing planner leaves OMPL's level alone
     space = ob.RealVectorStateSpace(n)
     bounds = ob.RealVectorBounds(n)
+    lower, upper = robot.planning_bounds(start, goal)  # a continuous joint: a real line around both, not a circle
     for i in range(n):
-        bounds.setLow(i, float(robot.lower[i]))
-        bounds.setHigh(i, float(robot.upper[i]))
+        bounds.setLow(i, float(lower[i]))
+        bounds.setHigh(i, float(upper[i]))
     space.setBounds(bounds)
     si = ob.SpaceInformation(space)
     si.setStateValidityChecker(lambda s: bool(is_valid(np.array([s[i] for i in range(n)]))))

@@ -118,7 +118,7 @@ def _solve_joint(model: CollisionModel, start, goal, pointcloud, scene: Scene | 
     t_start = time.perf_counter()
     rob = model.robot
     start = validate.configuration(start, rob.n, "start")
-    goal = validate.configuration(goal, rob.n, "goal")
+    goal = rob.unwrap_goal(start, validate.configuration(goal, rob.n, "goal"))  # continuous joints: the short way
     cloud = validate.cloud(pointcloud, "pointcloud")
     info: dict = {"seeds": 0, "solves": 0, "iterations": 0, "exact_checks": 0}
     cloud, radius, learned_cloud, tree = _prepare_cloud(rob, cloud, start, options, info)
@@ -137,7 +137,7 @@ def _endpoint_failure(robot, checker: PathChecker, start, goal, radius: float, i
     """(status, message) when start or goal is outside the limits, in self-collision or touching an obstacle;
     records their exact clearances (and which sit within the cloud radius) in ``info``."""
     for name, q in (("start", start), ("goal", goal)):
-        bad = np.flatnonzero((q < robot.lower) | (q > robot.upper))
+        bad = np.flatnonzero((q < robot.limit_lower) | (q > robot.limit_upper))
         if bad.size:
             j = int(bad[0])
             limits = f"[{robot.lower[j]:.4f}, {robot.upper[j]:.4f}]"

@@ -235,7 +235,7 @@ def curve_check(
     if not options.smooth or len(Q) <= 2:
         return None
     inner = Q.copy()
-    inner[1:-1] = np.clip(Q[1:-1], robot.lower + LIMIT_INSET, robot.upper - LIMIT_INSET)
+    inner[1:-1] = np.clip(Q[1:-1], robot.limit_lower + LIMIT_INSET, robot.limit_upper - LIMIT_INSET)
     check = None
     for blend, knots_q in (("waypoints", inner), ("less", _densify(inner, 3))):
         if blend == "less" and polyline_ok is not None and not polyline_ok():
@@ -256,14 +256,14 @@ def _within_limits(robot, spline: CubicSpline, s: np.ndarray, polyline: np.ndarr
     enough (a waypoint on a limit), the cubic's exact extremes on that chord (roots of its derivative)."""
     low = np.minimum(polyline[:-1], polyline[1:]) - joint
     high = np.maximum(polyline[:-1], polyline[1:]) + joint
-    for i, j in np.argwhere((low < robot.lower) | (high > robot.upper)):
+    for i, j in np.argwhere((low < robot.limit_lower) | (high > robot.limit_upper)):
         k = min(int(np.searchsorted(spline.x, s[i], side="right")) - 1, len(spline.x) - 2)
         c3, c2, c1, c0 = spline.c[:, k, j]  # P_j = c3 u^3 + c2 u^2 + c1 u + c0, u = s - x_k
         a, b = s[i] - spline.x[k], s[i + 1] - spline.x[k]
         u = np.array([a, b, *[r.real for r in np.roots([3 * c3, 2 * c2, c1]) if abs(r.imag) < 1e-12]])
         u = u[(u >= a) & (u <= b)]
         values = ((c3 * u + c2) * u + c1) * u + c0
-        if values.min() < robot.lower[j] - 1e-12 or values.max() > robot.upper[j] + 1e-12:
+        if values.min() < robot.limit_lower[j] - 1e-12 or values.max() > robot.limit_upper[j] + 1e-12:
             return False
     return True
 

@@ -361,8 +361,8 @@ class TrajectoryOptimiser:
             )
             opts["ipopt.hessian_approximation"] = "exact"
         solver = ca.nlpsol("trajopt", "ipopt", nlp, opts)
-        lbx = np.tile(robot.lower, T - 2)
-        ubx = np.tile(robot.upper, T - 2)
+        lower, upper = robot.planning_bounds(self.start, self.goal)
+        lbx, ubx = np.tile(lower, T - 2), np.tile(upper, T - 2)
         x0 = np.clip(Q0[1:-1].reshape(-1), lbx, ubx)
         return TrajOptProblem(
             solver,
@@ -475,7 +475,8 @@ class TrajectoryOptimiser:
             iterations += int(stats.get("iter_count", 0))
             status = stats.get("return_status", "unknown")
             converged = bool(stats.get("success", False))
-            X = np.clip(np.array(sol["x"]).reshape(-1, n), self.robot.lower, self.robot.upper)  # IPOPT relaxes bounds
+            bounds = self.robot.planning_bounds(self.start, self.goal)
+            X = np.clip(np.array(sol["x"]).reshape(-1, n), *bounds)  # IPOPT relaxes bounds
             Q = np.vstack([self.start, X, self.goal])
             grown, worst, verdict = self.select(Q, active)
             binding = float(np.max(np.abs(X.ravel() - problem.x0), initial=0.0)) > 0.9 * delta

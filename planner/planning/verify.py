@@ -125,7 +125,7 @@ class PathChecker:
         path = np.asarray(path, dtype=float)
         out = Verification(True, np.inf, 0, 0, cloud_radius=self.cloud_radius)
         for i, q in enumerate(path):
-            if np.any(q < robot.lower - 1e-9) or np.any(q > robot.upper + 1e-9):
+            if np.any(q < robot.limit_lower - 1e-9) or np.any(q > robot.limit_upper + 1e-9):
                 return _fail(out, f"waypoint {i} leaves the joint limits", max(i - 1, 0))
         arc = np.linalg.norm(np.diff(path, axis=0), axis=1)
         ramp = self._cloud_ramp(path, arc, out, certify_below)

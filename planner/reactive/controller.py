@@ -227,4 +227,6 @@ class ReactiveController:
 def build_servo(robot: Robot, settings: ControllerSettings | None = None) -> ReactiveController:
     """NEO without obstacle rows (joint-limit dampers only): the naive straight-to-target motion."""
     settings = settings or ControllerSettings()
-    return ReactiveController(robot, [JointLimitDamper(robot.lower, robot.upper, settings.joints)], settings)
+    return ReactiveController(
+        robot, [JointLimitDamper(robot.limit_lower, robot.limit_upper, settings.joints)], settings
+    )

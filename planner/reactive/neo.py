@@ -191,5 +191,5 @@ def build_neo(robot: Robot, settings: ControllerSettings | None = None, cloud: b
         if cloud
         else ClosestPointObstacles(robot, settings.obstacles, settings.obstacle_rows)
     )
-    limits = [JointLimitDamper(robot.lower, robot.upper, settings.joints), rows]
+    limits = [JointLimitDamper(robot.limit_lower, robot.limit_upper, settings.joints), rows]
     return ReactiveController(robot, limits, settings)

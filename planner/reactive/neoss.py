@@ -229,7 +229,7 @@ def build_neoss(model: CollisionModel, settings: ControllerSettings | None = Non
     robot = model.robot
     penalty = SelfPenalty(model)
     limits: list[Limit] = [
-        JointLimitDamper(robot.lower, robot.upper, settings.joints),
+        JointLimitDamper(robot.limit_lower, robot.limit_upper, settings.joints),
         LearnedObstacles(model, settings.obstacles, settings.obstacle_rows, penalty),
     ]
     if model.selfcollision is not None:

@@ -415,7 +415,7 @@ def simulate(
         qs.append(q.copy())
         clear.append(robot.geometry.obstacle_clearance(q, scenario.obstacles_at(t)))
         self_hit = robot.geometry.in_self_collision(q)
-        within &= bool(np.all((q >= robot.lower) & (q <= robot.upper)))
+        within &= bool(np.all((q >= robot.limit_lower) & (q <= robot.limit_upper)))
         if clear[-1] <= 0 or self_hit or i == settings.steps:
             collided = clear[-1] <= 0 or self_hit
             controller.conf.update(q)

@@ -231,6 +231,20 @@ class Robot:
         q = np.asarray(q, dtype=np.float64)
         return np.where(self.continuous, wrap_angle(q), q)
 
+    def unwrap_goal(self, start, goal) -> np.ndarray:
+        """``goal`` (n,) with each continuous joint moved by whole turns to within half a turn of ``start``: the
+        short way round (start + wrap(goal - start)); other joints unchanged."""
+        start, goal = np.asarray(start, dtype=np.float64), np.asarray(goal, dtype=np.float64)
+        return np.where(self.continuous, start + wrap_angle(goal - start), goal)
+
+    def planning_bounds(self, *configurations) -> tuple[np.ndarray, np.ndarray]:
+        """(lower, upper) (n,) box that planners between ``configurations`` (each (n,)) search: the joint limits,
+        and on a continuous joint from half a turn below the least of them to half a turn above the greatest."""
+        Q = np.array(configurations, dtype=np.float64).reshape(-1, self.n)
+        lower = np.where(self.continuous, Q.min(0, initial=np.inf) - np.pi, self.lower)
+        upper = np.where(self.continuous, Q.max(0, initial=-np.inf) + np.pi, self.upper)
+        return lower, upper
+
     def body_poses(self, q) -> np.ndarray:
         """(K, 4, 4) world-from-body transforms at q (n,), in ``bodies`` order (Pinocchio FK)."""
         q = self.check_q(q)
