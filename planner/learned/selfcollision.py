@@ -1,8 +1,9 @@
 """Self-collision score: an RBF-kernel SVM on normalised joint configurations (SDF-SC eq. 4-9).
 
 S(q) = sum_i alpha_i y_i exp(-gamma ||x(q) - x_i||^2) + b, positive = free, with x(q) the configuration
-normalised by the joint limits. P(s) = -1 / (1 + exp(k s + b0)) maps the score into [-1, 0] so that it
-adds to the SDF: D = Gamma + P(S). The data are labelled by the robot's exact check over the SRDF pairs.
+normalised by the joint limits; a continuous joint enters as (cos q, sin q), so that S is periodic in it.
+P(s) = -1 / (1 + exp(k s + b0)) maps the score into [-1, 0] so that it adds to the SDF: D = Gamma + P(S).
+The data are labelled by the robot's exact check over the SRDF pairs.
 
 Validation and test sets are plain uniform samples drawn from independent streams; only the training
 set is enriched with pairs of nearby (free, colliding) configurations bisected towards the boundary.
@@ -48,6 +49,8 @@ _ARRAY_KEYS = (
     "b0",
     "threshold",
 )
+PERIODIC_KEY = "periodic"  # (n,) bool: the inputs that enter as (cos, sin); saved only when one does, so a model of
+# a robot without continuous joints keeps the files (and checksums) it always had
 
 
 @dataclass(frozen=True)
@@ -220,7 +223,7 @@ def boundary_pairs(
     if count == 0 or len(colliding) == 0 or len(free) == 0:
         return {"q": np.empty((0, robot.n)), "y": np.empty(0, np.int8)}
     per = min(math.ceil(count / len(colliding)), len(free))
-    x = normalise(q, robot.lower, robot.upper, "symmetric")
+    x = normalise(q, robot.lower, robot.upper, "symmetric", robot.continuous)
     _, idx = cKDTree(x[y == FREE]).query(x[y == COLLIDING], k=per)
     idx = idx.reshape(len(colliding), per)
     order = np.argsort(np.arange(idx.size) % per, kind="stable")[:count]  # rank-major: all 1st neighbours first
@@ -260,10 +263,32 @@ def make_dataset(robot: Robot, settings: SelfCollisionSettings, progress: bool =
     }
 
 
-def normalise(q: np.ndarray, lower: np.ndarray, upper: np.ndarray, mode: str) -> np.ndarray:
-    """Configurations (B, n) to normalised coordinates: [-1, 1] ("symmetric") or [0, 1] ("unit") at the limits."""
+def normalise(
+    q: np.ndarray, lower: np.ndarray, upper: np.ndarray, mode: str, periodic: np.ndarray | None = None
+) -> np.ndarray:
+    """Configurations (B, n) to the SVM's inputs (B, m): [-1, 1] ("symmetric") or [0, 1] ("unit") at the limits,
+    one per joint; a ``periodic`` (continuous) joint gives two in its place, (cos q, sin q) ("symmetric") or
+    ((1 + cos q) / 2, (1 + sin q) / 2) ("unit", the same kernel at gamma / 4 as for the other joints);
+    m = n + the number of periodic joints."""
+    q = np.asarray(q, dtype=np.float64)
     unit = (q - lower) / (upper - lower)
-    return 2.0 * unit - 1.0 if mode == "symmetric" else unit
+    x = 2.0 * unit - 1.0 if mode == "symmetric" else unit
+    if periodic is None or not np.any(periodic):
+        return x
+    periodic = np.asarray(periodic, bool)
+    first = input_columns(periodic)
+    scale, offset = (1.0, 0.0) if mode == "symmetric" else (0.5, 0.5)
+    out = np.empty(x.shape[:-1] + (len(periodic) + int(periodic.sum()),))
+    out[..., first[~periodic]] = x[..., ~periodic]
+    out[..., first[periodic]] = offset + scale * np.cos(q[..., periodic])
+    out[..., first[periodic] + 1] = offset + scale * np.sin(q[..., periodic])
+    return out
+
+
+def input_columns(periodic: np.ndarray) -> np.ndarray:
+    """(n,) the SVM input column of each joint (a periodic joint's cos; its sin is the next column)."""
+    periodic = np.asarray(periodic, bool)
+    return np.concatenate([[0], np.cumsum(1 + periodic)[:-1]]).astype(int)
 
 
 # --- the model ----------------------------------------------------------------------------------
@@ -271,9 +296,11 @@ def normalise(q: np.ndarray, lower: np.ndarray, upper: np.ndarray, mode: str) ->
 class SelfCollisionModel:
     """The stored SVM and its score statistics; everything is a plain array or number (float64).
 
-    ``support_vectors`` (M, n) normalised coordinates, ``dual_coef`` (M,) alpha_i y_i, ``intercept`` b,
+    ``support_vectors`` (M, m) normalised coordinates, ``dual_coef`` (M,) alpha_i y_i, ``intercept`` b,
     ``gamma`` (1 / normalised-unit^2), ``norm_lower``/``norm_upper`` (n,) rad, ``norm_mode``; ``mu``,
-    ``sigma`` of the misclassified validation scores, ``k``/``b0`` of P(s), ``threshold`` of the verdict.
+    ``sigma`` of the misclassified validation scores, ``k``/``b0`` of P(s), ``threshold`` of the verdict;
+    ``periodic`` (n,) bool, the continuous joints, each two inputs (cos, sin) (``normalise``): m = n + their count
+    (None: none).
     """
 
     robot_name: str
@@ -291,6 +318,7 @@ class SelfCollisionModel:
     b0: float
     threshold: float
     metadata: dict = field(default_factory=dict)
+    periodic: np.ndarray | None = None
     _sv_scaled_t: np.ndarray = field(init=False, repr=False)
     _sv_bias: np.ndarray = field(init=False, repr=False)
     _coef_sv: np.ndarray = field(init=False, repr=False)
@@ -303,12 +331,15 @@ class SelfCollisionModel:
         for name in ("intercept", "gamma", "mu", "sigma", "k", "b0", "threshold"):
             setattr(self, name, float(getattr(self, name)))
         self.norm_mode = str(self.norm_mode)
-        M, n = self.support_vectors.shape
-        if self.dual_coef.shape != (M,) or self.norm_lower.shape != (n,) or self.norm_upper.shape != (n,):
+        n = len(self.norm_lower)
+        self.periodic = np.zeros(n, bool) if self.periodic is None else np.asarray(self.periodic, bool)
+        M, m = self.support_vectors.shape
+        shapes_ok = self.norm_upper.shape == (n,) and self.periodic.shape == (n,)
+        if self.dual_coef.shape != (M,) or not shapes_ok or m != n + int(self.periodic.sum()):
             raise ModelError(
                 f"inconsistent SVM arrays: support_vectors {self.support_vectors.shape}, dual_coef "
                 f"{self.dual_coef.shape}, norm_lower {self.norm_lower.shape}, "
-                f"norm_upper {self.norm_upper.shape}"
+                f"norm_upper {self.norm_upper.shape}, periodic {self.periodic.shape} ({int(self.periodic.sum())} set)"
             )
         if self.norm_mode not in NORM_MODES:
             raise ModelError(f"norm_mode '{self.norm_mode}' is not one of {NORM_MODES}")
@@ -319,12 +350,29 @@ class SelfCollisionModel:
 
     @property
     def n(self) -> int:
-        return self.support_vectors.shape[1]
+        """The number of joints (the inputs are more where a joint is periodic)."""
+        return len(self.norm_lower)
 
     @property
     def dx_dq(self) -> np.ndarray:
-        """(n,) derivative of the normalised coordinates by the joint values (1/rad)."""
-        return (2.0 if self.norm_mode == "symmetric" else 1.0) / (self.norm_upper - self.norm_lower)
+        """(n,) derivative of the normalised coordinates by the joint values (1/rad); of a periodic joint, the
+        scale of its (cos, sin) pair (1 symmetric, 1/2 unit: dx/dq = scale (-sin q, cos q))."""
+        linear = (2.0 if self.norm_mode == "symmetric" else 1.0) / (self.norm_upper - self.norm_lower)
+        return np.where(self.periodic, 1.0 if self.norm_mode == "symmetric" else 0.5, linear)
+
+    def features(self, q: np.ndarray) -> np.ndarray:
+        """The SVM inputs (B, m) of configurations (B, n) (``normalise``)."""
+        return normalise(q, self.norm_lower, self.norm_upper, self.norm_mode, self.periodic)
+
+    def _chain(self, Q: np.ndarray, g: np.ndarray) -> np.ndarray:
+        """dS/dq (B, n) from dS/dx (B, m) at configurations Q (B, n)."""
+        if not self.periodic.any():
+            return g * self.dx_dq
+        p, first = self.periodic, input_columns(self.periodic)
+        out = g[:, first] * self.dx_dq
+        angle = Q[:, p]
+        out[:, p] = self.dx_dq[p] * (np.cos(angle) * g[:, first[p] + 1] - np.sin(angle) * g[:, first[p]])
+        return out
 
     def _scores(self, q, gradient: bool) -> tuple[np.ndarray, np.ndarray | None]:
         try:
@@ -333,7 +381,7 @@ class SelfCollisionModel:
             raise
         except (TypeError, ValueError) as exc:  # not numeric at all
             raise InputError(f"q must be numeric with shape (B, {self.n}) or ({self.n},); got {q!r:.80}") from exc
-        x = normalise(Q, self.norm_lower, self.norm_upper, self.norm_mode)
+        x = self.features(Q)
         s = np.empty(len(x))
         g = np.empty_like(x) if gradient else None
         rows = max(1, 2**22 // max(len(self.dual_coef), 1))  # keep each (rows, M) kernel block near 32 MB
@@ -350,7 +398,7 @@ class SelfCollisionModel:
             else:
                 s_raw = K @ self.dual_coef
             s[i : i + rows] = s_raw + self.intercept
-        return s, None if g is None else g * self.dx_dq
+        return s, None if g is None else self._chain(Q, g)
 
     def score(self, q) -> np.ndarray:
         """(B,) SVM score S of configurations q (B, n) or (n,) (then B = 1); positive = free."""
@@ -376,12 +424,14 @@ class SelfCollisionModel:
         return bool(hit[0]) if np.ndim(q) == 1 else hit
 
     def check_robot(self, robot: Robot) -> None:
-        """Raise ModelError unless this model was trained for ``robot`` (same name and URDF fingerprint)."""
+        """Raise ModelError unless this model was trained for ``robot`` (same name and URDF fingerprint, periodic
+        inputs on its continuous joints)."""
         if (self.robot_name, self.robot_fingerprint) != (robot.name, robot.fingerprint):
             raise ModelError(
                 f"self-collision model is for robot '{self.robot_name}' (fingerprint "
                 f"{self.robot_fingerprint}), not for '{robot.name}' (fingerprint {robot.fingerprint})"
             )
+        _check_periodic(self.periodic, robot, "self-collision model")
 
     def save(self, folder: str | Path) -> None:
         """Write ``selfcollision.npz`` (the plain arrays), then ``selfcollision.json`` (metadata with the arrays'
@@ -393,7 +443,10 @@ class SelfCollisionModel:
         meta = {**own, **self.metadata} | own  # these keys first and from the arrays, whatever ``metadata`` holds
         meta.pop("arrays_sha256", None)
         json.dumps(meta)  # metadata JSON cannot hold fails here, before the arrays are replaced
-        meta["arrays_sha256"] = save_npz(folder / SC_ARRAYS, **{k: np.asarray(getattr(self, k)) for k in _ARRAY_KEYS})
+        arrays = {k: np.asarray(getattr(self, k)) for k in _ARRAY_KEYS}
+        if self.periodic.any():
+            arrays[PERIODIC_KEY] = self.periodic
+        meta["arrays_sha256"] = save_npz(folder / SC_ARRAYS, **arrays)
         write_json(folder / SC_META, meta)
         mark_selfcollision(folder)
 
@@ -409,6 +462,8 @@ class SelfCollisionModel:
         meta = read_meta(folder, SC_META, robot)
         arrays, digest = load_arrays(arrays_path)
         _check_arrays(arrays, robot.n, arrays_path)
+        periodic = arrays.get(PERIODIC_KEY, np.zeros(robot.n, bool))
+        _check_periodic(periodic, robot, str(arrays_path))
         if digest != meta["arrays_sha256"]:
             raise ModelError(
                 f"{arrays_path} and {meta_path} do not belong together: the arrays' SHA-256 is {digest[:12]}..., "
@@ -419,24 +474,42 @@ class SelfCollisionModel:
         if meta.get("support_vectors", M) != M:
             raise ModelError(f"{meta_path}: support_vectors is {meta['support_vectors']!r:.40}; the arrays hold {M}")
         values = {k: arrays[k][()] if arrays[k].ndim == 0 else arrays[k] for k in _ARRAY_KEYS}
-        return cls(robot.name, robot.fingerprint, metadata=meta, **values)
+        return cls(robot.name, robot.fingerprint, metadata=meta, periodic=periodic, **values)
+
+
+def _check_periodic(periodic: np.ndarray, robot: Robot, what: str) -> None:
+    """Raise ``ModelError`` unless the periodic inputs are exactly ``robot``'s continuous joints."""
+    if not np.array_equal(np.asarray(periodic, bool), robot.continuous):
+        names = [robot.joint_names[j] for j in np.flatnonzero(robot.continuous)]
+        raise ModelError(
+            f"{what}: periodic inputs {np.flatnonzero(periodic).tolist()} do not match the continuous joints of "
+            f"'{robot.name}', {np.flatnonzero(robot.continuous).tolist()} {names}; re-train the model"
+        )
 
 
 def _check_arrays(arrays: dict[str, np.ndarray], n: int, path: Path) -> None:
     """Raise ``ModelError`` naming ``path`` unless ``arrays`` are exactly what ``SelfCollisionModel.save`` writes for
-    a robot with ``n`` joints: every key, support vectors (M, n), dual coefficients (M,), limits (n,) with
-    upper > lower, 0-d scalars, float64-compatible floating values, all finite, gamma and sigma > 0."""
+    a robot with ``n`` joints: every key (``periodic`` only where a joint is), support vectors (M, m) with m = n +
+    the periodic joints, dual coefficients (M,), limits (n,) with upper > lower, 0-d scalars, float64-compatible
+    floating values, all finite, gamma and sigma > 0."""
     missing = [k for k in _ARRAY_KEYS if k not in arrays]
     if missing:
         raise ModelError(f"{path}: array(s) {', '.join(missing)} missing (expected {', '.join(_ARRAY_KEYS)})")
-    extra = sorted(set(arrays) - set(_ARRAY_KEYS))
+    extra = sorted(set(arrays) - set(_ARRAY_KEYS) - {PERIODIC_KEY})
     if extra:
         raise ModelError(f"{path}: unexpected array(s) {', '.join(extra)}")
+    periodic = arrays.get(PERIODIC_KEY, np.zeros(n, bool))
+    if periodic.dtype != bool or periodic.shape != (n,):
+        raise ModelError(f"{path}: array {PERIODIC_KEY} has {periodic.dtype} {periodic.shape}; expected bool ({n},)")
+    m = n + int(periodic.sum())
     sv = arrays["support_vectors"]
-    if sv.ndim != 2 or sv.shape[0] < 1 or sv.shape[1] != n:
-        raise ModelError(f"{path}: array support_vectors has shape {sv.shape}, expected (M >= 1, {n}) for {n} joints")
+    if sv.ndim != 2 or sv.shape[0] < 1 or sv.shape[1] != m:
+        raise ModelError(
+            f"{path}: array support_vectors has shape {sv.shape}, expected (M >= 1, {m}) for {n} joints"
+            + (f", {m - n} of them periodic (two inputs each)" if m > n else "")
+        )
     M = sv.shape[0]
-    shapes = {"support_vectors": (M, n), "dual_coef": (M,), "norm_lower": (n,), "norm_upper": (n,)}
+    shapes = {"support_vectors": (M, m), "dual_coef": (M,), "norm_lower": (n,), "norm_upper": (n,)}
     for key in _ARRAY_KEYS:
         a, shape = arrays[key], shapes.get(key, ())
         if a.shape != shape:
@@ -562,6 +635,7 @@ def _from_svc(svc, robot: Robot, mode: str, metadata: dict | None = None) -> Sel
         b0,
         0.0,
         metadata or {},
+        robot.continuous,
     )
 
 
@@ -595,7 +669,7 @@ def search(
             survivors.items(), desc=f"SVM search {stage + 1}/{len(s.search_train)}", disable=not progress
         ):
             t0 = time.perf_counter()
-            x = normalise(data["train_q"][pick], robot.lower, robot.upper, mode)
+            x = normalise(data["train_q"][pick], robot.lower, robot.upper, mode, robot.continuous)
             model = _from_svc(_fit(x, data["train_y"][pick], C, gamma, weight), robot, mode)
             fit_s = time.perf_counter() - t0
             scores, y = model.score(data["validation_q"]), data["validation_y"]
@@ -634,7 +708,7 @@ def train_selfcollision(
     table = search(robot, data, s, progress)
     best = table[0]
     t_search = time.perf_counter()
-    x = normalise(data["train_q"], robot.lower, robot.upper, best["norm_mode"])
+    x = normalise(data["train_q"], robot.lower, robot.upper, best["norm_mode"], robot.continuous)
     model = _from_svc(
         _fit(x, data["train_y"], best["C"], best["gamma"], best["colliding_weight"]), robot, best["norm_mode"]
     )
@@ -695,7 +769,8 @@ def train_selfcollision(
             "total": round(time.perf_counter() - t_start, 1),
         },
         "score": "S(q) = sum_i dual_coef_i exp(-gamma ||x(q) - x_i||^2) + intercept; x = 2 (q - norm_lower) / "
-        "(norm_upper - norm_lower) - 1 (symmetric) or (q - norm_lower) / (norm_upper - norm_lower) (unit)",
+        "(norm_upper - norm_lower) - 1 (symmetric) or (q - norm_lower) / (norm_upper - norm_lower) (unit); a periodic "
+        "(continuous) joint: (cos q, sin q) (symmetric) or (1 + cos q, 1 + sin q) / 2 (unit)",
     }
     return model
 

@@ -13,6 +13,7 @@ import numpy as np
 from ..cache import Cache
 from ..errors import InputError
 from .sdf.weights import SPHERE_EPS
+from .selfcollision import input_columns
 
 
 class SymbolicModel:
@@ -92,7 +93,7 @@ class SymbolicModel:
         return ca.vertcat(*d_rows), ca.vertcat(*j_rows)
 
     def _kernel(self, q: ca.MX) -> tuple[ca.MX, ca.MX]:
-        """Normalised q (n,) and the RBF kernel row exp(-gamma |x - x_i|^2) (M,) as matrix expressions."""
+        """The SVM inputs x(q) (m,) and the RBF kernel row exp(-gamma |x - x_i|^2) (M,) as matrix expressions."""
         sc = self.sc
         x = _normalise(sc, q)
         sq = ca.DM(np.sum(sc.support_vectors**2, axis=1))
@@ -105,7 +106,14 @@ class SymbolicModel:
         s_raw = ca.dot(ca.DM(sc.dual_coef), kernel)
         coef_sv = ca.DM(sc.dual_coef[:, None] * sc.support_vectors)
         grad_x = -2 * sc.gamma * (x * s_raw - ca.mtimes(coef_sv.T, kernel))
-        return s_raw + float(sc.intercept), (grad_x * ca.DM(sc.dx_dq)).T
+        if not sc.periodic.any():
+            return s_raw + float(sc.intercept), (grad_x * ca.DM(sc.dx_dq)).T
+        first, scale = input_columns(sc.periodic), sc.dx_dq  # the NumPy model's ``_chain``
+        grad_q = [
+            scale[j] * (ca.cos(q[j]) * grad_x[c + 1] - ca.sin(q[j]) * grad_x[c]) if p else grad_x[c] * scale[j]
+            for j, (c, p) in enumerate(zip(first, sc.periodic))
+        ]
+        return s_raw + float(sc.intercept), ca.vertcat(*grad_q).T
 
     def gamma(self, q: ca.MX, P: ca.MX) -> ca.MX:
         """(1, m) Gamma(q, P): minimum over bodies."""
@@ -135,9 +143,17 @@ class SymbolicModel:
 
 
 def _normalise(sc, q):
+    """The SVM inputs (m,) of q (n,): ``selfcollision.normalise`` as an expression."""
     lower, upper = np.asarray(sc.norm_lower, float), np.asarray(sc.norm_upper, float)
     unit = (q - ca.DM(lower)) / ca.DM(upper - lower)
-    return 2 * unit - 1 if sc.norm_mode == "symmetric" else unit
+    x = 2 * unit - 1 if sc.norm_mode == "symmetric" else unit
+    if not sc.periodic.any():
+        return x
+    scale, offset = (1.0, 0.0) if sc.norm_mode == "symmetric" else (0.5, 0.5)
+    parts = []
+    for j, p in enumerate(sc.periodic):
+        parts += [offset + scale * ca.cos(q[j]), offset + scale * ca.sin(q[j])] if p else [x[j]]
+    return ca.vertcat(*parts)
 
 
 _symbolic: Cache[object, SymbolicModel] = Cache(SymbolicModel, "CasADi twins by model")
