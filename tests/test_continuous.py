@@ -247,3 +247,31 @@ def test_ompl_and_trajopt_boxes_hold_start_and_unwrapped_goal(kinova):
     assert np.all((lower <= np.minimum(start, goal) - np.pi + 1e-12)[CONTINUOUS])
     assert np.all((upper >= np.maximum(start, goal) + np.pi - 1e-12)[CONTINUOUS])
     np.testing.assert_array_equal(lower[[1, 2, 4]], kinova.lower[[1, 2, 4]])
+
+
+def test_reactive_controllers_run_on_continuous_joints(kinova, tiny_model):
+    """NEO and NEO-SS on the Kinova: a short scenario runs inside the limits, and a step decides the same at
+    q and at q plus whole turns on the continuous joints."""
+    from planner.reactive import (
+        Observation,
+        ScenarioSettings,
+        build_neo,
+        build_neoss,
+        build_servo,
+        make_scenario,
+        simulate,
+    )
+
+    model, _ = tiny_model
+    settings = ScenarioSettings(duration=0.3)
+    scenario = make_scenario(kinova, 3, build_servo(kinova), settings)
+    turns = TURN * np.array([2, 0, 0, -1, 0, 3])
+    for name, controller in (("NEO", build_neo(kinova)), ("NEO-SS", build_neoss(model))):
+        run = simulate(kinova, controller, scenario, name, settings)
+        assert len(run.t) == settings.steps + 1 and run.within_limits and run.solver_failures == 0
+        controller.set_target(scenario.target)
+        controller.reset()
+        a = controller.step(scenario.q_start, Observation())
+        controller.reset()
+        b = controller.step(scenario.q_start + turns, Observation())
+        np.testing.assert_allclose(b.qdot, a.qdot, atol=1e-7)

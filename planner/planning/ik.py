@@ -515,11 +515,11 @@ class IKSolver:
 
     def _remember(self, frame: str, T_goal: np.ndarray, found: list[IKSolution], start) -> None:
         """Sort the solutions nearest the start (or the first) first, and keep the new ones as seeds for later
-        goals nearby."""
+        goals nearby (distances the short way round on continuous joints)."""
         s = self.settings
         ref = start if start is not None else (found[0].q if found else None)
         if ref is not None:
-            found.sort(key=lambda sol: float(np.linalg.norm(sol.q - ref)))
+            found.sort(key=lambda sol: float(np.linalg.norm(self.robot.wrap(sol.q - ref))))
         recent = self._recent.setdefault(frame, deque(maxlen=s.recent))
         for sol in found:
             if not any(np.linalg.norm(sol.q - r) <= s.distinct for r, _ in recent):
@@ -638,7 +638,7 @@ class IKSolver:
         s = self.settings
         if res[0] > s.position_tolerance or res[1] > s.orientation_tolerance:
             return "pose_not_reached", np.nan
-        if any(np.linalg.norm(q - sol.q) <= s.distinct for sol in found):
+        if any(np.linalg.norm(self.robot.wrap(q - sol.q)) <= s.distinct for sol in found):
             return "duplicate", np.nan
         t0 = time.perf_counter()
         try:
