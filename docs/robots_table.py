@@ -90,8 +90,11 @@ def row(name: str, spec, folder: Path) -> dict:
     sc = train_selfcollision(robot, SelfCollisionSettings.small(2000, seed=3), progress=False)
     sc.save(model_folder)
     model = planner.load_model(robot, folder=model_folder)
-    caught = sc.metadata["accuracy"]["test"]["verdict"]["caught"]
-    out["train"] = f"{time.perf_counter() - t0:.1f} s, {len(sc.dual_coef)} SV, caught {caught:.2f}"
+    verdict = sc.metadata["accuracy"]["test"]["verdict"]
+    out["train"] = (
+        f"{time.perf_counter() - t0:.1f} s, {len(sc.dual_coef)} SV, test caught {verdict['caught']:.2f} "
+        f"kept {verdict['kept']:.2f}"
+    )
     options = planner.PlanOptions() if robot.name in LIMITS_TABLE else planner.PlanOptions(timing=TIMING)
     verified, times, travel = 0, [], ""
     for i in range(3):
@@ -104,7 +107,8 @@ def row(name: str, spec, folder: Path) -> dict:
         times.append(time.perf_counter() - t0)
         verified += bool(result.success)
         if i == 0 and robot.continuous.any() and result.success:
-            travel = f"; joint {j + 1} 3.0 -> -3.0 rad travels {np.abs(np.diff(result.q[:, j])).sum():.3f} rad"
+            net, path = result.q[-1, j] - result.q[0, j], np.abs(np.diff(result.q[:, j])).sum()
+            travel = f"; joint {j + 1} 3.0 -> -3.0 rad: net {net:+.3f} rad, path {path:.3f} rad (the long way: 6)"
     out["plans"] = f"{verified}/3 verified, {np.median(times):.1f} s median{travel}"
     return out
 
