@@ -515,11 +515,11 @@ class IKSolver:
 
     def _remember(self, frame: str, T_goal: np.ndarray, found: list[IKSolution], start) -> None:
         """Sort the solutions nearest the start (or the first) first, and keep the new ones as seeds for later
-        goals nearby."""
+        goals nearby (distances the short way round on continuous joints)."""
         s = self.settings
         ref = start if start is not None else (found[0].q if found else None)
         if ref is not None:
-            found.sort(key=lambda sol: float(np.linalg.norm(sol.q - ref)))
+            found.sort(key=lambda sol: float(np.linalg.norm(self.robot.wrap(sol.q - ref))))
         recent = self._recent.setdefault(frame, deque(maxlen=s.recent))
         for sol in found:
             if not any(np.linalg.norm(sol.q - r) <= s.distinct for r, _ in recent):
@@ -539,14 +539,17 @@ class IKSolver:
         sol = problem.solver(
             x0=q,
             p=problem.parameters(query.T_goal, q_ref, points),
-            lbx=robot.lower,
-            ubx=robot.upper,
+            lbx=robot.limit_lower,
+            ubx=robot.limit_upper,
             lbg=lbg,
             ubg=ubg,
         )
         timings["solve"] += time.perf_counter() - t0
         iterations = int(problem.solver.stats().get("iter_count", 0))
-        return np.clip(np.array(sol["x"], dtype=float).ravel(), robot.lower, robot.upper), iterations
+        # a continuous joint's solution comes back within one turn: ``solve`` takes the short way to it
+        return robot.wrap(
+            np.clip(np.array(sol["x"], dtype=float).ravel(), robot.limit_lower, robot.limit_upper)
+        ), iterations
 
     def _check(self, q: np.ndarray, cand: _Candidate, query: _Query) -> bool:
         """Whether q needs more rows: grows ``cand``'s active set (learned check over the whole cloud) and
@@ -614,20 +617,20 @@ class IKSolver:
         s = self.settings
         err = np.full(6, np.inf)
         for _ in range(s.projection_steps + 1):
-            pin.computeJointJacobians(model, data, q)  # FK and all joint Jacobians in one pass
+            pin.computeJointJacobians(model, data, robot.pin_q(q))  # FK and all joint Jacobians in one pass
             iMd = pin.updateFramePlacement(model, data, fid).actInv(oMdes)
             err = pin.log6(iMd).vector
             if np.linalg.norm(err) < 1e-6:
                 break
             J = pin.Jlog6(iMd.inverse()) @ pin.getFrameJacobian(model, data, fid, pin.LOCAL)
-            # all joints are 1-dof (Robot checks nq == nv), so integrating is adding
-            q = np.clip(q + J.T @ np.linalg.solve(J @ J.T + damping, err), robot.lower, robot.upper)
+            # all joints are 1-dof (a continuous joint: one angle), so integrating is adding
+            q = np.clip(q + J.T @ np.linalg.solve(J @ J.T + damping, err), robot.limit_lower, robot.limit_upper)
         # reached: within a tenth of the tolerances (the polish does the rest)
         reached = (
             np.linalg.norm(err[:3]) <= 0.1 * s.position_tolerance
             and np.linalg.norm(err[3:]) <= 0.1 * s.orientation_tolerance
         )
-        return q, bool(reached)
+        return robot.wrap(q), bool(reached)
 
     def _judge(self, q, res, found, checker: PathChecker, timings) -> tuple[str | None, float]:
         """(None, exact clearance m) if q is a new solution within tolerance and exactly collision-free,
@@ -635,7 +638,7 @@ class IKSolver:
         s = self.settings
         if res[0] > s.position_tolerance or res[1] > s.orientation_tolerance:
             return "pose_not_reached", np.nan
-        if any(np.linalg.norm(q - sol.q) <= s.distinct for sol in found):
+        if any(np.linalg.norm(self.robot.wrap(q - sol.q)) <= s.distinct for sol in found):
             return "duplicate", np.nan
         t0 = time.perf_counter()
         try:

@@ -62,9 +62,10 @@ def _plan(
     ou.setLogLevel(ou.LogLevel.LOG_WARN)  # set where a plan runs: importing planner leaves OMPL's level alone
     space = ob.RealVectorStateSpace(n)
     bounds = ob.RealVectorBounds(n)
+    lower, upper = robot.planning_bounds(start, goal)  # a continuous joint: a real line around both, not a circle
     for i in range(n):
-        bounds.setLow(i, float(robot.lower[i]))
-        bounds.setHigh(i, float(robot.upper[i]))
+        bounds.setLow(i, float(lower[i]))
+        bounds.setHigh(i, float(upper[i]))
     space.setBounds(bounds)
     si = ob.SpaceInformation(space)
     si.setStateValidityChecker(lambda s: bool(is_valid(np.array([s[i] for i in range(n)]))))
@@ -114,14 +115,14 @@ def retreat(
     model, data, fid = robot.model, robot.data, robot.tool_frame_id
     for axis, sign in ((2, -1.0), (2, 1.0), (0, -1.0), (0, 1.0), (1, -1.0), (1, 1.0)):
         path, x = [q.copy()], q.copy()
-        pin.framesForwardKinematics(model, data, q)
+        pin.framesForwardKinematics(model, data, robot.pin_q(q))
         held = data.oMf[fid].rotation.copy()
         for _ in range(int(round(most / step))):
-            pin.computeJointJacobians(model, data, x)
+            pin.computeJointJacobians(model, data, robot.pin_q(x))
             J = pin.getFrameJacobian(model, data, fid, pin.LOCAL_WORLD_ALIGNED)  # (6, n): translation, rotation
             R = pin.updateFramePlacement(model, data, fid).rotation
             v = np.r_[sign * step * R[:, axis], pin.log3(held @ R.T)]  # the step, and back to the held orientation
-            x = np.clip(x + J.T @ np.linalg.solve(J @ J.T + 1e-6 * np.eye(6), v), robot.lower, robot.upper)
+            x = np.clip(x + J.T @ np.linalg.solve(J @ J.T + 1e-6 * np.eye(6), v), robot.limit_lower, robot.limit_upper)
             if not is_valid(x):
                 break
             path.append(x.copy())

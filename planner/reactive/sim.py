@@ -232,7 +232,7 @@ def self_distance(robot: Robot, q: np.ndarray) -> float:
     """Exact minimum distance (m) over the SRDF-filtered self-collision pairs (coal; a few ms)."""
     geometry = robot.geometry
     data = robot.model.createData()
-    pin.computeDistances(robot.model, data, geometry.self_model, geometry.self_data, q)
+    pin.computeDistances(robot.model, data, geometry.self_model, geometry.self_data, robot.pin_q(q))
     return float(min(r.min_distance for r in geometry.self_data.distanceResults))
 
 
@@ -415,7 +415,7 @@ def simulate(
         qs.append(q.copy())
         clear.append(robot.geometry.obstacle_clearance(q, scenario.obstacles_at(t)))
         self_hit = robot.geometry.in_self_collision(q)
-        within &= bool(np.all((q >= robot.lower) & (q <= robot.upper)))
+        within &= bool(np.all((q >= robot.limit_lower) & (q <= robot.limit_upper)))
         if clear[-1] <= 0 or self_hit or i == settings.steps:
             collided = clear[-1] <= 0 or self_hit
             controller.conf.update(q)
