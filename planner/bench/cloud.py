@@ -153,7 +153,12 @@ def _summaries(rows: list[dict], sources: tuple[str, ...]) -> dict:
 
 def bench_scaling(sizes: tuple[int, ...] = (10_000, 100_000, 1_000_000), checks: int = 2000) -> list[dict]:
     """Exact validity checks per second (uniform configurations) and time to plan, per cloud size, on the
-    first bookshelf_small problem sampled at the density that gives each size."""
+    first bookshelf_small problem sampled at the density that gives each size: one task where
+    ``planner.parallel`` runs work (the sizes one after another, so no other task shares the timing)."""
+    return parallel.current().map(_scaling, [(tuple(sizes), checks)], desc="cloud scaling", progress=False)[0]
+
+
+def _scaling(sizes: tuple[int, ...], checks: int) -> list[dict]:
     problem = load_mbm_family("bookshelf_small_panda")[0]
     robot = shared_model(problem.robot).robot
     Q = robot.random_configurations(checks, np.random.default_rng(0))

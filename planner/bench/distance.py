@@ -15,6 +15,7 @@ import numpy as np
 import torch
 from threadpoolctl import threadpool_limits
 
+from .. import parallel
 from ..learned.model import load_model
 from .common import machine, median_ms
 
@@ -31,6 +32,14 @@ def _casadi_pair(model, n_points: int):
 
 
 def bench_distance(repeats: int = 50, seed: int = 0, casadi_max_points: int = 10000) -> dict:
+    """The rows, measured where ``planner.parallel`` runs work: in this process, or as one task on a Dask worker
+    (the latency of single calls on that worker's machine, which the JSON's ``machine`` names; one task, so no
+    other benchmark task shares the machine with it)."""
+    task = (repeats, seed, casadi_max_points)
+    return parallel.current().map(_bench_distance, [task], desc="bench distance", progress=False)[0]
+
+
+def _bench_distance(repeats: int, seed: int, casadi_max_points: int) -> dict:
     rng = np.random.default_rng(seed)
     model = load_model("panda")
     robot = model.robot
