@@ -4,7 +4,14 @@ import numpy as np
 import pytest
 
 import planner
-from planner.world.cloud import CloudCollision, estimate_radius, filter_robot, voxel_downsample, winding_number
+from planner.world.cloud import (
+    CloudCollision,
+    estimate_radius,
+    filter_robot,
+    point_triangles,
+    voxel_downsample,
+    winding_number,
+)
 from planner.world.scene import Scene, load_mbm_family
 
 READY = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
@@ -44,6 +51,40 @@ def test_reduced_cloud_keeps_a_certified_bound(robot, shelf):
             d, _ = collision.nearest_point(q, 0.05)
             assert d <= exact + 1e-9  # a lower bound on every original point, not only the representatives
         assert collision.surface_clear(q, exact - 1e-6 - collision.slack) or exact < collision.slack
+
+
+def test_point_triangles_cover_every_point_once_within_one_cell():
+    points = np.random.default_rng(0).uniform(-0.5, 0.5, (20_000, 3)) * [1.0, 1.0, 0.02]  # a thin slab
+    cell = 0.02
+    T = point_triangles(points, cell)
+    assert np.array_equal(np.unique(T), np.arange(len(points)))
+    assert sum(len(np.unique(t)) for t in T) == len(points)  # each point in one triangle only
+    keys = np.floor(points / cell)
+    assert all((keys[t] == keys[t[0]]).all() for t in T)  # a triangle's points share a cell
+    assert len(T) < 0.5 * len(points)
+    assert np.array_equal(point_triangles(points[:5]), np.repeat(np.arange(5)[:, None], 3, axis=1))
+
+
+def test_a_grouped_cloud_is_exact_where_it_decides_and_conservative_in_its_margins(robot, shelf):
+    """A cloud above ``group_above`` points goes into the tree as triangles: validity stays exact (a triangle
+    hit goes to libigl on the points), margin queries only err towards "not clear"."""
+    cloud = shelf.scene.pointcloud(40000.0, seed=6)  # a dense cloud (spacing ~3 mm), around the goal's hand
+    cloud = cloud[np.linalg.norm(cloud - robot.frame_pose(shelf.goal)[:3, 3], axis=1) < 0.3]
+    exact = CloudCollision(robot, cloud)
+    grouped = CloudCollision(robot, cloud, group_above=1000)
+    assert exact.exact_hits and not grouped.exact_hits and len(grouped._triangles) < 0.6 * len(cloud)
+    rng = np.random.default_rng(4)
+    near = np.clip(shelf.goal + rng.normal(0.0, 0.15, (60, robot.n)), robot.lower, robot.upper)
+    disagree = 0
+    for q in np.vstack([shelf.goal, near]):
+        for margin in (0.0, 0.01):
+            assert grouped.valid(q, margin) == exact.valid(q, margin)
+        for margin in (0.005, 0.02):
+            if grouped.surface_clear(q, margin):
+                assert exact.surface_clear(q, margin)  # clear of the triangles: clear of every point
+            else:
+                disagree += exact.surface_clear(q, margin)
+    assert disagree < 10  # conservative by less than a cell: rarely
 
 
 def test_nearest_point_bisects_margin_queries_to_the_exact_distance(robot, shelf):
