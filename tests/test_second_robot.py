@@ -99,3 +99,29 @@ def test_srdf_is_found_beside_a_urdf_only_when_there_is_one(tmp_path):
     assert _srdf_beside(urdf) is None  # two, neither named like the URDF: none is guessed
     (tmp_path / "urdf" / "arm.srdf").write_text("<robot/>")
     assert _srdf_beside(urdf) == tmp_path / "urdf" / "arm.srdf"
+
+
+def test_the_shipped_xarm7_model_matches_exact_geometry_and_plans(rng):
+    """The third shipped arm (issue 23): its SDF near the meshes, its SVM's verdicts, one verified plan."""
+    model = planner.load_model("xarm7")
+    robot = model.robot
+    assert robot.n == 7 and model.selfcollision is not None
+    P = rng.uniform([-0.6, -0.6, 0.0], [0.6, 0.6, 1.0], size=(400, 3))
+    errors = []
+    for q in robot.random_configurations(5, rng):
+        exact = robot.exact_distance(q, P)
+        near = exact < 0.1
+        errors.append(model.sdf(q, P)[near] - exact[near])
+    assert np.sqrt(np.mean(np.concatenate(errors) ** 2)) < 0.005  # well under a centimetre near the surfaces
+    Q = robot.random_configurations(300, rng)
+    colliding = np.array([robot.in_self_collision(q) for q in Q])
+    caught = model.selfcollision.is_colliding(Q[colliding])
+    assert colliding.sum() > 10 and caught.mean() > 0.9
+    free = [q for q in robot.random_configurations(50, rng) if not robot.in_self_collision(q)]
+    pose = np.eye(4)
+    pose[:3, 3] = [0.45, 0.0, 0.2]
+    scene = planner.Scene([planner.Obstacle("box", (0.1, 0.6, 0.4), pose, "block")])  # in front of the arm
+    clear = [q for q in free if scene.clearance(robot, q) > 0.05]
+    start, goal = clear[0], clear[1]
+    result = planner.solve(start, goal, robot=model, scene=scene)
+    assert result.success, result.message

@@ -83,7 +83,7 @@ def _plan(
         planner = og.RRTConnect(si)
     planner.setProblemDefinition(pdef)
     planner.setup()
-    status = planner.solve(settings.time_limit)
+    status = planner.solve(float(settings.time_limit))
     if not pdef.hasExactSolution() or not bool(status):
         return None
     path = pdef.getSolutionPath()

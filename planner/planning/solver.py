@@ -43,9 +43,10 @@ class PlanOptions:
     # values (2.5 cm cells, r + 1 cm, 1.5 cm, floor r + 3 mm) planned 10-20 % faster on MBM 0001-0003 but let
     # 1 of 45 surface-cloud paths on 0004-0010 touch a true surface between samples: kept conservative
     cloud_floor: float = 0.005  # m beyond r: the learned clearance asked wherever the seed ran closer
-    cloud_max_iter: int = 10  # IPOPT iterations per trust-region round with a cloud: its rounds stop at the
-    # budget a little short of IPOPT's tolerance whatever the budget (the rounds accept within 1 mm); 10 instead
-    # of 20 planned MBM 0001-0003 from 2k/m^2 surface clouds in 0.84 s median instead of 0.97 s, none lost
+    cloud_max_iter: int = 20  # IPOPT iterations per trust-region round with a cloud (its rounds mostly end at
+    # the budget a little short of IPOPT's tolerance): 10 planned MBM 0001-0003 from 2k/m^2 surface clouds in 0.74 s
+    # median instead of 1.15 s, but one of 18 paths touched a true surface in a hole between samples near its goal
+    # (the certificate held; the learned margins there came out thinner): kept at 20
     self_filter: bool = True  # remove the cloud points on the robot at the start configuration
     self_filter_padding: float = 0.02  # m
     timing: TimingOptions = field(default_factory=TimingOptions)  # the executed trajectory: spline, limits, rate
@@ -277,7 +278,10 @@ class _Attempts:
             ramp=max(settings.ramp, options.cloud_ramp),
             # the seed keeps no margin: without a floor at r the rows could never ask more than it had
             floor=None if settings.floor is None else max(settings.floor, self.radius + options.cloud_floor),
-            end_locations=settings.end_locations + ends,
+            # pushed away like a failed check's locations: within r of an endpoint the certificate is weakest
+            # (rho climbs from half the endpoint's clearance), and a surface between sparse samples can pass
+            # there; constrained at the ordinary eps, bookshelf_small 0004's 2k/m^2 path touched a shelf 4.5 mm
+            extra_locations=settings.extra_locations + ends,
             max_iter=min(settings.max_iter, options.cloud_max_iter),
         )
 

@@ -68,10 +68,8 @@ class TrajOptSettings:
     min_gain: float = 0.03  # stop when an accepted round lowers the cost by less than this fraction
     max_time: float = 4.0  # s: no new round starts after this
     trust_region: float = 0.15  # rad per joint and waypoint, the first round's region (see ``solve``)
-    extra_locations: tuple[float, ...] = ()  # taus (waypoint units) where an exact check failed: constrained
-    # besides waypoints and midpoints, with eps raised above the initial trajectory's distance there (push away)
-    end_locations: tuple[float, ...] = ()  # taus constrained besides the others at the ordinary eps (a cloud's
-    # certificate near the endpoints)
+    extra_locations: tuple[float, ...] = ()  # taus (waypoint units) constrained besides waypoints and midpoints,
+    # with eps raised above the initial trajectory's distance there (push away): where an exact check failed
     temperature: float | None = 0.001  # m: soft-minimum rows per (location, body); None: a row per point
     rows: RowsBackend = "numpy"  # "numpy" (``TrajectoryRows``) or "casadi" (the twin's expressions): same values
 
@@ -266,7 +264,7 @@ class TrajectoryOptimiser:
     def _locations(self, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(L,) taus and (L, n) configurations of every constrained location of trajectory Q (T, n)."""
         s = self.settings
-        return _location_configs(Q, s.midpoints, s.extra_locations + s.end_locations)
+        return _location_configs(Q, s.midpoints, s.extra_locations)
 
     def eps(self, taus: np.ndarray) -> np.ndarray:
         """(L,) required clearance at each location: eps, shrunk towards the endpoints."""
