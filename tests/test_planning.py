@@ -242,3 +242,17 @@ def test_min_clearance_is_an_exact_value_on_the_path(panda):
     ends = min(p.scene.clearance(panda, p.start), p.scene.clearance(panda, p.goal))
     assert result.success and result.min_clearance <= ends + 1e-9
     assert result.min_clearance > 0.5 * ends  # not a bound decayed along a chain of segments
+
+
+def test_a_retreat_that_gets_half_the_room_is_taken(panda):
+    """bookshelf_small 0009: no tool axis backs the goal out to 2.5 cm of room, -x gets past half of it: that
+    partial retreat comes back (the planner seeds from its end) rather than none."""
+    from planner.planning.seed import retreat
+    from planner.world.scene import load_mbm_family
+
+    p = load_mbm_family(problems_dir() / "motionbenchmaker" / "bookshelf_small_panda")[8]
+    checker = PathChecker(panda, p.scene.obstacles)
+    assert not checker.clear_by(p.goal, 0.0125)
+    path = retreat(panda, p.goal, checker.seed_valid, checker.clear_by)
+    assert len(path) > 2 and all(checker.seed_valid(q) for q in path)
+    assert checker.clear_by(path[-1], 0.0125) and not checker.clear_by(path[-1], 0.025)

@@ -5,8 +5,8 @@ Sources, side by side in one run on the same MotionBenchMaker problems (fingers 
 2,000 / 20,000 points per m^2), ``rig`` (four simulated depth cameras on the robot's side, 0.5 mm depth
 noise at 1 m growing as depth^2, the robot's own surface in view: the self filter removes it). Every returned
 path is judged by the exact check against the scene's primitives, which the cloud planner never saw.
-Problems whose goal is invalid against the primitives are counted apart; for the rig, goals within 5 mm of
-the true surfaces too.
+Problems whose goal is invalid (touching the primitives, outside the joint limits, in self-collision) are
+counted apart; for the rig, goals within 5 mm of the true surfaces too.
 Also measured: exact validity checks per second and time to plan at 10k / 100k / 1M points.
 """
 
@@ -73,7 +73,10 @@ def _judge(problem: Problem, q: np.ndarray, cloud: np.ndarray | None) -> dict:
 def _cloud_problem(family: str, index: int, problem: Problem, sources: tuple[str, ...]) -> list[dict]:
     """One problem planned from every source (a task, on a Dask worker or here): its rows."""
     rows = []
-    true_goal = problem.scene.clearance(shared_model(problem.robot).robot, problem.goal)
+    robot = shared_model(problem.robot).robot
+    true_goal = problem.scene.clearance(robot, problem.goal)
+    goal_ok = bool(np.all((problem.goal >= robot.limit_lower) & (problem.goal <= robot.limit_upper)))
+    goal_ok = goal_ok and not robot.in_self_collision(problem.goal)  # MBM has a goal outside the Panda's limits
     for source in sources:
         cloud = None if source == "primitives" else make_cloud(problem, source, seed=1000 + index)
         t = time.perf_counter()
@@ -91,7 +94,7 @@ def _cloud_problem(family: str, index: int, problem: Problem, sources: tuple[str
             "status": result.status,
             "time_s": elapsed,
             "goal_true_clearance_m": float(true_goal),
-            "counted_apart": bool(true_goal <= 0 or (source == "rig" and true_goal < RIG_CLOSE_GOAL)),
+            "counted_apart": bool(not goal_ok or true_goal <= 0 or (source == "rig" and true_goal < RIG_CLOSE_GOAL)),
             "cloud_radius_m": result.info.get("cloud_radius"),
             "self_filter_removed": result.info.get("self_filter_removed"),
             "timings": result.timings,

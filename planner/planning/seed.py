@@ -105,16 +105,18 @@ def retreat(
     axes (-z first: out of a grasp) with its orientation held (a hand that turns as it backs out meets the walls
     of a shelf bay within millimetres), in ``step`` m of tool motion by damped least squares, while every state is
     valid, until nothing is within ``want`` (m) of the robot (``clear_by(q, want)``, a cheap boolean query) or
-    ``most`` m are travelled. The first axis that gets there wins; just [q] when q already has ``want`` of room or
-    no axis gets it.
+    ``most`` m are travelled. The first axis that gets there wins; else the first that got half as far out
+    (bookshelf_small 0009: -x reaches 2.3 cm, RRTConnect from the goal itself took 0.05 to 8.9 s); just [q] when q
+    already has ``want`` of room or no axis gets half.
 
     A goal 4-9 mm inside a shelf is where RRTConnect spends seconds (MotionBenchMaker's bookshelves: 100k+
     state checks); planning to the retreated state and appending the retreat takes tens of ms (measured)."""
     if clear_by(q, want):
         return q[None].copy()
+    half: np.ndarray | None = None  # the first way out that reached half the room, if none reaches all of it
     model, data, fid = robot.model, robot.data, robot.tool_frame_id
     for axis, sign in ((2, -1.0), (2, 1.0), (0, -1.0), (0, 1.0), (1, -1.0), (1, 1.0)):
-        path, x = [q.copy()], q.copy()
+        path, x, roomy = [q.copy()], q.copy(), 0
         pin.framesForwardKinematics(model, data, robot.pin_q(q))
         held = data.oMf[fid].rotation.copy()
         for _ in range(int(round(most / step))):
@@ -128,7 +130,11 @@ def retreat(
             path.append(x.copy())
             if clear_by(x, want):
                 return np.array(path)
-    return q[None].copy()
+            if clear_by(x, 0.5 * want):
+                roomy = len(path)  # the way out so far ends with half the room
+        if half is None and roomy > 1:
+            half = np.array(path[:roomy])
+    return half if half is not None else q[None].copy()
 
 
 def resample(path: np.ndarray, count: int) -> np.ndarray:

@@ -225,12 +225,27 @@ class _Attempts:
                         retreat(self.robot, q, self.valid, self.checker.clear_by) for q in (self.start, self.goal)
                     )
                 out_of_start, out_of_goal = self.retreats
-                raw = plan_joint_path(self.robot, out_of_start[-1], out_of_goal[-1], self.valid, seed_settings)
+                raw = self.restarts(out_of_start[-1], out_of_goal[-1], seed_settings)
                 if raw is not None:
                     raw = np.vstack([out_of_start[:-1], raw, out_of_goal[::-1][1:]])
         self.info["seeds"] += 1
         self.timings["seed"] += time.perf_counter() - t0
         return raw
+
+    def restarts(self, a: np.ndarray, b: np.ndarray, settings: SeedSettings) -> np.ndarray | None:
+        """OMPL from a to b in runs of doubling budgets (from ``seed_quick``), each with its own seed, until one
+        finds a path or ``settings.time_limit`` is spent: RRTConnect's time to a path is heavy-tailed (the same
+        bookshelf goal: 0.05, 3.5 and 8.9 s with three seeds), so short restarts beat one long run."""
+        budget, left, run = self.options.seed_quick, settings.time_limit, 0
+        while left > 1e-3 and not self.out_of_time():
+            limit = min(budget, left)
+            raw = plan_joint_path(
+                self.robot, a, b, self.valid, replace(settings, time_limit=limit, seed=settings.seed + 7919 * run)
+            )
+            if raw is not None:
+                return raw
+            left, budget, run = left - limit, 2.0 * budget, run + 1
+        return None
 
     def verify(self, Q: np.ndarray) -> Verification:
         """The exact check of Q as the robot will execute it, timed and counted; a trajectory is checked once.
