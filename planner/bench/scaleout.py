@@ -24,7 +24,7 @@ from ..robot.arm import shared_robot
 from .common import machine
 from .trajopt import bench_trajopt
 
-_TIMING_KEYS = {"time_s", "wall_s", "timings", "timing_s", "added_s"}
+_TIMING_KEYS = {"time_s", "wall_s", "timings", "timing_s", "added_s", "seed_s", "optimise_s", "verify_s"}
 
 
 def _untimed(value):
