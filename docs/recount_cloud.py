@@ -18,7 +18,8 @@ from planner.world.scene import load_mbm_family
 
 robot = planner.Robot.load("panda")
 for path in sys.argv[1:]:
-    result = json.load(open(path))
+    with open(path) as file:
+        result = json.load(file)
     goals = {}
     for row in result["rows"]:
         family, index = row["problem"].split("/")

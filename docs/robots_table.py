@@ -8,7 +8,7 @@ Per arm: the number of joints and which are continuous; FK: the largest entry of
 body transforms at 50 random configurations, continuous joints drawn in [-3 turns, 3 turns] (batched NumPy,
 CasADi and torch float64 FK against ``pin.framesForwardKinematics`` at ``Robot.pin_q(q)``); the tiny model: an
 SDF of 2,000 points per body trained for 1 epoch and an SVM of 2,000 configurations per split
-(``SelfCollisionSettings.small``), as tests/test_continuous.py trains; plans: free space, 3 problems between
+(``train_small_model``), as the tests train; plans: free space, 3 problems between
 random self-collision-free configurations (on a robot with continuous joints the first one starts at 3.0 rad
 and ends at -3.0 rad: across +-pi), counted when ``solve`` returns ``success`` (exact verification).
 """
@@ -25,10 +25,7 @@ import pinocchio as pin
 import torch
 
 import planner
-from planner.learned.sdf.data import SdfDataSettings
-from planner.learned.sdf.pipeline import train_sdf_model
-from planner.learned.sdf.train import SdfTrainSettings
-from planner.learned.selfcollision import SelfCollisionSettings, train_selfcollision
+from planner.learned.sdf.pipeline import train_small_model
 from planner.planning.timing import TimingOptions
 from planner.resources import example_robot_data_share
 from planner.robot.limits import TABLE as LIMITS_TABLE
@@ -78,18 +75,9 @@ def row(name: str, spec, folder: Path) -> dict:
     out["fk"] = f"{fk_error(robot, rng):.1e}"
     t0 = time.perf_counter()
     model_folder = folder / name
-    train_sdf_model(
-        robot,
-        model_folder,
-        SdfDataSettings(points_per_body=2000),
-        SdfTrainSettings(max_epochs=1, time_budget_s=5),
-        n_jobs=1,
-        progress=False,
-        selfcollision=True,
-    )
-    sc = train_selfcollision(robot, SelfCollisionSettings.small(2000, seed=3), progress=False)
-    sc.save(model_folder)
+    train_small_model(robot, model_folder)
     model = planner.load_model(robot, folder=model_folder)
+    sc = model.selfcollision
     verdict = sc.metadata["accuracy"]["test"]["verdict"]
     out["train"] = (
         f"{time.perf_counter() - t0:.1f} s, {len(sc.dual_coef)} SV, test caught {verdict['caught']:.2f} "

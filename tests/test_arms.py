@@ -7,10 +7,7 @@ import pinocchio as pin
 import pytest
 
 import planner
-from planner.learned.sdf.data import SdfDataSettings
-from planner.learned.sdf.pipeline import train_sdf_model
-from planner.learned.sdf.train import SdfTrainSettings
-from planner.learned.selfcollision import SelfCollisionSettings, train_selfcollision
+from planner.learned.sdf.pipeline import train_small_model
 from planner.planning.timing import TimingOptions
 from planner.resources import example_robot_data_share
 
@@ -34,17 +31,7 @@ def test_an_arm_loads_matches_pinocchio_trains_and_plans(name, tmp_path):
         np.testing.assert_allclose(batch[b], reference, atol=1e-10)
     P = rng.uniform(-0.5, 0.5, (50, 3)) + [0.3, 0.0, 0.4]
     assert np.isfinite(robot.exact_distance(Q[0], P)).all()
-    train_sdf_model(
-        robot,
-        tmp_path,
-        SdfDataSettings(points_per_body=2000),
-        SdfTrainSettings(max_epochs=1, time_budget_s=5),
-        n_jobs=1,
-        progress=False,
-        selfcollision=True,
-    )
-    train_selfcollision(robot, SelfCollisionSettings.small(2000, seed=3), progress=False).save(tmp_path)
-    model = planner.load_model(robot, folder=tmp_path)
+    model = planner.load_model(robot, folder=train_small_model(robot, tmp_path))
     up = [q for q in robot.random_configurations(60, rng) if robot.frame_pose(q)[2, 3] > 0.1]  # tool above the floor
     free = sorted(up, key=robot.geometry.self_clearance, reverse=True)  # the roomiest first
     options = planner.PlanOptions(timing=TimingOptions(acceleration=(3.14,), jerk=(100.0,)))

@@ -8,10 +8,8 @@ import pytest
 import torch
 
 import planner
-from planner.learned.sdf.data import SdfDataSettings
-from planner.learned.sdf.pipeline import train_sdf_model
-from planner.learned.sdf.train import SdfTrainSettings
-from planner.learned.selfcollision import SC_ARRAYS, SelfCollisionModel, SelfCollisionSettings, train_selfcollision
+from planner.learned.sdf.pipeline import train_small_model
+from planner.learned.selfcollision import SC_ARRAYS, SelfCollisionModel
 from planner.learned.symbolic import SymbolicModel
 from planner.planning.timing import TimingOptions
 from planner.planning.verify import PathChecker
@@ -37,17 +35,7 @@ def kinova():
 @pytest.fixture(scope="module")
 def tiny_model(kinova, tmp_path_factory):
     """A tiny SDF (2,000 points per body, 1 epoch) and a tiny SVM (2,000 configurations per split)."""
-    folder = tmp_path_factory.mktemp("kinova")
-    train_sdf_model(
-        kinova,
-        folder,
-        SdfDataSettings(points_per_body=2000),
-        SdfTrainSettings(max_epochs=1, time_budget_s=5),
-        n_jobs=1,
-        progress=False,
-        selfcollision=True,
-    )
-    train_selfcollision(kinova, SelfCollisionSettings.small(2000, seed=3), progress=False).save(folder)
+    folder = train_small_model(kinova, tmp_path_factory.mktemp("kinova"))
     return planner.load_model(kinova, folder=folder), folder
 
 

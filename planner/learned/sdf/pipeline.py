@@ -35,3 +35,19 @@ def train_sdf_model(
         "total_time_s": time.perf_counter() - start,
     }
     return save_sdf(net, robot, meta, folder, selfcollision)
+
+
+def train_small_model(
+    robot: Robot, folder: str | Path, points_per_body: int = 2000, configurations: int = 2000, seed: int = 3
+) -> Path:
+    """An SDF (``points_per_body`` per body, one epoch) and a self-collision SVM (``configurations`` per split) in
+    ``folder``, in seconds: a smoke test of a new arm through the whole pipeline (``load_model(robot,
+    folder=folder)`` loads it), not a model to plan with in earnest. Returns the folder."""
+    from ..selfcollision import SelfCollisionSettings, train_selfcollision
+
+    folder = Path(folder)
+    data = SdfDataSettings(points_per_body=points_per_body)
+    settings = SdfTrainSettings(max_epochs=1, time_budget_s=5)
+    train_sdf_model(robot, folder, data, settings, n_jobs=1, progress=False, selfcollision=True)
+    train_selfcollision(robot, SelfCollisionSettings.small(configurations, seed=seed), progress=False).save(folder)
+    return folder
