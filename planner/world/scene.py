@@ -190,13 +190,17 @@ def _resolve_robot(robot: Robot | str, where: str) -> Robot:
         raise ProblemError(f"{where}: cannot load robot '{robot}': {exc}") from exc
 
 
+_SAFE_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)  # libyaml's: 10x faster, the same safe subset
+
+
 def _read_yaml(path: str | Path) -> dict[str, Any]:
-    """The top-level mapping of a YAML file, read with yaml.safe_load."""
+    """The top-level mapping of a YAML file, read with the safe loader (plain data, never objects): libyaml's
+    when PyYAML has it (a MotionBenchMaker family's 20 files: 0.5 s in pure Python)."""
     path = Path(path)
     if not path.is_file():
         raise ProblemError(f"problem file not found: {path}" + (" (it is a folder)" if path.is_dir() else ""))
     try:
-        data = yaml.safe_load(path.read_text())
+        data = yaml.load(path.read_text(), Loader=_SAFE_LOADER)
     except (yaml.YAMLError, UnicodeDecodeError) as exc:
         raise ProblemError(f"{path}: not valid YAML: {exc}") from exc
     if not isinstance(data, dict):
