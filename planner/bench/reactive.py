@@ -156,14 +156,15 @@ def _worker_model(folder: str | None) -> CollisionModel:
     return load_model(Robot.load("panda"), folder=folder)
 
 
-_CONTROLLERS: dict = {}  # per process: (model id, settings, sensing) -> (controllers, free-space ones, servo)
+_CONTROLLERS: dict = {}  # (model id, settings, sensing, thread) -> (controllers, free-space ones, servo, model)
 _CONTROLLERS_LOCK = threading.Lock()
 
 
 def _controllers(model: CollisionModel, settings: ControllerSettings, sensing: tuple[Sensing, ...]) -> tuple:
-    """({sensing: {name: controller}}, {name: free-space controller}, servo), built once per process and model.
-    Each run starts with ``controller.reset()``, so a reused controller runs a scenario as a new one would."""
-    key = (id(model), settings, sensing)
+    """({sensing: {name: controller}}, {name: free-space controller}, servo), built once per thread and model
+    (controllers carry a run's state: a worker running tasks in several threads gives each its own). Each run
+    starts with ``controller.reset()``, so a reused controller runs a scenario as a new one would."""
+    key = (id(model), settings, sensing, threading.get_ident())
     with _CONTROLLERS_LOCK:
         if key not in _CONTROLLERS:
             while len(_CONTROLLERS) >= 4:  # a model sent with each task arrives as a new object each time
