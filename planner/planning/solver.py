@@ -18,6 +18,7 @@ from .timing import Curve, TimingOptions, curve_check, time_trajectory
 from .trajopt import TrajectoryOptimiser, TrajOptSettings
 from .verify import PathChecker, Verification
 
+DENSE_RADIUS = 0.005  # m: a cloud whose radius r is at most this is dense (PlanOptions.cloud_max_iter)
 REACH_MARGIN = 0.1  # m: cloud points kept beyond the robot's reach (> r + every margin a check or repair uses)
 
 
@@ -43,10 +44,14 @@ class PlanOptions:
     # values (2.5 cm cells, r + 1 cm, 1.5 cm, floor r + 3 mm) planned 10-20 % faster on MBM 0001-0003 but let
     # 1 of 45 surface-cloud paths on 0004-0010 touch a true surface between samples: kept conservative
     cloud_floor: float = 0.005  # m beyond r: the learned clearance asked wherever the seed ran closer
-    cloud_max_iter: int = 20  # IPOPT iterations per trust-region round with a cloud (its rounds mostly end at
-    # the budget a little short of IPOPT's tolerance): 10 planned MBM 0001-0003 from 2k/m^2 surface clouds in 0.74 s
-    # median instead of 1.15 s, but one of 18 paths touched a true surface in a hole between samples near its goal
-    # (the certificate held; the learned margins there came out thinner): kept at 20
+    cloud_max_iter: int | None = None  # IPOPT iterations per trust-region round with a cloud (its rounds mostly
+    # end at the budget a little short of IPOPT's tolerance). None: 10 for a dense cloud (r <= DENSE_RADIUS), 20
+    # otherwise. Near an endpoint the certificate asks only half its clearance, and a hole of width w between
+    # samples lets a body of radius R reach about w^2 / 8R past them: 4 mm for the 4 cm holes of 2k/m^2 samples,
+    # 0.25 mm for the 1 cm holes at 20k/m^2. 10 on 2k/m^2 clouds (MBM 0001-0003: median 0.74 s, not 1.15 s) let one
+    # of 18 paths touch a true surface near its goal; on 20k/m^2 clouds (all 70 MBM problems) it cut the median
+    # from 1.58 to 1.27 s and the p95 from 5.1 to 4.8 s with no contact, one problem fewer solved (cage 0009), and
+    # the 1M-point plan from 2.6-2.7 s to 1.8-2.0 s
     self_filter: bool = True  # remove the cloud points on the robot at the start configuration
     self_filter_padding: float = 0.02  # m
     timing: TimingOptions = field(default_factory=TimingOptions)  # the executed trajectory: spline, limits, rate
@@ -56,8 +61,11 @@ class PlanOptions:
             raise InputError(f"seed_validity must be 'exact' or 'learned'; got {self.seed_validity!r}")
         if self.cloud_radius is not None and not (np.isfinite(self.cloud_radius) and self.cloud_radius >= 0):
             raise InputError(f"cloud_radius must be None (estimate) or a length >= 0 in m; got {self.cloud_radius}")
-        if not (isinstance(self.cloud_max_iter, int) and self.cloud_max_iter >= 1):
-            raise InputError(f"cloud_max_iter must be an int >= 1 (IPOPT iterations); got {self.cloud_max_iter!r}")
+        if self.cloud_max_iter is not None and not (isinstance(self.cloud_max_iter, int) and self.cloud_max_iter >= 1):
+            raise InputError(
+                f"cloud_max_iter must be None (by the cloud's density) or an int >= 1 (IPOPT iterations); got "
+                f"{self.cloud_max_iter!r}"
+            )
         for name in ("cloud_cell", "cloud_clearance", "cloud_ramp", "cloud_floor", "self_filter_padding"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value >= (0 if name != "cloud_cell" else 1e-4)):
@@ -297,8 +305,13 @@ class _Attempts:
             # (rho climbs from half the endpoint's clearance), and a surface between sparse samples can pass
             # there; constrained at the ordinary eps, bookshelf_small 0004's 2k/m^2 path touched a shelf 4.5 mm
             extra_locations=settings.extra_locations + ends,
-            max_iter=min(settings.max_iter, options.cloud_max_iter),
+            max_iter=min(settings.max_iter, self.cloud_max_iter()),
         )
+
+    def cloud_max_iter(self) -> int:
+        """IPOPT's iterations per round with this cloud (``PlanOptions.cloud_max_iter``)."""
+        given = self.options.cloud_max_iter
+        return given if given is not None else (10 if self.radius <= DENSE_RADIUS else 20)
 
     def optimise_and_repair(self, raw: np.ndarray) -> PlanResult | None:
         """Optimise the seed; after a failed exact check, re-solve from the failed trajectory with the surface
