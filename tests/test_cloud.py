@@ -208,6 +208,19 @@ def test_cloud_input_errors():
         planner.solve(READY, READY, np.zeros((4, 2)))
     with pytest.raises(planner.InputError, match="cloud_radius"):
         planner.PlanOptions(cloud_radius=-1.0)
+    for bad in (0, 2.5, True, "10"):
+        with pytest.raises(planner.InputError, match="cloud_max_iter"):
+            planner.PlanOptions(cloud_max_iter=bad)
+
+
+def test_ipopt_iterations_follow_the_clouds_density():
+    """``cloud_max_iter=None``: 10 IPOPT iterations a round for a dense cloud (r <= 5 mm), 20 for a sparse one."""
+    from planner.planning.solver import DENSE_RADIUS, cloud_max_iter
+
+    default = planner.PlanOptions()
+    assert cloud_max_iter(default, DENSE_RADIUS) == 10 and cloud_max_iter(default, 0.002) == 10
+    assert cloud_max_iter(default, 0.0145) == 20
+    assert cloud_max_iter(planner.PlanOptions(cloud_max_iter=7), 0.0145) == 7
 
 
 def test_points_beyond_reach_never_come_near(robot):

@@ -61,7 +61,8 @@ class PlanOptions:
             raise InputError(f"seed_validity must be 'exact' or 'learned'; got {self.seed_validity!r}")
         if self.cloud_radius is not None and not (np.isfinite(self.cloud_radius) and self.cloud_radius >= 0):
             raise InputError(f"cloud_radius must be None (estimate) or a length >= 0 in m; got {self.cloud_radius}")
-        if self.cloud_max_iter is not None and not (isinstance(self.cloud_max_iter, int) and self.cloud_max_iter >= 1):
+        given = self.cloud_max_iter
+        if given is not None and (isinstance(given, bool) or not isinstance(given, int) or given < 1):
             raise InputError(
                 f"cloud_max_iter must be None (by the cloud's density) or an int >= 1 (IPOPT iterations); got "
                 f"{self.cloud_max_iter!r}"
@@ -144,6 +145,13 @@ def _solve_joint(model: CollisionModel, start, goal, pointcloud, scene: Scene | 
     attempts = _Attempts(model, checker, start, goal, learned_cloud, scene, options, radius, info, t_start)
     failure = _endpoint_failure(rob, checker, start, goal, radius, info)
     return attempts.fail(*failure) if failure else attempts.run()
+
+
+def cloud_max_iter(options: PlanOptions, radius: float) -> int:
+    """IPOPT's iterations per trust-region round against a cloud of radius r (``PlanOptions.cloud_max_iter``)."""
+    if options.cloud_max_iter is not None:
+        return options.cloud_max_iter
+    return 10 if radius <= DENSE_RADIUS else 20
 
 
 def _endpoint_failure(robot, checker: PathChecker, start, goal, radius: float, info: dict) -> tuple[str, str] | None:
@@ -305,13 +313,8 @@ class _Attempts:
             # (rho climbs from half the endpoint's clearance), and a surface between sparse samples can pass
             # there; constrained at the ordinary eps, bookshelf_small 0004's 2k/m^2 path touched a shelf 4.5 mm
             extra_locations=settings.extra_locations + ends,
-            max_iter=min(settings.max_iter, self.cloud_max_iter()),
+            max_iter=min(settings.max_iter, cloud_max_iter(options, self.radius)),
         )
-
-    def cloud_max_iter(self) -> int:
-        """IPOPT's iterations per round with this cloud (``PlanOptions.cloud_max_iter``)."""
-        given = self.options.cloud_max_iter
-        return given if given is not None else (10 if self.radius <= DENSE_RADIUS else 20)
 
     def optimise_and_repair(self, raw: np.ndarray) -> PlanResult | None:
         """Optimise the seed; after a failed exact check, re-solve from the failed trajectory with the surface
