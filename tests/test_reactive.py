@@ -84,6 +84,14 @@ def _cloud(centre, radius, count, rng):
     return centre + radius * v / np.linalg.norm(v, axis=1, keepdims=True)
 
 
+def _centres_near_bodies(conf, count, reach, rng):
+    """(count, 3) points ``reach`` (low, high) m from the origins of random distal bodies (3-8) at ``conf``."""
+    bodies = rng.integers(3, 9, size=count)
+    offsets = rng.normal(size=(count, 3))
+    offsets *= rng.uniform(*reach, size=(count, 1)) / np.linalg.norm(offsets, axis=1, keepdims=True)
+    return conf.body_poses[bodies, :3, 3] + offsets
+
+
 def _fd(f, q, h=1e-6):
     """(m, n) central finite differences of f: (n,) -> (m,)."""
     return np.stack([(f(q + h * e) - f(q - h * e)) / (2 * h) for e in np.eye(len(q))], axis=-1)
@@ -196,10 +204,7 @@ def test_worst_points_match_a_full_evaluation(panda, rng):
     for _ in range(20):
         q = _q(panda, rng)
         conf.update(q)
-        bodies = rng.integers(3, 9, size=3)
-        offsets = rng.normal(size=(3, 3))
-        offsets *= rng.uniform(0.2, 0.35, size=(3, 1)) / np.linalg.norm(offsets, axis=1, keepdims=True)
-        centres = conf.body_poses[bodies, :3, 3] + offsets
+        centres = _centres_near_bodies(conf, 3, (0.2, 0.35), rng)
         points = np.vstack([_cloud(c, rng.uniform(0.05, 0.1), 200, rng) for c in centres])
         labels = np.repeat(np.arange(3), 200)
         worst = limit.worst_points(conf, points, labels)
@@ -397,10 +402,7 @@ def test_exact_cloud_rows_are_the_exact_distance_gradient(panda, rng):
     for _ in range(6):
         q = _q(panda, rng)
         conf.update(q)
-        bodies = rng.integers(3, 9, size=2)
-        offsets = rng.normal(size=(2, 3))
-        offsets *= rng.uniform(0.2, 0.3, size=(2, 1)) / np.linalg.norm(offsets, axis=1, keepdims=True)
-        points = np.vstack([_cloud(c, 0.05, 150, rng) for c in conf.body_poses[bodies, :3, 3] + offsets])
+        points = np.vstack([_cloud(c, 0.05, 150, rng) for c in _centres_near_bodies(conf, 2, (0.2, 0.3), rng)])
         labels = np.repeat(np.arange(2), 150)
         worst = limit.worst_points(conf, points, labels)
         found: dict[tuple[int, int], float] = {}

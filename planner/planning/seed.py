@@ -115,10 +115,9 @@ def retreat(
         return q[None].copy()
     half: np.ndarray | None = None  # the first way out that reached half the room, if none reaches all of it
     model, data, fid = robot.model, robot.data, robot.tool_frame_id
+    held = robot.frame_pose(q)[:3, :3]  # the tool's orientation at q, kept all the way out
     for axis, sign in ((2, -1.0), (2, 1.0), (0, -1.0), (0, 1.0), (1, -1.0), (1, 1.0)):
         path, x, roomy = [q.copy()], q.copy(), 0
-        pin.framesForwardKinematics(model, data, robot.pin_q(q))
-        held = data.oMf[fid].rotation.copy()
         for _ in range(int(round(most / step))):
             pin.computeJointJacobians(model, data, robot.pin_q(x))
             J = pin.getFrameJacobian(model, data, fid, pin.LOCAL_WORLD_ALIGNED)  # (6, n): translation, rotation

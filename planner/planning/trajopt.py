@@ -228,6 +228,7 @@ class TrajectoryOptimiser:
         self.model, self.robot, self.settings = model, model.robot, settings
         self.sym = symbolic_model(model)
         self.start, self.goal = np.asarray(start, float), np.asarray(goal, float)
+        self.bounds = self.robot.planning_bounds(self.start, self.goal)  # (lower, upper) (n,) of every waypoint
         self.cloud = np.asarray(cloud, float).reshape(-1, 3)
         self._tree = cKDTree(self.cloud) if len(self.cloud) else None
         sc = model.selfcollision
@@ -367,8 +368,7 @@ class TrajectoryOptimiser:
             )
             opts["ipopt.hessian_approximation"] = "exact"
         solver = ca.nlpsol("trajopt", "ipopt", nlp, opts)
-        lower, upper = robot.planning_bounds(self.start, self.goal)
-        lbx, ubx = np.tile(lower, T - 2), np.tile(upper, T - 2)
+        lbx, ubx = np.tile(self.bounds[0], T - 2), np.tile(self.bounds[1], T - 2)
         x0 = np.clip(Q0[1:-1].reshape(-1), lbx, ubx)
         return TrajOptProblem(
             solver,
@@ -481,8 +481,7 @@ class TrajectoryOptimiser:
             iterations += int(stats.get("iter_count", 0))
             status = stats.get("return_status", "unknown")
             converged = bool(stats.get("success", False))
-            bounds = self.robot.planning_bounds(self.start, self.goal)
-            X = np.clip(np.array(sol["x"]).reshape(-1, n), *bounds)  # IPOPT relaxes bounds
+            X = np.clip(np.array(sol["x"]).reshape(-1, n), *self.bounds)  # IPOPT relaxes bounds
             Q = np.vstack([self.start, X, self.goal])
             grown, worst, verdict = self.select(Q, active)
             binding = float(np.max(np.abs(X.ravel() - problem.x0), initial=0.0)) > 0.9 * delta

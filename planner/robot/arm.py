@@ -17,7 +17,15 @@ from ..cache import Cache
 from ..errors import RobotError
 from ..resources import example_robot_data_share
 from ..scratch import PerThread
-from .kinematics import Chain, batch_kinematics, chain_from_pinocchio, fk_casadi, joints_casadi
+from .kinematics import (
+    Chain,
+    batch_kinematics,
+    chain_from_pinocchio,
+    check_joint,
+    fk_casadi,
+    is_continuous,
+    joints_casadi,
+)
 
 _LOG = logging.getLogger(__name__)
 
@@ -111,14 +119,10 @@ class Robot:
         self.joint_names: list[str] = list(self.model.names)[1:]
         self.n: int = self.model.nv  # one angle (rad) or length (m) per joint, continuous joints included
         joints = [self.model.joints[j] for j in range(1, self.model.njoints)]
-        for name, joint in zip(self.joint_names, joints):
-            if joint.nv != 1 or joint.nq not in (1, 2) or (joint.nq == 2 and "RevoluteUnbounded" not in _kind(joint)):
-                raise RobotError(
-                    f"joint '{name}' of {urdf.name} is {joint.shortname()} (nq={joint.nq}, nv={joint.nv}); only 1-dof "
-                    "revolute, prismatic and continuous joints are supported"
-                )
+        for j in range(1, self.model.njoints):
+            check_joint(self.model, j, f" of {urdf.name}")
         self._idx_q = np.array([joint.idx_q for joint in joints])  # joint order = v order (a serial tree)
-        self.continuous: np.ndarray = np.array([joint.nq == 2 for joint in joints])
+        self.continuous: np.ndarray = np.array([is_continuous(joint) for joint in joints])
         """(n,) bool: the continuous (unbounded revolute) joints, whose angle Pinocchio holds as (cos, sin)."""
         lower = np.array(self.model.lowerPositionLimit, dtype=float)[self._idx_q]
         upper = np.array(self.model.upperPositionLimit, dtype=float)[self._idx_q]
@@ -313,13 +317,6 @@ class Robot:
 def wrap_angle(a):
     """Angles (rad) brought into [-pi, pi)."""
     return np.mod(np.asarray(a, dtype=np.float64) + np.pi, 2 * np.pi) - np.pi
-
-
-def _kind(joint) -> str:
-    """A joint's Pinocchio type name ("JointModelRevoluteUnboundedUnaligned"; the short names, "JointModelRUBZ",
-    expanded)."""
-    kind = joint.shortname()
-    return kind.replace("JointModelRUB", "JointModelRevoluteUnbounded")
 
 
 def _srdf_beside(urdf: Path) -> Path | None:

@@ -40,6 +40,22 @@ class Chain:
         return len(self.parents)
 
 
+def is_continuous(joint) -> bool:
+    """Whether a Pinocchio joint model is an unbounded revolute joint (URDF ``continuous``: nq = 2, (cos, sin))."""
+    kind = joint.shortname()
+    return kind.startswith("JointModelRUB") or kind == "JointModelRevoluteUnboundedUnaligned"
+
+
+def check_joint(model: pin.Model, j: int, where: str = "") -> None:
+    """A ``RobotError`` unless Pinocchio joint j is a 1-dof revolute, prismatic or continuous joint."""
+    joint = model.joints[j]
+    if joint.nv != 1 or joint.nq != (2 if is_continuous(joint) else 1):
+        raise RobotError(
+            f"joint '{model.names[j]}'{where} is {joint.shortname()} (nq={joint.nq}, nv={joint.nv}); only 1-dof "
+            "revolute, prismatic and continuous joints are supported"
+        )
+
+
 def chain_from_pinocchio(model: pin.Model, body_frames: list[int]) -> Chain:
     """Read the joint tree and the given body frames from a Pinocchio model of 1-dof joints (nv = 1 each). A
     continuous joint (Pinocchio's unbounded revolute, nq = 2: (cos, sin)) is a revolute joint of its angle; every
@@ -48,12 +64,7 @@ def chain_from_pinocchio(model: pin.Model, body_frames: list[int]) -> Chain:
     for j in range(1, model.njoints):
         joint = model.joints[j]
         kind = joint.shortname()
-        unbounded = kind.startswith("JointModelRUB") or kind == "JointModelRevoluteUnboundedUnaligned"
-        if joint.nv != 1 or joint.nq != (2 if unbounded else 1):
-            raise RobotError(
-                f"joint '{model.names[j]}' is {kind} with nq={joint.nq}, nv={joint.nv}; only 1-dof revolute,"
-                " prismatic and continuous joints are supported"
-            )
+        check_joint(model, j)
         if kind.startswith("JointModelR") and kind[-1] in _AXES:
             axis, is_rev = _AXES[kind[-1]], True
         elif kind.startswith("JointModelP") and kind[-1] in _AXES:

@@ -18,7 +18,7 @@ Clouds larger than ``max_points`` are reduced to one point per voxel cell before
 every point lies within ``slack`` of its cell's representative, and ``slack`` is subtracted from every
 distance, so the bound still holds for every original point (a structure that certifies the full cloud).
 Clouds larger than ``GROUP_ABOVE`` points (a depth camera's) go into the tree as triangles of three points of
-one cubic cell (side twice the 90th percentile of the spacing, at most 1 cm): a triangle holds its points, so no
+one cubic cell (side twice the 90th percentile of the spacing, at most 1.3 cm): a triangle holds its points, so no
 triangle within m of the robot still means no point within m (the queries only become conservative, by less
 than a cell, and on a sampled surface the triangles lie on it), and the tree holds 2.3x fewer triangles.
 A hit on a triangle is not taken for a point's contact: the exact check on the points decides, as with
@@ -376,8 +376,9 @@ class CloudCollision:
 
     def seed_valid(self, q: np.ndarray) -> bool:
         """For a sampling planner's seed: no representative point touches the robot at q. Exact (``valid``)
-        when the cloud was not reduced; with a reduced cloud, states may touch original points by up to
-        ``slack``: a seed only starts the optimiser, the exact check judges the path."""
+        when every tree hit is a point's (the cloud neither reduced nor grouped); else states may touch original
+        points by up to ``slack``, or count a grouped triangle's gap as free of the hull: a seed only starts the
+        optimiser, the exact check judges the path."""
         if self.exact_hits:
             return self.valid(q)
         if not self._broadphase_hit(q, 0.0):  # representatives only: no slack
@@ -429,7 +430,7 @@ class CloudCollision:
             if coal.collide(self._meshes[g], self._transform(g), self._shape, self._identity, request, result):
                 if self.exact_hits:
                     return False
-                break  # a representative within margin + slack: only the original points decide
+                break  # a representative or a triangle within margin + slack: only the original points decide
         else:
             hit = [g for g in near if self._meshes[g] is not self._hulls[g] and self._hull_hit(g, request)]
             if not hit:
