@@ -18,7 +18,7 @@ from .timing import Curve, TimingOptions, curve_check, time_trajectory
 from .trajopt import TrajectoryOptimiser, TrajOptSettings
 from .verify import PathChecker, Verification
 
-DENSE_RADIUS = 0.005  # m: a cloud whose radius r is at most this is dense (PlanOptions.cloud_max_iter)
+DENSE_RADIUS = 0.005  # m: a cloud whose radius r is at most this is dense (``cloud_ipopt``)
 REACH_MARGIN = 0.1  # m: cloud points kept beyond the robot's reach (> r + every margin a check or repair uses)
 
 
@@ -45,8 +45,9 @@ class PlanOptions:
     # 1 of 45 surface-cloud paths on 0004-0010 touch a true surface between samples: kept conservative
     cloud_floor: float = 0.005  # m beyond r: the learned clearance asked wherever the seed ran closer
     cloud_max_iter: int | None = None  # IPOPT iterations per trust-region round with a cloud (its rounds mostly
-    # end at the budget a little short of IPOPT's tolerance). None: 10 for a dense cloud (r <= DENSE_RADIUS), 20
-    # otherwise. Near an endpoint the certificate asks only half its clearance, and a hole of width w between
+    # end at the budget a little short of IPOPT's tolerance). None: the optimiser's own (at most 10) for a dense
+    # cloud (r <= DENSE_RADIUS), 20 with the adaptive barrier otherwise (``cloud_ipopt``). Near an endpoint
+    # the certificate asks only half its clearance, and a hole of width w between
     # samples lets a body of radius R reach about w^2 / 8R past them: 4 mm for the 4 cm holes of 2k/m^2 samples,
     # 0.25 mm for the 1 cm holes at 20k/m^2. 10 on 2k/m^2 clouds (MBM 0001-0003: median 0.74 s, not 1.15 s) let one
     # of 18 paths touch a true surface near its goal; on 20k/m^2 clouds (all 70 MBM problems) it cut the median
@@ -147,11 +148,15 @@ def _solve_joint(model: CollisionModel, start, goal, pointcloud, scene: Scene | 
     return attempts.fail(*failure) if failure else attempts.run()
 
 
-def cloud_max_iter(options: PlanOptions, radius: float) -> int:
-    """IPOPT's iterations per trust-region round against a cloud of radius r (``PlanOptions.cloud_max_iter``)."""
-    if options.cloud_max_iter is not None:
-        return options.cloud_max_iter
-    return 10 if radius <= DENSE_RADIUS else 20
+def cloud_ipopt(options: PlanOptions, radius: float) -> dict:
+    """IPOPT's iterations per trust-region round and barrier against a cloud of radius r, as ``TrajOptSettings``
+    fields: a dense cloud (r <= ``DENSE_RADIUS``) keeps the optimiser's own (its iterations at most 10), a sparse
+    one gets 20 iterations and the adaptive barrier (``PlanOptions.cloud_max_iter`` says the iterations instead).
+    With the monotone barrier's 8 iterations a round, one of 24 2k/m^2 paths on MBM 0001-0004 (bookshelf_small
+    0004) passed near its goal through a 1.5-1.9 cm hole between samples; adaptive with 20 touched none of 63."""
+    dense, own = radius <= DENSE_RADIUS, options.trajopt.max_iter
+    max_iter = options.cloud_max_iter or (min(own, 10) if dense else max(own, 20))
+    return {"max_iter": max_iter, "barrier": options.trajopt.barrier if dense else "adaptive"}
 
 
 def _endpoint_failure(robot, checker: PathChecker, start, goal, radius: float, info: dict) -> tuple[str, str] | None:
@@ -313,7 +318,7 @@ class _Attempts:
             # (rho climbs from half the endpoint's clearance), and a surface between sparse samples can pass
             # there; constrained at the ordinary eps, bookshelf_small 0004's 2k/m^2 path touched a shelf 4.5 mm
             extra_locations=settings.extra_locations + ends,
-            max_iter=min(settings.max_iter, cloud_max_iter(options, self.radius)),
+            **cloud_ipopt(options, self.radius),
         )
 
     def optimise_and_repair(self, raw: np.ndarray) -> PlanResult | None:

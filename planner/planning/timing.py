@@ -17,6 +17,9 @@ certified polyline itself.
 
 from __future__ import annotations
 
+import sys
+import threading
+import types
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -110,14 +113,52 @@ def certification_polyline(robot, spline: CubicSpline, knots: np.ndarray, deviat
     return s, spline(s), float(np.max(joint @ lever, initial=0.0)), joint
 
 
+class _DeferredPyplot(types.ModuleType):
+    """Stands in for ``matplotlib.pyplot`` (and its package) while toppra is imported: toppra imports pyplot at
+    the top of two modules for plotting helpers the planner never calls, 0.3-0.5 s of a cold ``planner plan``
+    (measured). Any attribute imports the real module and answers from it."""
+
+    def __getattr__(self, name: str):
+        import matplotlib.pyplot as plt
+
+        return getattr(plt, name)
+
+
+_TOPPRA_LOCK = threading.Lock()
+
+
+def _import_toppra():
+    """``toppra``, imported without matplotlib (unless something imported matplotlib already)."""
+    if "toppra.algorithm" in sys.modules:
+        import toppra
+
+        return toppra
+    with _TOPPRA_LOCK:
+        stubs = {}
+        if "matplotlib" not in sys.modules:
+            pyplot = _DeferredPyplot("matplotlib.pyplot")
+            package = types.ModuleType("matplotlib")  # only ``pyplot`` is asked of it, below
+            package.pyplot = pyplot
+            stubs = {"matplotlib": package, "matplotlib.pyplot": pyplot}
+        sys.modules.update(stubs)
+        try:
+            import toppra
+            import toppra.algorithm
+            import toppra.constraint
+        finally:
+            for name, stub in stubs.items():  # the real matplotlib imports normally from here on
+                if sys.modules.get(name) is stub:
+                    del sys.modules[name]
+        return toppra
+
+
 def time_optimal(
     spline: CubicSpline, knots: np.ndarray, limits: JointLimits, options: TimingOptions, at: np.ndarray | None = None
 ) -> Trajectory:
     """TOPP-RA's time-optimal profile along P under the velocity and acceleration limits, made C2 (a cubic
     s(t)) and uniformly slowed until the samples keep every limit, jerk included."""
-    import toppra
-    import toppra.algorithm as algorithm
-    import toppra.constraint as constraint
+    toppra = _import_toppra()
+    algorithm, constraint = toppra.algorithm, toppra.constraint
 
     path = toppra.SplineInterpolator(knots, spline(knots), bc_type="natural")
     vel = constraint.JointVelocityConstraint(np.column_stack([-limits.velocity, limits.velocity]))

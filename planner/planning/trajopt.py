@@ -40,6 +40,7 @@ from .rows import NumericRows, TrajectoryRows, body_networks
 
 Hessian = Literal["gauss-newton", "limited-memory"]
 RowsBackend = Literal["numpy", "casadi"]
+Barrier = Literal["monotone", "adaptive"]
 
 
 @dataclass(frozen=True)
@@ -53,8 +54,12 @@ class TrajOptSettings:
     midpoints: bool = True  # also constrain each segment's midpoint
     step_max: float = 0.35  # rad, joint-space step norm
     ee_step_max: float = 0.15  # m, tool step
-    max_iter: int = 20  # per round; a round that stops here still moves the trajectory if it is accepted
-    # (20 with a 0.15 rad region: MBM median 0.79 s, 63/63 verified; 30 with 0.5 rad: 1.04 s, 61/63)
+    max_iter: int = 8  # per round; a round that stops here still moves the trajectory if it is accepted
+    # (MBM problems 1-4, one thread: 20 adaptive: median 0.70-0.80 s, p95 3.9-4.2 s, cost 0.19; 8 monotone from
+    # mu 1e-3: 0.38 s, 0.95 s, 0.21; 8 monotone from 1e-2: 0.34 s, 0.99 s, 0.30; 8 adaptive: 0.63 s, 1.2 s, 0.21)
+    barrier: Barrier = "monotone"  # IPOPT's mu_strategy: "monotone" (Fiacco-McCormick from ``mu_init``) or "adaptive"
+    mu_init: float = 1e-3  # the first barrier parameter; each round starts near a feasible trajectory, so a
+    # small one lets IPOPT move along the constraints at once (adaptive needed 68 iterations a problem, this 19)
     tol: float = 1e-3
     hessian: Hessian = "gauss-newton"  # "gauss-newton" (cost and steps; see _smooth_terms) or "limited-memory"
     refresh: int = 6  # rounds: NLPs solved in the trust region, each with a refreshed active set
@@ -76,11 +81,12 @@ class TrajOptSettings:
     def __post_init__(self):
         validate.choice(self.hessian, get_args(Hessian), "TrajOptSettings.hessian")
         validate.choice(self.rows, get_args(RowsBackend), "TrajOptSettings.rows")
+        validate.choice(self.barrier, get_args(Barrier), "TrajOptSettings.barrier")
         if not (isinstance(self.waypoints, int) and self.waypoints >= 3):
             raise InputError(
                 f"TrajOptSettings.waypoints must be an integer >= 3 (start, goal, one between); got {self.waypoints!r}"
             )
-        for name in ("step_max", "ee_step_max", "tol", "max_wall_time", "max_time", "trust_region"):
+        for name in ("step_max", "ee_step_max", "tol", "max_wall_time", "max_time", "trust_region", "mu_init"):
             validate.positive(getattr(self, name), f"TrajOptSettings.{name}")
 
 
@@ -352,7 +358,8 @@ class TrajectoryOptimiser:
             "ipopt.acceptable_obj_change_tol": 1e-3,
             "ipopt.constr_viol_tol": 1e-5,
             "ipopt.hessian_approximation": s.hessian,
-            "ipopt.mu_strategy": "adaptive",
+            "ipopt.mu_strategy": s.barrier,
+            "ipopt.mu_init": s.mu_init,
             "ipopt.warm_start_init_point": "yes",
             "ipopt.max_wall_time": s.max_wall_time,
         }
