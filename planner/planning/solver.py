@@ -233,7 +233,7 @@ class _Attempts:
         """The straight line if it verifies (first attempt), else an OMPL path; None when OMPL found none."""
         options, t0 = self.options, time.perf_counter()
         straight = np.vstack([self.start, self.goal])
-        if attempt == 0 and self.checker.verify(straight).ok:
+        if attempt == 0 and self.line_valid() and self.checker.verify(straight).ok:
             raw = straight
             self.info["straight_line"] = True
         else:
@@ -252,6 +252,12 @@ class _Attempts:
         self.info["seeds"] += 1
         self.timings["seed"] += time.perf_counter() - t0
         return raw
+
+    def line_valid(self) -> bool:
+        """Whether the straight line's states at the seed's resolution are valid: a few boolean checks (under a
+        millisecond) that spare most MotionBenchMaker problems the line's exact verification (15-25 ms)."""
+        steps = int(np.ceil(np.max(np.abs(self.goal - self.start)) / self.options.seed.resolution))
+        return all(self.valid(q) for q in np.linspace(self.start, self.goal, steps + 1))
 
     def restarts(self, a: np.ndarray, b: np.ndarray, settings: SeedSettings) -> np.ndarray | None:
         """OMPL from a to b in runs of doubling budgets (from ``seed_quick``), each with its own seed, until one
