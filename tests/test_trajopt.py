@@ -71,6 +71,29 @@ def test_numpy_rows_jacobian_matches_finite_differences(problem, rng):
         assert np.abs(fd - J[:, j]).max() < 1e-4 * max(1.0, np.abs(fd).max())
 
 
+def test_smooth_terms_equal_the_path_they_describe(panda, rng):
+    """The mapped step functions, placed by constant matrices, give the eq. 10 cost of the whole path
+    (``path_cost``), its joint and tool step rows, and a step-row Jacobian equal to central differences."""
+    from planner.planning.result import path_cost
+
+    T = 7
+    cost, steps, _ = _smooth_terms(panda, T)
+    a, b = panda.random_configurations(2, rng)
+    x = panda.random_configurations(T - 2, rng).ravel()
+    Q = np.vstack([a, x.reshape(T - 2, -1), b])
+    assert float(cost(x, a, b)) == pytest.approx(path_cost(panda, Q), rel=1e-12)
+    tool = np.array([panda.frame_pose(q)[:3, 3] for q in Q])
+    expected = np.ravel(np.column_stack([np.sum(np.diff(Q, axis=0) ** 2, 1), np.sum(np.diff(tool, axis=0) ** 2, 1)]))
+    rows, J = steps(x, a, b)
+    np.testing.assert_allclose(np.array(rows).ravel(), expected, rtol=1e-10, atol=1e-14)
+    J, h = np.array(J), 1e-6
+    for j in range(0, len(x), 5):
+        e = np.zeros_like(x)
+        e[j] = h
+        fd = (np.array(steps(x + e, a, b)[0]) - np.array(steps(x - e, a, b)[0])).ravel() / (2 * h)
+        np.testing.assert_allclose(J[:, j], fd, atol=1e-6)
+
+
 def test_gauss_newton_hessian_is_exact_for_linear_residuals(panda, rng):
     """The Gauss-Newton Hessian drops only the residuals' curvature: at zero joint-step weight it is PSD, and
     its joint-step part equals CasADi's exact Hessian of the joint-step rows."""

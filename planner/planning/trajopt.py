@@ -138,22 +138,30 @@ def _location_configs(Q: np.ndarray, midpoints: bool, extra=()) -> tuple[np.ndar
 _LOG = logging.getLogger(__name__)  # rounds at DEBUG: `planner --log-level debug ...` or logging.basicConfig
 
 
-def _segment_hessian(robot) -> ca.Function:
-    """SX Function (q_a, q_b, lam_f, lam_step, lam_ee) -> (2n, 2n) Gauss-Newton Hessian of one step's
-    Lagrangian terms: lam_f |o(q_b) - o(q_a)|^2 (body origins o), lam_step |q_b - q_a|^2 (exact) and
-    lam_ee |ee(q_b) - ee(q_a)|^2."""
+def _segment_terms_of(robot) -> tuple[ca.Function, ca.Function, ca.Function]:
+    """SX Functions of one step (q_a, q_b), built once per robot: its eq. 10 cost |o(q_b) - o(q_a)|^2 (body
+    origins o); its step rows (|q_b - q_a|^2, |ee(q_b) - ee(q_a)|^2) with their Jacobian in (q_a, q_b); and the
+    (2n, 2n) Gauss-Newton Hessian of lam_f cost + lam_step |q_b - q_a|^2 (exact) + lam_ee |ee step|^2."""
     n = robot.n
     qa, qb = ca.SX.sym("qa", n), ca.SX.sym("qb", n)
     lf, ls, le = ca.SX.sym("lam_f"), ca.SX.sym("lam_step"), ca.SX.sym("lam_ee")
     q = ca.vertcat(qa, qb)
     origins = [ca.vertcat(*[Tk[:3, 3] for Tk in robot.fk_casadi(c)]) for c in (qa, qb)]
     ee = [robot.tool_fk_casadi(c)[:3, 3] for c in (qa, qb)]
+    rows = ca.vertcat(ca.sumsqr(qb - qa), ca.sumsqr(ee[1] - ee[0]))
     Jr, Je = ca.jacobian(origins[1] - origins[0], q), ca.jacobian(ee[1] - ee[0], q)
     step = ca.DM(np.block([[np.eye(n), -np.eye(n)], [-np.eye(n), np.eye(n)]]))
     H = 2 * lf * ca.mtimes(Jr.T, Jr) + 2 * ls * step + 2 * le * ca.mtimes(Je.T, Je)
-    return ca.Function("segment_hessian", [qa, qb, lf, ls, le], [H])
+    return (
+        ca.Function("segment_cost", [qa, qb], [ca.sumsqr(origins[1] - origins[0])]),
+        ca.Function("segment_steps", [qa, qb], [rows, ca.jacobian(rows, q)]),
+        ca.Function("segment_hessian", [qa, qb, lf, ls, le], [ca.densify(H)]),
+    )
 
 
+_SEGMENT: Cache[object, tuple[ca.Function, ca.Function, ca.Function]] = Cache(
+    _segment_terms_of, "trajopt step terms by robot"
+)
 _SMOOTH: Cache[tuple, tuple[ca.Function, ca.Function, ca.Function]] = Cache(
     lambda key: _smooth_terms_of(*key), "trajopt smooth terms by (robot, T)"
 )
@@ -164,44 +172,68 @@ def _smooth_terms(robot, T: int) -> tuple[ca.Function, ca.Function, ca.Function]
     return _SMOOTH((robot, T))
 
 
-def _smooth_terms_of(robot, T: int) -> tuple[ca.Function, ca.Function, ca.Function]:
-    """SX Functions, cached per robot and T: the eq. 10 cost (X (n(T-2),), start, goal) -> f; the
-    step rows with their Jacobian (X, start, goal) -> (rows (2(T-1),), d rows / dX); and the
-    Hessian of the Lagrangian's smooth part (X, start, goal, lam_f, lam_steps) -> triu H.
-
-    Scalar SX keeps the cost's derivatives cheap; the step rows' Jacobian is formed once symbolically,
-    so IPOPT's Jacobian needs one evaluation instead of one AD sweep per colour. The Hessian is
-    Gauss-Newton for the cost and the tool steps (positive semi-definite, exact where residuals
-    vanish) and leaves out the collision rows' curvature: IPOPT then takes SQP-like steps on the
-    linearised distances, where L-BFGS needed its full iteration budget (measured: 60 of 60).
-    """
-    n = robot.n
-    X, a, b = ca.SX.sym("X", n * (T - 2)), ca.SX.sym("start", n), ca.SX.sym("goal", n)
-    cols = [a] + [X[t * n : (t + 1) * n] for t in range(T - 2)] + [b]
-    fk, tool = robot.fk_casadi, robot.tool_fk_casadi
-    origins = [ca.horzcat(*[Tk[:3, 3] for Tk in fk(c)]) for c in cols]
-    ee = [tool(c)[:3, 3] for c in cols]
-    cost = sum(ca.sumsqr(origins[t + 1] - origins[t]) for t in range(T - 1))
-    steps = ca.vertcat(
-        *[ca.vertcat(ca.sumsqr(cols[t + 1] - cols[t]), ca.sumsqr(ee[t + 1] - ee[t])) for t in range(T - 1)]
-    )
-    lam_f, lam = ca.SX.sym("lam_f"), ca.SX.sym("lam_steps", 2 * (T - 1))
-    blocks = _segment_hessian(robot).map(T - 1)(
-        ca.horzcat(*cols[:-1]), ca.horzcat(*cols[1:]), lam_f, lam[0::2].T, lam[1::2].T
-    )
+def _assembly(T: int, n: int, rows: int, upper: bool) -> tuple[ca.DM, int]:
+    """Constant 0/1 matrix taking the T - 1 steps' blocks, each (rows, 2n) over (q_t, q_{t+1}) and laid side by
+    side column-major, into one (R, N) matrix over the interior waypoints X (N = n (T - 2)) flattened
+    column-major; R = rows (T - 1) for Jacobians (step t's rows at t rows), R = N for Hessians (rows = 2n,
+    blocks summed where steps share a waypoint, upper triangle only). Fixed endpoints' columns are dropped."""
     N = n * (T - 2)
-    H = ca.SX(N, N)
-    for t in range(T - 1):  # segment t couples waypoints t and t + 1; columns 0 and T-1 are fixed
-        B = blocks[:, t * 2 * n : (t + 1) * 2 * n]
-        for i, wi in ((0, t), (1, t + 1)):
-            for j, wj in ((0, t), (1, t + 1)):
-                if 0 < wi < T - 1 and 0 < wj < T - 1:
-                    ri, rj = (wi - 1) * n, (wj - 1) * n
-                    H[ri : ri + n, rj : rj + n] += B[i * n : (i + 1) * n, j * n : (j + 1) * n]
+    R = N if upper else rows * (T - 1)
+    out_rows, in_cols = [], []
+    for t in range(T - 1):
+        for c in range(2 * n):
+            w = t + c // n  # the waypoint of the block's column c
+            if not 0 < w < T - 1:
+                continue
+            col = (w - 1) * n + c % n
+            for r in range(rows):
+                if upper:
+                    wr = t + r // n
+                    if not 0 < wr < T - 1:
+                        continue
+                    row = (wr - 1) * n + r % n
+                    if row > col:
+                        continue
+                else:
+                    row = t * rows + r
+                out_rows.append(col * R + row)
+                in_cols.append((t * 2 * n + c) * rows + r)
+    S = ca.DM(ca.Sparsity.triplet(R * N, rows * 2 * n * (T - 1), out_rows, in_cols), 1.0)
+    return S, R
+
+
+def _smooth_terms_of(robot, T: int) -> tuple[ca.Function, ca.Function, ca.Function]:
+    """Functions of the whole trajectory for one T: the eq. 10 cost (X (n(T-2),), start, goal) -> f; the
+    step rows with their Jacobian (X, start, goal) -> (rows (2(T-1),), d rows / dX); and the Hessian of the
+    Lagrangian's smooth part (X, start, goal, lam_f, lam_steps) -> triu H.
+
+    Each is the per-robot step function (``_segment_terms_of``) mapped over the T - 1 steps, its blocks
+    placed by a constant sparse matrix (``_assembly``): building one for a new T takes milliseconds, where
+    expanding the whole trajectory as SX took 0.12 s (a cold ``planner plan`` pays it once, a benchmark once per
+    T), and evaluating is as fast. The step rows' Jacobian is formed symbolically, so IPOPT's Jacobian needs one
+    evaluation instead of one AD sweep per colour. The Hessian is Gauss-Newton for the cost and the tool steps
+    (positive semi-definite, exact where residuals vanish) and leaves out the collision rows' curvature: IPOPT
+    then takes SQP-like steps on the linearised distances, where L-BFGS needed its full iteration budget
+    (measured: 60 of 60).
+    """
+    n, steps = robot.n, T - 1
+    seg_cost, seg_steps, seg_hess = _SEGMENT(robot)
+    X, a, b = ca.MX.sym("X", n * (T - 2)), ca.MX.sym("start", n), ca.MX.sym("goal", n)
+    cols = ca.horzcat(a, ca.reshape(X, n, T - 2), b)
+    A, B = cols[:, :-1], cols[:, 1:]
+    cost = ca.sum2(seg_cost.map(steps)(A, B))
+    rows, jac = seg_steps.map(steps)(A, B)  # (2, T - 1) and (2, 2n (T - 1))
+    S_jac, R_jac = _assembly(T, n, 2, upper=False)
+    J = ca.reshape(ca.mtimes(S_jac, ca.vec(jac)), R_jac, n * (T - 2))
+    lam_f, lam = ca.MX.sym("lam_f"), ca.MX.sym("lam_steps", 2 * steps)
+    lam_rows = ca.reshape(lam, 2, steps)
+    blocks = seg_hess.map(steps)(A, B, lam_f, lam_rows[0, :], lam_rows[1, :])  # (2n, 2n (T - 1))
+    S_hess, N = _assembly(T, n, 2 * n, upper=True)
+    H = ca.reshape(ca.mtimes(S_hess, ca.vec(blocks)), N, N)
     return (
         ca.Function("trajopt_cost", [X, a, b], [cost]),
-        ca.Function("trajopt_steps", [X, a, b], [steps, ca.jacobian(steps, X)]),
-        ca.Function("trajopt_hessian", [X, a, b, lam_f, lam], [ca.triu(H)]),
+        ca.Function("trajopt_steps", [X, a, b], [ca.vec(rows), J]),
+        ca.Function("trajopt_hessian", [X, a, b, lam_f, lam], [H]),
     )
 
 

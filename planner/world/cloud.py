@@ -17,8 +17,8 @@ only enter a body by crossing its surface, so conservative advancement needs the
 Clouds larger than ``max_points`` are reduced to one point per voxel cell before the BVHs are built;
 every point lies within ``slack`` of its cell's representative, and ``slack`` is subtracted from every
 distance, so the bound still holds for every original point (a structure that certifies the full cloud).
-Clouds larger than ``GROUP_ABOVE`` points (a depth camera's) go into the tree as triangles of three points of
-one cubic cell (side twice the 90th percentile of the spacing, at most 1.3 cm): a triangle holds its points, so no
+Clouds larger than ``GROUP_ABOVE`` points (dense samplings, depth cameras) go into the tree as triangles of three points
+of one cubic cell (side twice the 90th percentile of the spacing, at most 1.3 cm): a triangle holds its points, so no
 triangle within m of the robot still means no point within m (the queries only become conservative, by less
 than a cell, and on a sampled surface the triangles lie on it), and the tree holds 2.3x fewer triangles.
 A hit on a triangle is not taken for a point's contact: the exact check on the points decides, as with
@@ -40,7 +40,8 @@ from ..robot.geometry import lever_arms
 from ..scratch import PerThread
 
 MAX_EXACT_POINTS = 600_000  # above this the BVHs hold one point per voxel cell (slack > 0)
-GROUP_ABOVE = 200_000  # above this the BVH holds triangles of three points of one cell
+GROUP_ABOVE = 50_000  # above this the BVH holds triangles of three points of one cell (a 20k/m^2 MBM cloud,
+# 68k-130k points: the tree builds in 0.10 s, not 0.20 s; MBM 0001-0004 median 1.05 -> 1.00 s, p95 4.4 -> 3.7 s)
 
 
 def point_tree(points: np.ndarray) -> cKDTree:
