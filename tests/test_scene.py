@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import yaml
 
-from planner.errors import ProblemError
+from planner.errors import InputError, ProblemError
 from planner.resources import problems_dir
 from planner.robot.arm import Robot
 from planner.world.obstacle import Obstacle
@@ -133,6 +133,31 @@ def test_pointcloud_is_deterministic_on_the_surfaces_and_proportional_to_area():
     nearest = np.argmin([np.abs(o.signed_distance(a)) for o in scene.obstacles], axis=0)
     assert np.allclose(np.bincount(nearest) / len(a), areas / areas.sum(), atol=2e-3)
     assert Scene([]).pointcloud().shape == (0, 3)
+
+
+def test_grid_samples_lie_on_every_face_in_proportion_and_leave_no_wide_hole():
+    """``method="grid"``: boxes and cylinders sampled on a jittered grid per face lie exactly on the surface,
+    each face in proportion to its area, with no surface point farther from a sample than a cell's diagonal."""
+    from scipy.spatial import cKDTree
+
+    box = Obstacle("box", (0.2, 0.4, 0.1), pose([0.5, 0.0, 0.2], [0, 0, 0.4]), "box")
+    post = Obstacle("cylinder", (0.5, 0.04), pose([-0.5, 0.0, 0.4], [0.3, 0, 0]), "post")
+    density = 2000.0
+    for obstacle in (box, post):
+        scene = Scene([obstacle])
+        grid = scene.pointcloud(density, seed=3, method="grid")
+        assert len(grid) == round(density * surface_area(obstacle))
+        assert np.abs(obstacle.signed_distance(grid)).max() < 1e-12  # exact: no tessellation
+        assert np.array_equal(grid, Scene([obstacle]).pointcloud(density, seed=3, method="grid"))
+        dense = scene.pointcloud(100 * density, seed=4)  # the surface, finely
+        hole = cKDTree(grid).query(dense)[0].max()
+        assert hole < np.sqrt(2.0 / density)  # a cell of area 1 / density has a diagonal of sqrt(2 / density)
+    local = (scene.pointcloud(density, seed=3, method="grid") - post.pose[:3, 3]) @ post.pose[:3, :3]
+    on_cap = np.abs(np.abs(local[:, 2]) - 0.25) < 1e-12
+    caps = 2 * np.pi * 0.04**2 / surface_area(post)
+    assert on_cap.mean() == pytest.approx(caps, abs=2 / len(local))
+    with pytest.raises(InputError, match="method"):
+        scene.pointcloud(method="poisson")
 
 
 def test_signed_distance_and_clearance(robot):

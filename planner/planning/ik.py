@@ -424,7 +424,7 @@ class IKSolver:
             return np.zeros((0, 3)), None
         cached = self._clouds.get(id(scene))
         if cached is None or cached[0] is not scene:
-            cloud = scene.pointcloud(self.settings.cloud_density, seed=self.settings.seed)
+            cloud = scene.pointcloud(self.settings.cloud_density, seed=self.settings.seed, method="grid")
             cached = (scene, cloud, cKDTree(cloud))
             if len(self._clouds) >= 8:  # the scenes of the last few calls; an old one is sampled again
                 self._clouds.pop(next(iter(self._clouds)))

@@ -23,8 +23,10 @@ SeedPlanner = Literal["rrtconnect", "rrtstar"]
 class SeedSettings:
     planner: SeedPlanner = "rrtconnect"
     time_limit: float = 5.0  # s per attempt
-    resolution: float = 0.05  # rad, joint-space step between OMPL's motion checks (the optimiser and the
-    # exact verification take care of what passes between them; 0.02 costs 2.5x the checks, measured)
+    resolution: float = 0.1  # rad, joint-space step between OMPL's motion checks (the optimiser and the
+    # exact verification take care of what passes between them; MBM 0001-0004, one thread: 0.05 rad seeds in
+    # 0.084 s median, plans in 0.35 s; 0.1 in 0.052 s and 0.29 s, same successes and p95 within 0.2 s; 0.2 doubled
+    # the p95 with repairs)
     simplify: bool = True  # shortcut and smooth the raw path
     simplify_time: float = 0.1  # s: OMPL's simplifier runs at least once, then until this budget is spent
     seed: int = 0

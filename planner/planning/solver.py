@@ -138,7 +138,7 @@ def _solve_joint(model: CollisionModel, start, goal, pointcloud, scene: Scene | 
     info: dict = {"seeds": 0, "solves": 0, "iterations": 0, "exact_checks": 0}
     cloud, radius, learned_cloud, tree = _prepare_cloud(rob, cloud, start, options, info)
     if scene is not None and len(scene.obstacles):
-        samples = scene.pointcloud(options.cloud_density, seed=options.seed.seed)
+        samples = scene.pointcloud(options.cloud_density, seed=options.seed.seed, method="grid")
         learned_cloud = np.vstack([learned_cloud, samples])
     checker = PathChecker(
         rob, scene.obstacles if scene is not None else None, cloud, cloud_radius=radius, cloud_tree=tree

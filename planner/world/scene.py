@@ -34,7 +34,7 @@ import re
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, get_args
 
 import numpy as np
 import yaml
@@ -44,7 +44,7 @@ from .. import validate
 from ..errors import InputError, PlannerError, ProblemError
 from ..files import write_text
 from ..resources import problems_dir
-from .obstacle import OBSTACLE_KINDS, Obstacle
+from .obstacle import OBSTACLE_KINDS, Obstacle, SurfaceSampling
 
 if TYPE_CHECKING:
     from ..robot.arm import Robot
@@ -86,11 +86,14 @@ class Scene:
         *,
         count: int | None = None,
         seed: int | np.random.Generator | None = 0,
+        method: SurfaceSampling = "even",
     ) -> np.ndarray:
         """(N, 3) points (m) on the obstacles' surfaces, spread over obstacles in proportion to their area.
 
         N is ``count`` if given, else round(density_per_m2 * total area). The same integer seed gives the same
-        cloud, None a fresh one; a Generator is used (and advanced) as is. Where obstacles overlap, the points of
+        cloud, None a fresh one; a Generator is used (and advanced) as is. ``method``: "even" (trimesh's
+        Poisson-disk sampling, the sensor-like default) or "grid" (a jittered grid per face: the planner's own
+        samples of given primitives, 10-20x faster; ``Obstacle.sample_surface``). Where obstacles overlap, the points of
         one that lie inside another are kept: they are never the nearest to anything outside, only redundant.
         """
         if count is None:
@@ -98,6 +101,7 @@ class Scene:
                 raise InputError(f"density_per_m2 must be a positive number of points per m^2; got {density_per_m2}")
         elif count < 0:
             raise InputError(f"count must be >= 0; got {count}")
+        validate.choice(method, get_args(SurfaceSampling), "method")
         if not self.obstacles:
             return np.zeros((0, 3))
         key = None
@@ -106,6 +110,7 @@ class Scene:
                 float(density_per_m2),
                 count,
                 int(seed),
+                method,
                 tuple((o.kind, o.size, o.pose.tobytes()) for o in self.obstacles),
             )
             if key in self._samples:
@@ -116,7 +121,7 @@ class Scene:
         counts = np.floor(share).astype(int)
         counts[np.argsort(counts - share)[: total - counts.sum()]] += 1  # largest remainders get the leftovers
         rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
-        parts = [o.sample_surface(int(c), rng) for o, c in zip(self.obstacles, counts, strict=True) if c > 0]
+        parts = [o.sample_surface(int(c), rng, method) for o, c in zip(self.obstacles, counts, strict=True) if c > 0]
         points = np.vstack(parts) if parts else np.zeros((0, 3))
         if key is not None:
             self._samples[key] = points.copy()
