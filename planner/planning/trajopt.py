@@ -294,8 +294,10 @@ class TrajectoryOptimiser:
 
     @property
     def _cutoff(self) -> float:
-        """m: pairs farther than this from a body's sphere cannot enter a row or fall short of eps."""
-        return self.settings.clearance * 2 + self.settings.margin + 0.01
+        """m: pairs farther than this from a body's sphere cannot enter a row or fall short of eps: eps never
+        exceeds the clearance, rows take pairs within eps + margin (2 x clearance here evaluated 1.85x the
+        pairs for the same active sets and rounds, MBM 0001-0004)."""
+        return self.settings.clearance + self.settings.margin + 0.01
 
     def _min_distance(self, q: np.ndarray) -> float:
         return float(self._per_body(q).min()) if len(self.cloud) else np.inf
