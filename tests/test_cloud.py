@@ -211,6 +211,9 @@ def test_cloud_input_errors():
     for bad in (0, 2.5, True, "10"):
         with pytest.raises(planner.InputError, match="cloud_max_iter"):
             planner.PlanOptions(cloud_max_iter=bad)
+    for bad in (0.0, -0.05, float("nan")):
+        with pytest.raises(planner.InputError, match="cloud_seed_resolution"):
+            planner.PlanOptions(cloud_seed_resolution=bad)
 
 
 def test_ipopt_iterations_follow_the_clouds_density():

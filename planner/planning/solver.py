@@ -53,6 +53,9 @@ class PlanOptions:
     # of 18 paths touch a true surface near its goal; on 20k/m^2 clouds (all 70 MBM problems) it cut the median
     # from 1.58 to 1.27 s and the p95 from 5.1 to 4.8 s with no contact, one problem fewer solved (cage 0009), and
     # the 1M-point plan from 2.6-2.7 s to 1.8-2.0 s
+    cloud_seed_resolution: float = 0.05  # rad: the seed's motion checks against a cloud (seed.resolution without
+    # one). At 0.1 rad, one of 24 2k/m^2 paths on MBM 0001-0004 (table_pick 0003) touched a true surface near its
+    # goal through a 1.5 cm hole between samples; at 0.05 the same problem kept 1 mm
     self_filter: bool = True  # remove the cloud points on the robot at the start configuration
     self_filter_padding: float = 0.02  # m
     timing: TimingOptions = field(default_factory=TimingOptions)  # the executed trajectory: spline, limits, rate
@@ -68,6 +71,7 @@ class PlanOptions:
                 f"cloud_max_iter must be None (by the cloud's density) or an int >= 1 (IPOPT iterations); got "
                 f"{self.cloud_max_iter!r}"
             )
+        validate.positive(self.cloud_seed_resolution, "cloud_seed_resolution", "rad")
         for name in ("cloud_cell", "cloud_clearance", "cloud_ramp", "cloud_floor", "self_filter_padding"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value >= (0 if name != "cloud_cell" else 1e-4)):
@@ -238,6 +242,8 @@ class _Attempts:
             self.info["straight_line"] = True
         else:
             seed_settings = replace(options.seed, seed=options.seed.seed + attempt)
+            if self.checker.cloud is not None:
+                seed_settings = replace(seed_settings, resolution=options.cloud_seed_resolution)
             quick = replace(seed_settings, time_limit=min(options.seed_quick, seed_settings.time_limit))
             raw = plan_joint_path(self.robot, self.start, self.goal, self.valid, quick)
             if raw is None:  # a hard one: back the endpoints out of their tight spots (once per solve), plan between
