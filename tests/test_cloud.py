@@ -218,14 +218,13 @@ def test_cloud_input_errors():
 
 def test_ipopt_iterations_follow_the_clouds_density():
     """``cloud_max_iter=None``: the optimiser's own iterations (at most 10) and barrier for a dense cloud
-    (r <= 1 cm: a depth rig, 20k/m^2 samples), 20 with the adaptive barrier for a sparse one; a given
-    ``cloud_max_iter`` wins."""
+    (r <= 5 mm), 20 with the adaptive barrier for a sparse one; a given ``cloud_max_iter`` wins."""
     from planner.planning.solver import DENSE_RADIUS, cloud_ipopt
 
     default = planner.PlanOptions()
     own = {"max_iter": default.trajopt.max_iter, "barrier": default.trajopt.barrier}
     assert own == {"max_iter": 8, "barrier": "monotone"}
-    assert cloud_ipopt(default, DENSE_RADIUS) == own and cloud_ipopt(default, 0.007) == own
+    assert cloud_ipopt(default, DENSE_RADIUS) == own and cloud_ipopt(default, 0.002) == own
     assert cloud_ipopt(default, 0.0145) == {"max_iter": 20, "barrier": "adaptive"}
     assert cloud_ipopt(planner.PlanOptions(cloud_max_iter=7), 0.0145)["max_iter"] == 7
 

@@ -18,9 +18,7 @@ from .timing import Curve, TimingOptions, curve_check, time_trajectory
 from .trajopt import TrajectoryOptimiser, TrajOptSettings
 from .verify import PathChecker, Verification
 
-DENSE_RADIUS = 0.01  # m: a cloud whose radius r is at most this is dense (``cloud_ipopt``): 20k/m^2 samples (4.6 mm)
-# and the depth rig (5-10 mm) are, 2k/m^2 samples (14.5 mm) are not. The rig on MBM 0001-0004 as dense: 21/21,
-# median 0.72 s, p95 1.06 s, 4 contacts with surfaces no camera saw; as sparse (5 mm): 20/21, 0.98 s, 2.07 s, 2
+DENSE_RADIUS = 0.005  # m: a cloud whose radius r is at most this is dense (``cloud_ipopt``)
 REACH_MARGIN = 0.1  # m: cloud points kept beyond the robot's reach (> r + every margin a check or repair uses)
 
 
