@@ -18,7 +18,9 @@ from .timing import Curve, TimingOptions, curve_check, time_trajectory
 from .trajopt import TrajectoryOptimiser, TrajOptSettings
 from .verify import PathChecker, Verification
 
-DENSE_RADIUS = 0.005  # m: a cloud whose radius r is at most this is dense (``cloud_ipopt``)
+DENSE_RADIUS = 0.005  # m: a cloud whose radius r is at most this is dense (``cloud_ipopt``). The depth rig (r 5-10 mm)
+# as dense (1 cm) planned faster (all 70 MBM problems: median 1.06 -> 0.83 s) but one path touched a surface its
+# cameras saw (table_pick 0003, 1 cm from its goal): it stays sparse
 REACH_MARGIN = 0.1  # m: cloud points kept beyond the robot's reach (> r + every margin a check or repair uses)
 
 
