@@ -45,6 +45,18 @@ def test_whole_robot_distance_is_min_over_bodies(panda, rng):
     assert np.allclose(panda.exact_distance(q, points), np.min(per_body, axis=0), atol=1e-12)
 
 
+def test_within_agrees_with_the_distance(panda, rng):
+    """``within(q, P, m)`` is exactly ``distance(q, P) <= m``, for points inside, near and far from the arm."""
+    q = panda.random_configurations(1, rng)[0]
+    poses = panda.body_poses(q)
+    near = np.concatenate([T[:3, 3] + rng.normal(scale=0.06, size=(300, 3)) for T in poses])  # around every body
+    points = np.vstack([near, rng.uniform(-1.0, 1.0, (500, 3))])
+    d = panda.geometry.distance(q, points)
+    for margin in (0.0, 0.02, 0.05):
+        np.testing.assert_array_equal(panda.geometry.within(q, points, margin), d <= margin)
+    assert (d <= 0.0).any() and ((d > 0.0) & (d <= 0.02)).any()  # the test has points inside and in the band
+
+
 def test_self_collision(panda):
     assert not panda.in_self_collision(READY)
     folded = READY.copy()

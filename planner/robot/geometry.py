@@ -154,6 +154,19 @@ class ExactGeometry:
             best[need] = np.minimum(best[need], self.body_distance(k, p_body))
         return best
 
+    def within(self, q: np.ndarray, points: np.ndarray, margin: float) -> np.ndarray:
+        """(N,) bool: points within ``margin`` (m) of the robot at q, inside it included (exact, as ``distance``
+        <= margin). A body is asked only about the points its bounding sphere comes within ``margin`` of and no
+        body closer in has claimed: a yes/no needs far fewer distances than the minimum over all bodies."""
+        poses = self.robot.body_poses(q)
+        hit = np.zeros(len(points), dtype=bool)
+        for T, (c, r), k in zip(poses, self.spheres, range(len(poses))):
+            ask = np.flatnonzero(~hit)
+            ask = ask[np.linalg.norm(points[ask] - (T[:3, :3] @ c + T[:3, 3]), axis=1) - r <= margin]
+            if len(ask):
+                hit[ask] = self.body_distance(k, (points[ask] - T[:3, 3]) @ T[:3, :3]) <= margin
+        return hit
+
     # --- self-collision -----------------------------------------------------------------------
     def in_self_collision(self, q: np.ndarray) -> bool:
         return bool(
