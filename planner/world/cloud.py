@@ -84,11 +84,12 @@ def _cells(points: np.ndarray, cell: float) -> tuple[np.ndarray, np.ndarray, np.
 
 
 def estimate_radius(
-    points: np.ndarray, lower: float = 0.002, upper: float = 0.03, sample: int = 5_000, tree: cKDTree | None = None
+    points: np.ndarray, lower: float = 0.002, upper: float = 0.03, sample: int = 20_000, tree: cKDTree | None = None
 ) -> float:
     """A cloud radius r (m) from the cloud's spacing: 0.75 x the 90th percentile of nearest-neighbour
-    distances (on at most ``sample`` points), bounded to [lower, upper]. 5,000 points give r within 1 % of
-    20,000 (MBM surface and rig clouds) in a quarter of the time (3-15 ms instead of 10-57 ms).
+    distances (on at most ``sample`` points), bounded to [lower, upper]. 5,000 points gave r within 1 % of
+    20,000 in a quarter of the time (3-15 ms instead of 10-57 ms on MBM clouds), yet moved two 2k/m^2 paths
+    onto true surfaces through holes near goals 3-6 mm from them (bookshelf_small 0004, cage 0009): kept at 20,000.
 
     On a face sampled on a grid of spacing a, every surface point lies within 0.71 a of a sample; the
     90th percentile of the spacing stands for a where the sampling is sparser than average."""
