@@ -133,3 +133,39 @@ def test_timing_options_and_limits_are_checked(panda):
         joint_limits(panda, acceleration=[1.0, 2.0])
     slow = TimingOptions(vel_scale=0.5, acc_scale=0.5).limits(panda)
     assert np.allclose(slow.velocity, 0.5 * panda.velocity_limits)
+
+
+STAND_IN_SCRIPT = r"""
+import sys, threading, time
+import planner.planning.timing as timing
+assert "matplotlib" not in sys.modules
+toppra = timing._import_toppra()
+assert "matplotlib" not in sys.modules and "matplotlib.pyplot" not in sys.modules  # toppra without matplotlib
+plt = toppra.algorithm.algorithm.plt  # toppra's stand-in
+assert callable(plt.figure) and plt.figure is sys.modules["matplotlib.pyplot"].figure  # the real one, on use
+# a thread that meets the stand-ins while toppra imports waits, then gets the real module
+for name in [m for m in sys.modules if m == "matplotlib" or m.startswith("matplotlib.")]:
+    del sys.modules[name]
+seen = []
+with timing._TOPPRA_LOCK:
+    stand_in = timing._Deferred("matplotlib")
+    sys.modules["matplotlib"] = stand_in
+    other = threading.Thread(target=lambda: seen.append(__import__("matplotlib").get_backend()))
+    other.start()
+    time.sleep(0.3)
+    assert not seen and other.is_alive()  # waiting for the window to close
+    del sys.modules["matplotlib"]
+other.join(20)
+assert seen and isinstance(seen[0], str), seen
+print("ok")
+"""
+
+
+def test_toppra_imports_without_matplotlib_and_its_stand_ins_answer_from_it():
+    """toppra is imported behind stand-ins for matplotlib (0.45 s of a cold start); toppra's ``plt``, and any
+    thread that meets a stand-in while toppra imports, get the real matplotlib."""
+    import subprocess
+    import sys
+
+    run = subprocess.run([sys.executable, "-c", STAND_IN_SCRIPT], capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0 and run.stdout.strip().endswith("ok"), run.stderr[-2000:]

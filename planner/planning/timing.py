@@ -17,6 +17,7 @@ certified polyline itself.
 
 from __future__ import annotations
 
+import importlib
 import sys
 import threading
 import types
@@ -113,18 +114,22 @@ def certification_polyline(robot, spline: CubicSpline, knots: np.ndarray, deviat
     return s, spline(s), float(np.max(joint @ lever, initial=0.0)), joint
 
 
-class _DeferredPyplot(types.ModuleType):
-    """Stands in for ``matplotlib.pyplot`` (and its package) while toppra is imported: toppra imports pyplot at
-    the top of two modules for plotting helpers the planner never calls, 0.3-0.5 s of a cold ``planner plan``
-    (measured). Any attribute imports the real module and answers from it."""
+class _Deferred(types.ModuleType):
+    """Stands in for ``matplotlib`` and ``matplotlib.pyplot`` while toppra is imported (``_import_toppra``):
+    toppra imports pyplot at the top of two modules for plotting helpers the planner never calls, 0.45 s of a
+    cold ``planner plan`` (measured). Any other attribute waits for that import to end, then comes from the real
+    module, so a thread that met a stand-in, or toppra's own ``plt``, still gets matplotlib."""
 
     def __getattr__(self, name: str):
-        import matplotlib.pyplot as plt
-
-        return getattr(plt, name)
+        if _TOPPRA_OWNER[0] == threading.get_ident():
+            raise AttributeError(name)  # toppra's import itself asks: the stand-in has no more to give
+        with _TOPPRA_LOCK:  # the stand-ins are gone once it is free
+            pass
+        return getattr(importlib.import_module(self.__name__), name)
 
 
 _TOPPRA_LOCK = threading.Lock()
+_TOPPRA_OWNER: list[int | None] = [None]  # the thread importing toppra behind the stand-ins
 
 
 def _import_toppra():
@@ -136,10 +141,10 @@ def _import_toppra():
     with _TOPPRA_LOCK:
         stubs = {}
         if "matplotlib" not in sys.modules:
-            pyplot = _DeferredPyplot("matplotlib.pyplot")
-            package = types.ModuleType("matplotlib")  # only ``pyplot`` is asked of it, below
-            package.pyplot = pyplot
+            pyplot, package = _Deferred("matplotlib.pyplot"), _Deferred("matplotlib")
+            package.pyplot = pyplot  # what ``import matplotlib.pyplot as plt`` reads
             stubs = {"matplotlib": package, "matplotlib.pyplot": pyplot}
+        _TOPPRA_OWNER[0] = threading.get_ident()
         sys.modules.update(stubs)
         try:
             import toppra
@@ -149,6 +154,7 @@ def _import_toppra():
             for name, stub in stubs.items():  # the real matplotlib imports normally from here on
                 if sys.modules.get(name) is stub:
                     del sys.modules[name]
+            _TOPPRA_OWNER[0] = None
         return toppra
 
 
