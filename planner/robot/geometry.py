@@ -160,7 +160,7 @@ class ExactGeometry:
         body closer in has claimed: a yes/no needs far fewer distances than the minimum over all bodies."""
         poses = self.robot.body_poses(q)
         hit = np.zeros(len(points), dtype=bool)
-        for T, (c, r), k in zip(poses, self.spheres, range(len(poses))):
+        for k, (T, (c, r)) in enumerate(zip(poses, self.spheres)):
             ask = np.flatnonzero(~hit)
             ask = ask[np.linalg.norm(points[ask] - (T[:3, :3] @ c + T[:3, 3]), axis=1) - r <= margin]
             if len(ask):

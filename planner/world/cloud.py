@@ -467,7 +467,7 @@ class CloudCollision:
         within ``margin`` of the robot (libigl, exact). That settles most hits of a colliding state with three
         points instead of every candidate (100k points, uniform configurations: 3.6k -> 19.8k checks/s)."""
         points = self.points[np.unique(self._triangles[result.getContact(0).b2])]
-        return float(self.robot.geometry.distance(q, points).min()) <= margin
+        return bool(self.robot.geometry.within(q, points, margin).any())
 
     def _hull_hit(self, g: int, request: coal.CollisionRequest) -> bool:
         """Object g's convex hull (a superset of its mesh) meets the cloud within the request's margin."""

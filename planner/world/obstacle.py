@@ -82,6 +82,15 @@ class Obstacle:
         return np.linalg.norm(np.maximum(q, 0), axis=1) + np.minimum(q.max(1), 0)
 
 
+def apportion(total: int, weights: np.ndarray) -> np.ndarray:
+    """(len(weights),) integer counts summing to ``total``, in proportion to ``weights``: each gets the floor of
+    its share, the largest remainders one more."""
+    share = total * weights / weights.sum()
+    counts = np.floor(share).astype(int)
+    counts[np.argsort(counts - share)[: total - counts.sum()]] += 1
+    return counts
+
+
 def _patch_grid(count: int, extent: tuple[float, float], rng: np.random.Generator) -> np.ndarray:
     """(count, 2) points in the unit square, one in each of ``count`` cells of a grid shaped like a patch of the
     given extent (m), at a uniform place in its cell: stratified, so no hole is much wider than a cell."""
@@ -123,9 +132,6 @@ def _grid_surface(kind: str, size: tuple[float, ...], count: int, rng: np.random
                 return np.column_stack([rho * np.cos(angle), rho * np.sin(angle), np.full(len(uv), z)])
 
             patches.append((np.pi * radius**2, (radius, 2 * np.pi * radius), cap))
-    areas = np.array([a for a, _, _ in patches])
-    share = count * areas / areas.sum()
-    counts = np.floor(share).astype(int)
-    counts[np.argsort(counts - share)[: count - counts.sum()]] += 1  # largest remainders get the leftovers
+    counts = apportion(count, np.array([a for a, _, _ in patches]))
     parts = [f(_patch_grid(int(c), e, rng)) for (_, e, f), c in zip(patches, counts, strict=True) if c > 0]
     return np.vstack(parts) if parts else np.zeros((0, 3))

@@ -44,7 +44,7 @@ from .. import validate
 from ..errors import InputError, PlannerError, ProblemError
 from ..files import write_text
 from ..resources import problems_dir
-from .obstacle import OBSTACLE_KINDS, Obstacle, SurfaceSampling
+from .obstacle import OBSTACLE_KINDS, Obstacle, SurfaceSampling, apportion
 
 if TYPE_CHECKING:
     from ..robot.arm import Robot
@@ -117,9 +117,7 @@ class Scene:
                 return self._samples[key].copy()
         areas = np.array([surface_area(o) for o in self.obstacles])
         total = count if count is not None else round(density_per_m2 * areas.sum())
-        share = total * areas / areas.sum()
-        counts = np.floor(share).astype(int)
-        counts[np.argsort(counts - share)[: total - counts.sum()]] += 1  # largest remainders get the leftovers
+        counts = apportion(total, areas)
         rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
         parts = [o.sample_surface(int(c), rng, method) for o, c in zip(self.obstacles, counts, strict=True) if c > 0]
         points = np.vstack(parts) if parts else np.zeros((0, 3))
