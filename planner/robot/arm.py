@@ -7,10 +7,10 @@ import logging
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pinocchio as pin
-import trimesh
 
 from .. import validate
 from ..cache import Cache
@@ -27,7 +27,13 @@ from .kinematics import (
     joints_casadi,
 )
 
+if TYPE_CHECKING:
+    import trimesh
+
 _LOG = logging.getLogger(__name__)
+
+Part = tuple[np.ndarray, np.ndarray]
+"""A closed triangle mesh as plain arrays: vertices (V, 3) float64 (m) and faces (F, 3) int64."""
 
 
 @dataclass(frozen=True)
@@ -62,23 +68,42 @@ ROBOTS: dict[str, RobotSpec] = {
 
 @dataclass(frozen=True)
 class Body:
-    """A rigid body that carries collision geometry; its frame is its URDF link frame."""
+    """A rigid body that carries collision geometry; its frame is its URDF link frame.
+
+    ``parts`` hold the geometry as arrays, which is all planning reads; ``meshes`` and ``mesh`` are the same
+    triangles as trimesh objects, made on first use (drawing, surface sampling, data generation), so that
+    planning never imports trimesh (0.3 s of a fresh process's start, measured)."""
 
     name: str
     frame_id: int  # Pinocchio frame id in the reduced model
-    meshes: tuple[trimesh.Trimesh, ...]  # closed components, in the body frame (m)
+    parts: tuple[Part, ...]  # closed components, in the body frame (m)
+
+    @cached_property
+    def meshes(self) -> tuple[trimesh.Trimesh, ...]:
+        """The components as trimesh meshes (``parts``, same vertices and faces)."""
+        import trimesh
+
+        return tuple(trimesh.Trimesh(V, F, process=False) for V, F in self.parts)
 
     @cached_property
     def mesh(self) -> trimesh.Trimesh:
         """All components as one mesh (for drawing and sampling)."""
-        return trimesh.util.concatenate(list(self.meshes))
+        import trimesh
+
+        return trimesh.Trimesh(*concatenate(self.parts), process=False)
 
     @cached_property
     def bounding_sphere(self) -> tuple[np.ndarray, float]:
         """Centre (3,) of the vertices' bounding box and radius enclosing every vertex."""
-        vertices = self.mesh.vertices
+        vertices = np.vstack([V for V, _ in self.parts])
         centre = 0.5 * (vertices.min(0) + vertices.max(0))
         return centre, float(np.linalg.norm(vertices - centre, axis=1).max())
+
+
+def concatenate(parts: tuple[Part, ...] | list[Part]) -> Part:
+    """One (vertices, faces) of several meshes' arrays, face indices shifted to the stacked vertices."""
+    offsets = np.cumsum([0] + [len(V) for V, _ in parts])
+    return np.vstack([V for V, _ in parts]), np.vstack([F + o for (_, F), o in zip(parts, offsets)])
 
 
 class Robot:
@@ -187,14 +212,15 @@ class Robot:
                     return full.frames[fid].name
                 fid = joint_frame.parentFrame
 
-        groups: dict[str, list[trimesh.Trimesh]] = {}
+        groups: dict[str, list[Part]] = {}
         for geom in self.collision_model.geometryObjects:
             link = self.model.frames[geom.parentFrame].name
             body = owner(link)
             body_frame = self.model.frames[self.model.getFrameId(body)]
             # geometry placements are relative to the parent joint, which merged links share
             T_body_geom = body_frame.placement.inverse() * geom.placement
-            groups.setdefault(body, []).append(object_mesh(geom).apply_transform(T_body_geom.homogeneous))
+            V, F = object_part(geom)
+            groups.setdefault(body, []).append((V @ T_body_geom.rotation.T + T_body_geom.translation, F))
         if not groups:
             raise RobotError(
                 f"{self.urdf_path.name} has no collision geometry: none of its "
@@ -349,25 +375,40 @@ shared_robot: Cache[str, Robot] = Cache(lambda name: Robot.load(name), "robots b
 """``shared_robot(name)``: the one ``Robot`` per known name that the planner, IK, scenes and models share."""
 
 
-def object_mesh(geom: pin.GeometryObject) -> trimesh.Trimesh:
-    """A closed triangle mesh of one collision object, in the object's own frame."""
+def object_part(geom: pin.GeometryObject) -> Part:
+    """(vertices, faces) of one collision object's closed mesh, in the object's own frame.
+
+    A mesh is the triangles coal loaded for the exact check (scaled, identical vertices merged: the same vertices
+    and oriented faces as trimesh's ``load(process=True)``, measured on the Panda, UR5 and xArm7); a box is its 12
+    triangles; other primitives come from trimesh."""
     shape = geom.geometry
     kind = type(shape).__name__
+    if kind.startswith("BVHModel"):
+        vertices = np.array(shape.vertices(), dtype=np.float64).reshape(-1, 3)
+        triangles = (shape.tri_indices(i) for i in range(shape.num_tris))
+        faces = np.array([[t[0], t[1], t[2]] for t in triangles], dtype=np.int64).reshape(-1, 3)
+        return vertices, faces
     if kind == "Box":
-        return trimesh.creation.box(extents=2 * np.asarray(shape.halfSide))
+        corners = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=np.float64)
+        faces = [[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1]]
+        faces += [[2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]]
+        return corners * np.asarray(shape.halfSide, dtype=np.float64), np.array(faces, dtype=np.int64)
+    mesh = object_mesh(geom)
+    return np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int64)
+
+
+def object_mesh(geom: pin.GeometryObject) -> trimesh.Trimesh:
+    """A closed triangle mesh of one collision object, in the object's own frame (trimesh, for drawing)."""
+    import trimesh
+
+    shape = geom.geometry
+    kind = type(shape).__name__
     if kind == "Sphere":
         return trimesh.creation.icosphere(subdivisions=3, radius=shape.radius)
     if kind == "Cylinder":
         return trimesh.creation.cylinder(radius=shape.radius, height=2 * shape.halfLength, sections=32)
     if kind == "Capsule":
         return trimesh.creation.capsule(radius=shape.radius, height=2 * shape.halfLength)
-    if geom.meshPath and Path(geom.meshPath).suffix.lower() == ".dae" and kind.startswith("BVHModel"):
-        # COLLADA (the Kinova's meshes): the triangles coal loaded, already scaled; the exact check uses these
-        # same triangles, and trimesh would need pycollada
-        vertices = np.asarray(shape.vertices(), dtype=np.float64)
-        faces = [shape.tri_indices(i) for i in range(shape.num_tris)]
-        return trimesh.Trimesh(vertices, np.array([[t[0], t[1], t[2]] for t in faces], dtype=np.int64), process=True)
-    if geom.meshPath:
-        mesh = trimesh.load(geom.meshPath, force="mesh", process=True)
-        return mesh.apply_scale(np.asarray(geom.meshScale))
+    if kind == "Box" or kind.startswith("BVHModel"):
+        return trimesh.Trimesh(*object_part(geom), process=False)
     raise RobotError(f"collision object '{geom.name}' has unsupported geometry {kind}")

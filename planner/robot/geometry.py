@@ -71,8 +71,8 @@ class ExactGeometry:
         self.robot = robot
         self.components = [
             [
-                (np.ascontiguousarray(m.vertices, dtype=np.float64), np.ascontiguousarray(m.faces, dtype=np.int64))
-                for m in body.meshes
+                (np.ascontiguousarray(V, dtype=np.float64), np.ascontiguousarray(F, dtype=np.int64))
+                for V, F in body.parts
             ]
             for body in robot.bodies_info
         ]

@@ -155,7 +155,7 @@ def _plan_task(start, goal, cloud, robot: str, scene, options):
 def cmd_plan(args) -> int:
     from .. import parallel
     from ..planning.solver import PlanOptions
-    from ..world.scene import Problem, Scene, load_any, load_mbm_problem, load_mbm_request
+    from ..world.scene import Problem, Scene, load_any, load_mbm_problem, load_mbm_request, pick_index
 
     # every output path is checked before anything is loaded or planned
     out = _check_output(args.out, "--out", PLAN_SUFFIXES)
@@ -193,7 +193,7 @@ def cmd_plan(args) -> int:
             raise PlannerError("--scene and --request go together (a MotionBenchMaker pair)")
         problems = [load_mbm_problem(args.scene, args.request, robot)]
     elif args.problem:
-        problems = load_any(args.problem, robot)
+        problems = load_any(args.problem, robot, args.index)  # with --index only that problem is read
         other = sorted({p.robot for p in problems} - {robot})
         if args.robot is not None and other:
             raise InputError(f"problem file {args.problem} is for robot '{other[0]}', --robot says '{args.robot}'")
@@ -202,14 +202,8 @@ def cmd_plan(args) -> int:
             "give a PROBLEM file, --scene SCENE.yaml --request REQUEST.yaml, or --cloud CLOUD with --request or "
             "--start/--goal"
         )
-    if args.index is not None:
-        if not 0 <= args.index < len(problems):
-            source = args.problem or args.request or args.cloud
-            raise InputError(
-                f"--index {args.index} is out of range: {source} has {len(problems)} problem(s); "
-                f"valid: 0 to {len(problems) - 1}"
-            )
-        problems = [problems[args.index]]
+    if args.index is not None and not args.problem:  # a PROBLEM's loader has picked it already
+        problems = pick_index(problems, args.index, args.request or args.cloud)
     tasks = [(p.start, p.goal, cloud, p.robot, p.scene, options) for p in problems]
     ok, times, rows = 0, [], [None] * len(problems)
     for i, r in parallel.current().imap(_plan_task, tasks, desc="planning", progress=len(problems) > 1):

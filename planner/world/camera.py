@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ..errors import InputError
+from ..robot.arm import concatenate
 from .obstacle import Obstacle
 
 if TYPE_CHECKING:
@@ -290,9 +291,8 @@ def _cast_robot(origin: np.ndarray, dirs: np.ndarray, robot: Robot, q: np.ndarra
         rays = _rays_near_sphere(origin, dirs, T[:3, :3] @ centre + T[:3, 3], radius, best)
         if rays.size == 0:
             continue
-        mesh = body.mesh
-        vertices = np.asarray(mesh.vertices) @ T[:3, :3].T + T[:3, 3]
-        triangles = vertices[np.asarray(mesh.faces)]
+        vertices, faces = concatenate(body.parts)
+        triangles = (vertices @ T[:3, :3].T + T[:3, 3])[faces]
         best[rays] = np.minimum(best[rays], ray_triangles(origin, dirs[rays], triangles))
     return best
 

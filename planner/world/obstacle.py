@@ -3,13 +3,15 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import coal
 import numpy as np
-import trimesh
 
 from ..errors import InputError
+
+if TYPE_CHECKING:
+    import trimesh
 
 OBSTACLE_KINDS = ("box", "sphere", "cylinder")
 SurfaceSampling = Literal["even", "grid"]
@@ -47,6 +49,8 @@ class Obstacle:
 
     def mesh(self) -> trimesh.Trimesh:
         """Triangle mesh in the world frame (spheres and cylinders tessellated finely)."""
+        import trimesh
+
         if self.kind == "box":
             m = trimesh.creation.box(extents=self.size)
         elif self.kind == "sphere":
@@ -62,6 +66,8 @@ class Obstacle:
         if method == "grid" and self.kind != "sphere":
             local = _grid_surface(self.kind, self.size, count, rng)
             return local @ self.pose[:3, :3].T + self.pose[:3, 3]
+        import trimesh
+
         points, _ = trimesh.sample.sample_surface_even(self.mesh(), count, seed=int(rng.integers(2**31)))
         if len(points) < count:  # even sampling may return fewer
             extra, _ = trimesh.sample.sample_surface(self.mesh(), count - len(points), seed=int(rng.integers(2**31)))

@@ -537,8 +537,9 @@ def load_mbm_problem(scene_yaml: str | Path, request_yaml: str | Path, robot: Ro
     return Problem(f"{request_path.parent.name}/{number}", scene, start, goal, robot.name, str(request_path))
 
 
-def load_mbm_family(folder: str | Path, robot: Robot | str = "panda") -> list[Problem]:
-    """All problems of one MBM family, sceneNNNN paired with requestNNNN, in NNNN order.
+def load_mbm_family(folder: str | Path, robot: Robot | str = "panda", index: int | None = None) -> list[Problem]:
+    """All problems of one MBM family, sceneNNNN paired with requestNNNN, in NNNN order; with ``index`` only that
+    one (0-based; a command line planning one problem reads two files, not the family's 20).
 
     ``folder``: a path, or a family name under mbm_root() such as ``box_panda``.
     """
@@ -561,11 +562,25 @@ def load_mbm_family(folder: str | Path, robot: Robot | str = "panda") -> list[Pr
     if not scenes:
         raise ProblemError(f"{folder}: no sceneNNNN.yaml / requestNNNN.yaml pairs found")
     robot = _resolve_robot(robot, str(folder))
-    return [load_mbm_problem(scenes[k], requests[k], robot) for k in sorted(scenes)]
+    keys = pick_index(sorted(scenes), index, str(folder))
+    return [load_mbm_problem(scenes[k], requests[k], robot) for k in keys]
 
 
-def load_any(path_or_pair: str | Path | tuple[str | Path, str | Path], robot: Robot | str = "panda") -> list[Problem]:
-    """Problems from whatever names them, for command lines and benchmarks.
+def pick_index(items: list, index: int | None, source: str) -> list:
+    """``items``, or with ``index`` just that one; an ``InputError`` naming the valid range otherwise."""
+    if index is None:
+        return items
+    if not 0 <= index < len(items):
+        raise InputError(
+            f"--index {index} is out of range: {source} has {len(items)} problem(s); valid: 0 to {len(items) - 1}"
+        )
+    return [items[index]]
+
+
+def load_any(
+    path_or_pair: str | Path | tuple[str | Path, str | Path], robot: Robot | str = "panda", index: int | None = None
+) -> list[Problem]:
+    """Problems from whatever names them, for command lines and benchmarks; with ``index`` only that one.
 
     Accepts an MBM (scene, request) pair; one of our YAML files; an MBM family folder; or a bare name: a bundled
     problem file (``simple``, ``complex``) or an MBM family (``box_panda``). ``robot`` is the robot of MBM
@@ -574,17 +589,17 @@ def load_any(path_or_pair: str | Path | tuple[str | Path, str | Path], robot: Ro
     if isinstance(path_or_pair, tuple | list):
         if len(path_or_pair) != 2:
             raise ProblemError(f"an MBM problem is a (scene, request) pair of files; got {path_or_pair!r}")
-        return [load_mbm_problem(path_or_pair[0], path_or_pair[1], robot)]
+        return pick_index([load_mbm_problem(path_or_pair[0], path_or_pair[1], robot)], index, str(path_or_pair[1]))
     path = Path(path_or_pair)
     if path.is_dir():
-        return load_mbm_family(path, robot)
+        return load_mbm_family(path, robot, index)
     if path.is_file():
-        return load_problems(path, None if isinstance(robot, str) else robot)
+        return pick_index(load_problems(path, None if isinstance(robot, str) else robot), index, str(path))
     bundled = problems_dir() / f"{path}.yaml"
     if bundled.is_file():
-        return load_problems(bundled, None if isinstance(robot, str) else robot)
+        return pick_index(load_problems(bundled, None if isinstance(robot, str) else robot), index, str(path))
     if (mbm_root() / path).is_dir():
-        return load_mbm_family(mbm_root() / path, robot)
+        return load_mbm_family(mbm_root() / path, robot, index)
     names = sorted(p.stem for p in problems_dir().glob("*.yaml"))
     families = mbm_families() if mbm_root().is_dir() else []
     raise ProblemError(
