@@ -26,9 +26,12 @@ def _valid(checker: PathChecker):
 
 
 def sampling_planner(checker: PathChecker, start, goal, planner: str, time_limit: float, seed: int = 0):
-    """(path or None, seconds) for OMPL RRTConnect (+ shortcutting) or RRT* (raw, budget spent)."""
+    """(path or None, seconds) for OMPL RRTConnect (+ OMPL's full simplification, as MoveIt's default pipeline
+    does) or RRT* (raw, budget spent)."""
     t = time.perf_counter()
-    settings = SeedSettings(planner=planner, time_limit=time_limit, simplify=planner == "rrtconnect", seed=seed)
+    settings = SeedSettings(
+        planner=planner, time_limit=time_limit, simplify=planner == "rrtconnect", simplifier="full", seed=seed
+    )
     path = plan_joint_path(checker.robot, start, goal, _valid(checker), settings)
     return path, time.perf_counter() - t
 

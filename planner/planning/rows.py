@@ -16,7 +16,6 @@ import numpy as np
 from ..cache import Cache
 from ..learned.sdf.activations import mlp
 from ..learned.sdf.weights import SPHERE_EPS
-from ..robot.kinematics import point_jacobian
 
 
 class BodyNetworks:
@@ -115,7 +114,13 @@ class TrajectoryRows:
         lo = np.floor(taus[self.used]).astype(int)
         self.lo, self.w = lo, taus[self.used] - lo
         self.hi = np.minimum(lo + 1, T - 1)
-        self.by_body = {k: np.flatnonzero(self.term_body == k) for k in np.unique(self.term_body) if k >= 0}
+        # the collision terms (body >= 0), gathered once: their rows' location slots, bodies, points and masks
+        self.coll_terms = np.flatnonzero(self.term_body >= 0)
+        self._coll_slot = self.slot[self.row_of[self.coll_terms]]
+        self._coll_body = self.term_body[self.coll_terms]
+        self._coll_points = self.points[self.coll_terms]
+        self._coll_moves = self.model.ancestors[self._coll_body].astype(np.float64)  # (m, n): joint j moves it
+        self._coll_by_body = {k: np.flatnonzero(self._coll_body == k) for k in np.unique(self._coll_body)}
         # sparsity in triplet order: every row's lo block, then every row's hi block
         r_lo, r_hi = self.lo[self.slot], self.hi[self.slot]
         w_row = self.w[self.slot]
@@ -139,20 +144,24 @@ class TrajectoryRows:
         return (1 - self.w)[:, None] * Q[self.lo] + self.w[:, None] * Q[self.hi]
 
     def evaluate(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Rows (R,) and the Jacobian's nonzeros in ``sparsity`` order (nnz,) at X."""
+        """Rows (R,) and the Jacobian's nonzeros in ``sparsity`` order (nnz,) at X.
+
+        Everything but the networks runs once over all collision terms (the kinematics' gathers, the world
+        gradients and the chain rule, ``point_jacobian``'s arithmetic): per body it was 2.6x the NumPy calls."""
         model, n = self.model, self.robot.n
         configs = self.configurations(X)
         poses, axes, origins = self.robot.batch_kinematics(configs)
-        revolute = self.robot.chain.revolute
-        term_slot = self.slot[self.row_of]
         d, J = np.empty(len(self.row_of)), np.empty((len(self.row_of), n))
-        for k, terms in self.by_body.items():
-            u, P = term_slot[terms], self.points[terms]
-            R, t = poses[u, k, :3, :3], poses[u, k, :3, 3]
-            dk, g_body = self.nets.distance_and_gradient(k, np.einsum("mji,mj->mi", R, P - t))
+        if len(self.coll_terms):
+            u, P = self._coll_slot, self._coll_points
+            R, t = poses[u, self._coll_body, :3, :3], poses[u, self._coll_body, :3, 3]
+            p_body = np.einsum("mji,mj->mi", R, P - t)
+            dk, g_body = np.empty(len(u)), np.empty((len(u), 3))
+            for k, sel in self._coll_by_body.items():
+                dk[sel], g_body[sel] = self.nets.distance_and_gradient(k, p_body[sel])
             g = np.einsum("mij,mj->mi", R, g_body)  # world gradient of d in the point
-            d[terms] = dk
-            J[terms] = point_jacobian(g, P, axes[u], origins[u], revolute, model.ancestors[k])
+            d[self.coll_terms] = dk
+            J[self.coll_terms] = _chain_rule(g, P, axes, origins, u, self.robot.chain.revolute) * self._coll_moves
         if self.n_self:
             d[self.self_terms], J[self.self_terms] = model.selfcollision.score_and_gradient(
                 configs[self.slot[self.self_rows]]
@@ -177,6 +186,22 @@ class TrajectoryRows:
         total = np.add.reduceat(e, starts)
         weight = e / total[self.row_of]
         return low - t * np.log(total), np.add.reduceat(weight[:, None] * J, starts, axis=0)
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b over the last axis (3) of broadcasting arrays: ``np.cross`` without its axis bookkeeping (1.5x)."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
+
+
+def _chain_rule(g, P, axes, origins, slot, revolute) -> np.ndarray:
+    """dd/dq (m, n) of terms whose world gradient g (m, 3) in point P (m, 3) is taken at location ``slot`` (m,) of
+    the joint axes and origins (U, n, 3): ``point_jacobian`` with its per-location products made once per
+    location, not per term; joints that do not move a term's body are masked by the caller."""
+    w_x_o = _cross(axes, origins)  # (U, n, 3)
+    rot = np.einsum("mnj,mj->mn", w_x_o[slot], g) - np.einsum("mnj,mj->mn", axes[slot], _cross(P, g))
+    return np.where(np.asarray(revolute, bool), rot, -np.einsum("mnj,mj->mn", axes[slot], g))
 
 
 body_networks: Cache[object, BodyNetworks] = Cache(BodyNetworks, "NumPy networks by model")

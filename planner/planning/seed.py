@@ -17,6 +17,7 @@ from .. import validate
 from ..robot.arm import Robot
 
 SeedPlanner = Literal["rrtconnect", "rrtstar"]
+Simplifier = Literal["shortcut", "full"]
 
 
 @dataclass(frozen=True)
@@ -27,12 +28,18 @@ class SeedSettings:
     # exact verification take care of what passes between them; MBM 0001-0004, one thread: 0.05 rad seeds in
     # 0.084 s median, plans in 0.35 s; 0.1 in 0.052 s and 0.29 s, same successes and p95 within 0.2 s; 0.2 doubled
     # the p95 with repairs)
-    simplify: bool = True  # shortcut and smooth the raw path
-    simplify_time: float = 0.1  # s: OMPL's simplifier runs at least once, then until this budget is spent
+    simplify: bool = True  # shorten the raw path (``simplifier``)
+    simplifier: Simplifier = "shortcut"  # "shortcut": OMPL's vertex reduction, then its rope shortcut (straight
+    # runs between the obstacles' corners); "full": OMPL's ``simplify`` (shortcuts, vertex collapsing and B-spline
+    # smoothing until ``simplify_time``). MBM 0001-0010 with OMPL seeds 0, 1, 2 (one thread, two runs at once on
+    # two cores): median 0.22 / 0.27 / 0.23 s against 0.28 / 0.33 / 0.27 s, p95 1.03 / 1.36 / 0.95 against 0.85 /
+    # 1.79 / 1.97, the seed's median 0.023-0.033 s against 0.043-0.049 s; tuned on 0001-0004 with seed 0
+    simplify_time: float = 0.1  # s: "full" runs at least once, then until this budget is spent
     seed: int = 0
 
     def __post_init__(self):
         validate.choice(self.planner, get_args(SeedPlanner), "SeedSettings.planner")
+        validate.choice(self.simplifier, get_args(Simplifier), "SeedSettings.simplifier")
         for name in ("time_limit", "resolution"):
             validate.positive(getattr(self, name), f"SeedSettings.{name}", "(s or rad)")
 
@@ -90,7 +97,12 @@ def _plan(
         return None
     path = pdef.getSolutionPath()
     if settings.simplify:
-        og.PathSimplifier(si).simplify(path, settings.simplify_time)
+        simplifier = og.PathSimplifier(si)
+        if settings.simplifier == "full":
+            simplifier.simplify(path, settings.simplify_time)
+        else:
+            simplifier.reduceVertices(path)
+            simplifier.ropeShortcutPath(path)
     return np.array([[path.getState(k)[i] for i in range(n)] for k in range(path.getStateCount())])
 
 
