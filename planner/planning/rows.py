@@ -8,6 +8,7 @@ cost 5 ms per evaluation and 16 ms per Jacobian, and 0.2-0.7 s to build per NLP 
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Callable
 
 import casadi as ca
@@ -46,10 +47,10 @@ class BodyNetworks:
         R, t = poses[..., :3, :3], poses[..., :3, 3]
         centres = (np.einsum("lkij,kj->lki", R, self.centre) + t).reshape(-1, 3)  # (L K, 3)
         tree = cKDTree(P) if tree is None else tree
-        hits = tree.query_ball_point(centres, np.tile(self.radius, L) + cutoff)
-        counts = np.fromiter((len(h) for h in hits), dtype=np.intp, count=len(hits))
+        hits = tree.query_ball_point(centres, np.tile(self.radius, L) + cutoff, return_sorted=False)
+        counts = np.fromiter(map(len, hits), dtype=np.intp, count=len(hits))
         lk = np.repeat(np.arange(L * K), counts)
-        point = np.fromiter((i for h in hits for i in h), dtype=np.intp, count=int(counts.sum()))
+        point = np.fromiter(itertools.chain.from_iterable(hits), dtype=np.intp, count=int(counts.sum()))
         loc, body = lk // K, lk % K
         dist = np.empty(len(point))
         for k in np.unique(body):

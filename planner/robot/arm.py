@@ -149,6 +149,7 @@ class Robot:
         self._idx_q = np.array([joint.idx_q for joint in joints])  # joint order = v order (a serial tree)
         self.continuous: np.ndarray = np.array([is_continuous(joint) for joint in joints])
         """(n,) bool: the continuous (unbounded revolute) joints, whose angle Pinocchio holds as (cos, sin)."""
+        self._has_continuous = bool(self.continuous.any())  # ``pin_q`` runs in every exact state check
         lower = np.array(self.model.lowerPositionLimit, dtype=float)[self._idx_q]
         upper = np.array(self.model.upperPositionLimit, dtype=float)[self._idx_q]
         # sampling and normalising ranges: a continuous joint spans one turn
@@ -249,7 +250,7 @@ class Robot:
         """Pinocchio's configuration (nq,) or (N, nq) of q (n,) or (N, n): a continuous joint's angle becomes
         (cos, sin); without continuous joints q itself (float64)."""
         q = np.asarray(q, dtype=np.float64)
-        if not self.continuous.any():
+        if not self._has_continuous:
             return q
         out = np.empty(q.shape[:-1] + (self.model.nq,))
         out[..., self._idx_q] = np.where(self.continuous, np.cos(q), q)
