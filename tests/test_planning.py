@@ -256,3 +256,22 @@ def test_a_retreat_that_gets_half_the_room_is_taken(panda):
     path = retreat(panda, p.goal, checker.seed_valid, checker.clear_by)
     assert len(path) > 2 and all(checker.seed_valid(q) for q in path)
     assert checker.clear_by(path[-1], 0.0125) and not checker.clear_by(path[-1], 0.025)
+
+
+def test_a_repair_that_fails_again_in_the_same_place_is_abandoned():
+    """A re-solve that fails within half a waypoint of the last failure and no clearer is stuck (a new seed
+    follows); one that fails elsewhere, gets clearer, or fails on a self-collision goes on repairing."""
+    from planner.planning.solver import _stuck
+    from planner.planning.verify import Verification
+
+    def failed(position, clearance, self_collision=False):
+        return Verification(
+            False, clearance, 1, 1, position=position, positions=[position], self_collision=self_collision
+        )
+
+    before = failed(47.23, 8.4e-5)
+    assert _stuck(before, failed(47.25, 7.9e-5))
+    assert not _stuck(before, failed(47.9, 7.9e-5))  # elsewhere
+    assert not _stuck(before, failed(47.25, 3e-4))  # clearer by more than 0.1 mm
+    assert not _stuck(before, failed(47.25, 7.9e-5, self_collision=True))
+    assert _stuck(Verification(False, 7e-5, 1, 1, position=29.5, positions=[29.5, 32.17]), failed(32.21, 6e-5))

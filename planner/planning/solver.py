@@ -341,6 +341,7 @@ class _Attempts:
         options, info = self.options, self.info
         settings = self.trajopt_settings(raw)
         Q0 = resample(raw, settings.waypoints)
+        previous: Verification | None = None  # the last failed check, to tell a repair that is getting nowhere
         for refine in range(options.refine_attempts + 1):
             if refine and self.out_of_time():
                 break
@@ -362,6 +363,10 @@ class _Attempts:
                     info["source"] = "optimised (an earlier round)"
                     return self.succeed(Q, earlier)
             info["last_failure"] = check.reason
+            if previous is not None and _stuck(previous, check):
+                info["abandoned_repairs"] = info.get("abandoned_repairs", 0) + 1
+                return None  # a new seed: this route keeps failing at one place (MBM bookshelf goals, 8 mm deep)
+            previous = check
             self.add_failure_surfaces(check)
             settings = repair_settings(settings, check)
             Q0 = result.q
@@ -425,6 +430,16 @@ def _cloud_patches(checker: PathChecker, witnesses: list[np.ndarray], radius: fl
     """Every cloud point within ``radius`` of each witness: the rows see the full cloud where it failed."""
     tree = checker.cloud_collision.tree
     return [checker.cloud[tree.query_ball_point(w, radius)].reshape(-1, 3) for w in witnesses]
+
+
+def _stuck(before: Verification, after: Verification) -> bool:
+    """Whether a repair got nowhere: it fails within half a waypoint of a place where the last attempt failed, and
+    no clearer by 0.1 mm. On MBM a route into a shelf bay that failed twice like this failed twice more
+    (bookshelf_tall 0005, bookshelf_thin 0010: 4 repairs, 2.7-3.8 s), and a new seed got through."""
+    if after.position is None or not before.positions or before.self_collision or after.self_collision:
+        return False
+    near = min(abs(after.position - p) for p in before.positions) < 0.5
+    return near and after.min_clearance < before.min_clearance + 1e-4
 
 
 def repair_settings(settings: TrajOptSettings, check: Verification) -> TrajOptSettings:
