@@ -60,9 +60,9 @@ def test_one_shared_robot_per_name_and_caches_the_caller_can_drop():
     assert shared_model("panda").robot is shared_robot("panda")
 
 
-def test_planning_never_imports_torch():
-    """Torch is for training and the torch backend; loading the shipped model and planning on the CPU never
-    import it (1.4 s of every cold start)."""
+def test_planning_never_imports_torch_or_trimesh():
+    """Torch is for training and the torch backend, trimesh for drawing, sampling meshes and data generation;
+    loading the shipped model and planning on the CPU import neither (1.4 s and 0.3 s of a cold start)."""
     import subprocess
     import sys
 
@@ -71,9 +71,9 @@ def test_planning_never_imports_torch():
         "p = planner.load_problems('problems/simple.yaml')[1]\n"
         "r = planner.solve(p.start, p.goal, robot=p.robot, scene=p.scene)\n"
         "assert r.success, r.message\n"
-        "print('torch' in sys.modules)\n"
+        "print('torch' in sys.modules, 'trimesh' in sys.modules)\n"
     )
     root = __import__("pathlib").Path(__file__).resolve().parents[1]
     out = subprocess.run([sys.executable, "-c", code], cwd=root, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr[-2000:]
-    assert out.stdout.strip().splitlines()[-1] == "False"
+    assert out.stdout.strip().splitlines()[-1] == "False False"

@@ -136,14 +136,16 @@ def test_pointcloud_is_deterministic_on_the_surfaces_and_proportional_to_area():
 
 
 def test_grid_samples_lie_on_every_face_in_proportion_and_leave_no_wide_hole():
-    """``method="grid"``: boxes and cylinders sampled on a jittered grid per face lie exactly on the surface,
-    each face in proportion to its area, with no surface point farther from a sample than a cell's diagonal."""
+    """``method="grid"``: boxes and cylinders sampled on a jittered grid per face, spheres on a turned Fibonacci
+    lattice, lie exactly on the surface, each face in proportion to its area, with no surface point farther from
+    a sample than a cell's diagonal."""
     from scipy.spatial import cKDTree
 
     box = Obstacle("box", (0.2, 0.4, 0.1), pose([0.5, 0.0, 0.2], [0, 0, 0.4]), "box")
+    ball = Obstacle("sphere", (0.1,), pose([0.0, 0.6, 0.5]), "ball")
     post = Obstacle("cylinder", (0.5, 0.04), pose([-0.5, 0.0, 0.4], [0.3, 0, 0]), "post")
     density = 2000.0
-    for obstacle in (box, post):
+    for obstacle in (box, ball, post):
         scene = Scene([obstacle])
         grid = scene.pointcloud(density, seed=3, method="grid")
         assert len(grid) == round(density * surface_area(obstacle))

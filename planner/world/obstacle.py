@@ -62,8 +62,8 @@ class Obstacle:
     def sample_surface(self, count: int, rng: np.random.Generator, method: SurfaceSampling = "even") -> np.ndarray:
         """(count, 3) points uniformly on the surface, world frame. ``method``: "even", trimesh's Poisson-disk
         sampling of the mesh (a sensor-like sample, any kind); "grid", a jittered grid on each face of a box or
-        cylinder (``_patch_grid``: as even, 10-20x faster; spheres fall back to "even")."""
-        if method == "grid" and self.kind != "sphere":
+        cylinder (``_patch_grid``: as even, 10-20x faster) or a randomly turned Fibonacci lattice on a sphere."""
+        if method == "grid":
             local = _grid_surface(self.kind, self.size, count, rng)
             return local @ self.pose[:3, :3].T + self.pose[:3, 3]
         import trimesh
@@ -107,8 +107,11 @@ def _patch_grid(count: int, extent: tuple[float, float], rng: np.random.Generato
 
 
 def _grid_surface(kind: str, size: tuple[float, ...], count: int, rng: np.random.Generator) -> np.ndarray:
-    """(count, 3) points on a box's or cylinder's surface in its own frame: each flat or curved patch (6 faces;
-    side and two caps) gets its share by area, on an area-preserving jittered grid (``_patch_grid``)."""
+    """(count, 3) points on a primitive's surface in its own frame: on a box or cylinder each flat or curved patch
+    (6 faces; side and two caps) gets its share by area, on an area-preserving jittered grid (``_patch_grid``); on
+    a sphere, ``_sphere_lattice``."""
+    if kind == "sphere":
+        return _sphere_lattice(size[0], count, rng)
     patches = []  # (area, extent, map from the unit square)
     if kind == "box":
         half = 0.5 * np.asarray(size, float)
@@ -141,3 +144,16 @@ def _grid_surface(kind: str, size: tuple[float, ...], count: int, rng: np.random
     counts = apportion(count, np.array([a for a, _, _ in patches]))
     parts = [f(_patch_grid(int(c), e, rng)) for (_, e, f), c in zip(patches, counts, strict=True) if c > 0]
     return np.vstack(parts) if parts else np.zeros((0, 3))
+
+
+def _sphere_lattice(radius: float, count: int, rng: np.random.Generator) -> np.ndarray:
+    """(count, 3) points on a sphere of ``radius`` about the origin: the Fibonacci lattice (equal-area bands in z,
+    golden-angle turns; neighbours about sqrt(4 pi / count) r apart), turned by a random rotation from ``rng``."""
+    i = np.arange(count) + 0.5
+    z = 1.0 - 2.0 * i / count
+    angle = np.pi * (1.0 + np.sqrt(5.0)) * i
+    ring = np.sqrt(np.maximum(0.0, 1.0 - z * z))
+    points = radius * np.column_stack([ring * np.cos(angle), ring * np.sin(angle), z])
+    R, upper = np.linalg.qr(rng.standard_normal((3, 3)))
+    R = R * np.sign(np.diag(upper))  # uniform over rotations and reflections; a reflection maps the sphere to itself
+    return points @ R.T

@@ -92,9 +92,10 @@ class Scene:
 
         N is ``count`` if given, else round(density_per_m2 * total area). The same integer seed gives the same
         cloud, None a fresh one; a Generator is used (and advanced) as is. ``method``: "even" (trimesh's
-        Poisson-disk sampling, the sensor-like default) or "grid" (a jittered grid per face: the planner's own
-        samples of given primitives, 10-20x faster; ``Obstacle.sample_surface``). Where obstacles overlap, the points of
-        one that lie inside another are kept: they are never the nearest to anything outside, only redundant.
+        Poisson-disk sampling, the sensor-like default) or "grid" (a jittered grid per face, a Fibonacci lattice on a
+        sphere: the planner's own samples of given primitives, 10-20x faster; ``Obstacle.sample_surface``). Where
+        obstacles overlap, the points of one that lie inside another are kept: they are never the nearest to anything
+        outside, only redundant.
         """
         if count is None:
             if not (np.isfinite(density_per_m2) and density_per_m2 > 0):
