@@ -113,6 +113,29 @@ def test_gauss_newton_hessian_is_exact_for_linear_residuals(panda, rng):
     assert np.linalg.eigvalsh(full).min() > -1e-9
 
 
+def test_gauss_newton_hessian_equals_its_definition(panda, rng):
+    """The Hessian assembled from per-waypoint Jacobians equals its definition on the whole trajectory:
+    2 lam_f Jr^T Jr (Jr: the Jacobian of every step's body-origin differences) + the joint-step rows' exact
+    Hessians + 2 lam_ee,t Je_t^T Je_t (Je_t: the tool step's), upper triangle."""
+    T, n = 6, panda.n
+    _, _, hess = _smooth_terms(panda, T)
+    X = ca.SX.sym("X", n * (T - 2))
+    a, b = panda.random_configurations(2, rng)
+    cols = [ca.DM(a)] + [X[t * n : (t + 1) * n] for t in range(T - 2)] + [ca.DM(b)]
+    origins = [ca.vertcat(*[Tk[:3, 3] for Tk in panda.fk_casadi(c)]) for c in cols]
+    tool = [panda.tool_fk_casadi(c)[:3, 3] for c in cols]
+    lam_f, lam = 0.7, rng.uniform(0.5, 2.0, 2 * (T - 1))
+    Jr = ca.jacobian(ca.vertcat(*[origins[t + 1] - origins[t] for t in range(T - 1)]), X)
+    H = 2 * lam_f * Jr.T @ Jr
+    for t in range(T - 1):
+        H += lam[2 * t] * ca.hessian(ca.sumsqr(cols[t + 1] - cols[t]), X)[0]
+        Je = ca.jacobian(tool[t + 1] - tool[t], X)
+        H += 2 * lam[2 * t + 1] * Je.T @ Je
+    x0 = panda.random_configurations(T - 2, rng).ravel()
+    expected = np.triu(np.array(ca.Function("H", [X], [H])(x0)))
+    assert np.abs(np.array(hess(x0, a, b, lam_f, lam)) - expected).max() < 1e-10
+
+
 def test_trust_region_keeps_each_round_near_the_current_trajectory(problem):
     """One round with a tiny region moves no joint of any waypoint further than the region allows."""
     p, model, cloud = problem

@@ -138,28 +138,43 @@ def _location_configs(Q: np.ndarray, midpoints: bool, extra=()) -> tuple[np.ndar
 _LOG = logging.getLogger(__name__)  # rounds at DEBUG: `planner --log-level debug ...` or logging.basicConfig
 
 
-def _segment_terms_of(robot) -> tuple[ca.Function, ca.Function, ca.Function]:
-    """SX Functions of one step (q_a, q_b), built once per robot: its eq. 10 cost |o(q_b) - o(q_a)|^2 (body
-    origins o); its step rows (|q_b - q_a|^2, |ee(q_b) - ee(q_a)|^2) with their Jacobian in (q_a, q_b); and the
-    (2n, 2n) Gauss-Newton Hessian of lam_f cost + lam_step |q_b - q_a|^2 (exact) + lam_ee |ee step|^2."""
+def _segment_terms_of(robot) -> tuple[ca.Function, ca.Function, ca.Function, ca.Function]:
+    """SX Functions built once per robot: of one step (q_a, q_b), its eq. 10 cost |o(q_b) - o(q_a)|^2 (body origins
+    o) and its step rows (|q_b - q_a|^2, |ee(q_b) - ee(q_a)|^2) with their Jacobian in (q_a, q_b); of one waypoint
+    q, the Gram matrices G = J^T J of the origins' and the tool's Jacobians, and J itself; of one step, the (2n, 2n)
+    Gauss-Newton Hessian of lam_f cost + lam_step |q_b - q_a|^2 (exact) + lam_ee |ee step|^2 from its waypoints'
+    Jacobians and Gram matrices. The Jacobians per waypoint, not per step: each waypoint's once, where the step
+    function took them twice (and Ja^T Ja twice), 0.66 ms per Hessian at T = 24 (measured)."""
     n = robot.n
     qa, qb = ca.SX.sym("qa", n), ca.SX.sym("qb", n)
-    lf, ls, le = ca.SX.sym("lam_f"), ca.SX.sym("lam_step"), ca.SX.sym("lam_ee")
     q = ca.vertcat(qa, qb)
     origins = [ca.vertcat(*[Tk[:3, 3] for Tk in robot.fk_casadi(c)]) for c in (qa, qb)]
     ee = [robot.tool_fk_casadi(c)[:3, 3] for c in (qa, qb)]
     rows = ca.vertcat(ca.sumsqr(qb - qa), ca.sumsqr(ee[1] - ee[0]))
-    Jr, Je = ca.jacobian(origins[1] - origins[0], q), ca.jacobian(ee[1] - ee[0], q)
-    step = ca.DM(np.block([[np.eye(n), -np.eye(n)], [-np.eye(n), np.eye(n)]]))
-    H = 2 * lf * ca.mtimes(Jr.T, Jr) + 2 * ls * step + 2 * le * ca.mtimes(Je.T, Je)
+    Jo, Je = ca.jacobian(origins[0], qa), ca.jacobian(ee[0], qa)  # at one waypoint, q_a
+    Go, Ge = ca.densify(Jo.T @ Jo), ca.densify(Je.T @ Je)
+    waypoint = ca.Function("waypoint_jacobians", [qa], [Jo, Je, Go, Ge])  # Jo keeps its zeros: a serial chain's
+    Ja, Jb = ca.SX.sym("Ja", Jo.sparsity()), ca.SX.sym("Jb", Jo.sparsity())  # origin k moves with joints <= k only
+    Ea, Eb = ca.SX.sym("Ea", Je.sparsity()), ca.SX.sym("Eb", Je.sparsity())
+    Ga, Gb, Fa, Fb = (ca.SX.sym(name, n, n) for name in ("Ga", "Gb", "Fa", "Fb"))
+    lf, ls, le = ca.SX.sym("lam_f"), ca.SX.sym("lam_step"), ca.SX.sym("lam_ee")
+    eye = ca.DM.eye(n)
+    cross = -2 * lf * (Ja.T @ Jb) - 2 * ls * eye - 2 * le * (Ea.T @ Eb)
+    H = ca.blockcat(
+        [
+            [2 * lf * Ga + 2 * ls * eye + 2 * le * Fa, cross],
+            [cross.T, 2 * lf * Gb + 2 * ls * eye + 2 * le * Fb],
+        ]
+    )
     return (
         ca.Function("segment_cost", [qa, qb], [ca.sumsqr(origins[1] - origins[0])]),
         ca.Function("segment_steps", [qa, qb], [rows, ca.jacobian(rows, q)]),
-        ca.Function("segment_hessian", [qa, qb, lf, ls, le], [ca.densify(H)]),
+        waypoint,
+        ca.Function("segment_hessian", [Ja, Jb, Ea, Eb, Ga, Gb, Fa, Fb, lf, ls, le], [ca.densify(H)]),
     )
 
 
-_SEGMENT: Cache[object, tuple[ca.Function, ca.Function, ca.Function]] = Cache(
+_SEGMENT: Cache[object, tuple[ca.Function, ca.Function, ca.Function, ca.Function]] = Cache(
     _segment_terms_of, "trajopt step terms by robot"
 )
 _SMOOTH: Cache[tuple, tuple[ca.Function, ca.Function, ca.Function]] = Cache(
@@ -217,7 +232,7 @@ def _smooth_terms_of(robot, T: int) -> tuple[ca.Function, ca.Function, ca.Functi
     (measured: 60 of 60).
     """
     n, steps = robot.n, T - 1
-    seg_cost, seg_steps, seg_hess = _SEGMENT(robot)
+    seg_cost, seg_steps, waypoint, seg_hess = _SEGMENT(robot)
     X, a, b = ca.MX.sym("X", n * (T - 2)), ca.MX.sym("start", n), ca.MX.sym("goal", n)
     cols = ca.horzcat(a, ca.reshape(X, n, T - 2), b)
     A, B = cols[:, :-1], cols[:, 1:]
@@ -227,7 +242,21 @@ def _smooth_terms_of(robot, T: int) -> tuple[ca.Function, ca.Function, ca.Functi
     J = ca.reshape(ca.mtimes(S_jac, ca.vec(jac)), R_jac, n * (T - 2))
     lam_f, lam = ca.MX.sym("lam_f"), ca.MX.sym("lam_steps", 2 * steps)
     lam_rows = ca.reshape(lam, 2, steps)
-    blocks = seg_hess.map(steps)(A, B, lam_f, lam_rows[0, :], lam_rows[1, :])  # (2n, 2n (T - 1))
+    Jo, Je, Go, Ge = waypoint.map(T)(cols)  # per waypoint, side by side: (3K, n T), (3, n T), (n, n T) twice
+    a_cols, b_cols = slice(0, n * steps), slice(n, n * T)  # each step's first and second waypoint
+    blocks = seg_hess.map(steps)(
+        Jo[:, a_cols],
+        Jo[:, b_cols],
+        Je[:, a_cols],
+        Je[:, b_cols],
+        Go[:, a_cols],
+        Go[:, b_cols],
+        Ge[:, a_cols],
+        Ge[:, b_cols],
+        lam_f,
+        lam_rows[0, :],
+        lam_rows[1, :],
+    )  # (2n, 2n (T - 1))
     S_hess, N = _assembly(T, n, 2 * n, upper=True)
     H = ca.reshape(ca.mtimes(S_hess, ca.vec(blocks)), N, N)
     return (
