@@ -218,6 +218,21 @@ def test_a_goal_in_a_shelf_is_backed_out_before_the_seed(panda):
     assert free.shape == (1, panda.n)
 
 
+def test_a_goal_in_a_shelf_is_planned_to_from_its_way_out(panda):
+    """With ``retreat_first`` the seed runs to the goal's retreat and then along it (RRTConnect into the bay spent
+    its whole quick budget first); without it, the endpoints themselves first. Both exact-verified."""
+    from planner.world.scene import load_mbm_family
+
+    p = load_mbm_family(problems_dir() / "motionbenchmaker" / "bookshelf_tall_panda")[0]
+    first = planner.solve(p.start, p.goal, robot=p.robot, scene=p.scene)
+    assert first.success and first.info.get("seed_from_retreat")
+    direct = planner.solve(
+        p.start, p.goal, robot=p.robot, scene=p.scene, options=planner.PlanOptions(retreat_first=False)
+    )
+    assert direct.success and not direct.info.get("seed_from_retreat")
+    assert first.timings["seed"] < direct.timings["seed"]
+
+
 def test_a_retreat_holds_the_tool_orientation_out_of_a_deep_bay(panda):
     """bookshelf_small 0005: the goal's hand sits 6 mm inside a bay; turning while backing out (a position-only
     retreat) met a wall within 6 steps on every axis, and RRTConnect then took seconds. Held upright it gets out."""

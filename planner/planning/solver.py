@@ -31,6 +31,11 @@ class PlanOptions:
     seed_validity: str = "exact"  # "exact" (coal / libigl) or "learned" (D > seed_clearance)
     seed_clearance: float = 0.0  # m, extra clearance the seed's states must keep (learned validity)
     seed_attempts: int = 3  # new OMPL seeds after a failed seed or a failed optimisation
+    retreat_first: bool = True  # an endpoint with less than 2.5 cm of room is backed out first (``seed.retreat``,
+    # along the tool's own axes) and OMPL plans from there, the way out appended; then the endpoints themselves.
+    # MBM 0001-0010, OMPL seeds 0, 1, 2, one thread (two runs at once on two cores): median 0.19 / 0.20 / 0.22 s
+    # against 0.22 / 0.26 / 0.23 s, p95 0.52 / 1.31 / 0.86 s against 1.01 / 1.34 / 0.99 s (the bookshelf goals
+    # 5-9 mm inside a bay: RRTConnect spent its whole quick budget, 0.5 s, before the retreat)
     seed_quick: float = 0.5  # s: OMPL between the endpoints themselves first; if that finds nothing, between the
     # endpoints backed out of their tight spots (``seed.retreat``), with the rest of the seed's budget
     refine_attempts: int = 4  # repairs after a failed verification: re-solves constrained where it failed
@@ -247,19 +252,32 @@ class _Attempts:
             if self.checker.cloud is not None:
                 seed_settings = replace(seed_settings, resolution=options.cloud_seed_resolution)
             quick = replace(seed_settings, time_limit=min(options.seed_quick, seed_settings.time_limit))
-            raw = plan_joint_path(self.robot, self.start, self.goal, self.valid, quick)
+            raw = None
+            if options.retreat_first:  # an endpoint in a tight spot: plan from its way out, append the way out
+                out_of_start, out_of_goal = self.retreated()
+                if len(out_of_start) > 1 or len(out_of_goal) > 1:
+                    raw = plan_joint_path(self.robot, out_of_start[-1], out_of_goal[-1], self.valid, quick)
+                    if raw is not None:
+                        raw = np.vstack([out_of_start[:-1], raw, out_of_goal[::-1][1:]])
+                        self.info["seed_from_retreat"] = True
+            if raw is None:
+                raw = plan_joint_path(self.robot, self.start, self.goal, self.valid, quick)
             if raw is None:  # a hard one: back the endpoints out of their tight spots (once per solve), plan between
-                if self.retreats is None:
-                    self.retreats = tuple(
-                        retreat(self.robot, q, self.valid, self.checker.clear_by) for q in (self.start, self.goal)
-                    )
-                out_of_start, out_of_goal = self.retreats
+                out_of_start, out_of_goal = self.retreated()
                 raw = self.restarts(out_of_start[-1], out_of_goal[-1], seed_settings)
                 if raw is not None:
                     raw = np.vstack([out_of_start[:-1], raw, out_of_goal[::-1][1:]])
         self.info["seeds"] += 1
         self.timings["seed"] += time.perf_counter() - t0
         return raw
+
+    def retreated(self) -> tuple[np.ndarray, np.ndarray]:
+        """The start's and the goal's way out of a tight spot (``seed.retreat``), made once per solve."""
+        if self.retreats is None:
+            self.retreats = tuple(
+                retreat(self.robot, q, self.valid, self.checker.clear_by) for q in (self.start, self.goal)
+            )
+        return self.retreats
 
     def line_valid(self) -> bool:
         """Whether the straight line's states at the seed's resolution are valid: a few boolean checks (under a
