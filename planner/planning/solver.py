@@ -252,11 +252,12 @@ class _Attempts:
             if self.checker.cloud is not None:
                 seed_settings = replace(seed_settings, resolution=options.cloud_seed_resolution)
             quick = replace(seed_settings, time_limit=min(options.seed_quick, seed_settings.time_limit))
-            raw = None
+            raw, tried = None, False  # tried: the quick run between the retreated endpoints, which failed
             if options.retreat_first:  # an endpoint in a tight spot: plan from its way out, append the way out
                 out_of_start, out_of_goal = self.retreated()
                 if len(out_of_start) > 1 or len(out_of_goal) > 1:
                     raw = plan_joint_path(self.robot, out_of_start[-1], out_of_goal[-1], self.valid, quick)
+                    tried = raw is None
                     if raw is not None:
                         raw = np.vstack([out_of_start[:-1], raw, out_of_goal[::-1][1:]])
                         self.info["seed_from_retreat"] = True
@@ -264,7 +265,7 @@ class _Attempts:
                 raw = plan_joint_path(self.robot, self.start, self.goal, self.valid, quick)
             if raw is None:  # a hard one: back the endpoints out of their tight spots (once per solve), plan between
                 out_of_start, out_of_goal = self.retreated()
-                raw = self.restarts(out_of_start[-1], out_of_goal[-1], seed_settings)
+                raw = self.restarts(out_of_start[-1], out_of_goal[-1], seed_settings, tried)
                 if raw is not None:
                     raw = np.vstack([out_of_start[:-1], raw, out_of_goal[::-1][1:]])
         self.info["seeds"] += 1
@@ -285,11 +286,14 @@ class _Attempts:
         steps = int(np.ceil(np.max(np.abs(self.goal - self.start)) / self.options.seed.resolution))
         return all(self.valid(q) for q in np.linspace(self.start, self.goal, steps + 1))
 
-    def restarts(self, a: np.ndarray, b: np.ndarray, settings: SeedSettings) -> np.ndarray | None:
+    def restarts(self, a: np.ndarray, b: np.ndarray, settings: SeedSettings, tried: bool = False) -> np.ndarray | None:
         """OMPL from a to b in runs of doubling budgets (from ``seed_quick``), each with its own seed, until one
         finds a path or ``settings.time_limit`` is spent: RRTConnect's time to a path is heavy-tailed (the same
-        bookshelf goal: 0.05, 3.5 and 8.9 s with three seeds), so short restarts beat one long run."""
+        bookshelf goal: 0.05, 3.5 and 8.9 s with three seeds), so short restarts beat one long run. ``tried``: the
+        first run (``seed_quick`` with this seed) was made already and failed; it is not repeated."""
         budget, left, run = self.options.seed_quick, settings.time_limit, 0
+        if tried:
+            budget, left, run = 2.0 * budget, left - budget, 1
         while left > 1e-3 and not self.out_of_time():
             limit = min(budget, left)
             raw = plan_joint_path(
