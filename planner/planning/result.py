@@ -107,8 +107,10 @@ class PlanResult:
 
     def _write(self, f, suffix: str) -> None:
         traj = self.trajectory
-        if suffix == ".json":
-            f.write(json.dumps(self.to_dict(), indent=1))
+        if suffix == ".json":  # a key per line, each value compact: CPython's C encoder runs only without indent
+            # (indent=1 took 30 ms of a 190 kB plan, a tenth of a cold ``planner plan``)
+            items = [f" {json.dumps(key)}: {json.dumps(value)}" for key, value in self.to_dict().items()]
+            f.write("{\n" + ",\n".join(items) + "\n}\n")
         elif suffix == ".csv":  # the executed samples (or the waypoints): t, q, qd, qdd per joint
             # first line: a comment with the verdict (readers skip '#' lines: np.loadtxt, pandas comment="#")
             writer = csv.writer(f)

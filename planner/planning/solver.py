@@ -265,7 +265,8 @@ class _Attempts:
                 raw = plan_joint_path(self.robot, self.start, self.goal, self.valid, quick)
             if raw is None:  # a hard one: back the endpoints out of their tight spots (once per solve), plan between
                 out_of_start, out_of_goal = self.retreated()
-                raw = self.restarts(out_of_start[-1], out_of_goal[-1], seed_settings, tried)
+                same = len(out_of_start) == 1 and len(out_of_goal) == 1  # no way out: the quick run was this one
+                raw = self.restarts(out_of_start[-1], out_of_goal[-1], seed_settings, tried or same)
                 if raw is not None:
                     raw = np.vstack([out_of_start[:-1], raw, out_of_goal[::-1][1:]])
         self.info["seeds"] += 1
