@@ -85,10 +85,8 @@ class Runner:
     ) -> Iterator[tuple[int, Any]]:
         """``(index, fn(*tasks[index]))`` in the order the tasks finish; an error raised by a task (after its
         retries) is raised here and cancels the tasks not yet done."""
-        from tqdm.auto import tqdm
-
         tasks = [tuple(args) for args in tasks]
-        with tqdm(total=len(tasks), desc=desc, disable=not progress or not tasks, unit="task") as bar:
+        with _progress_bar(len(tasks), desc, progress and bool(tasks)) as bar:
             if self.client is not None:
                 results = self._dask(fn, tasks, desc, retries)
             elif self.n_jobs == 1 or len(tasks) <= 1:
@@ -229,3 +227,25 @@ def chunks(count: int, size: int) -> Sequence[slice]:
     if size < 1:
         raise InputError(f"chunk size must be >= 1; got {size}")
     return [slice(s, min(s + size, count)) for s in range(0, count, size)]
+
+
+class _NoBar:
+    """What ``imap`` updates when no progress is shown: tqdm is not imported for one problem (20 ms of a cold start)."""
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        return None
+
+    def update(self, n: int = 1) -> None:
+        return None
+
+
+def _progress_bar(total: int, desc: str, show: bool):
+    """A tqdm bar over ``total`` tasks, or a stand-in that shows nothing."""
+    if not show:
+        return _NoBar()
+    from tqdm.auto import tqdm
+
+    return tqdm(total=total, desc=desc, unit="task")

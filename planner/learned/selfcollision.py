@@ -21,7 +21,6 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import cKDTree
 from scipy.special import expit
-from tqdm.auto import tqdm
 
 from .. import parallel, validate
 from ..cache import Cache
@@ -178,6 +177,8 @@ def _label(robot: Robot, q: np.ndarray, desc: str, progress: bool) -> np.ndarray
         parts = runner.map(_label_chunk, tasks, desc=desc, progress=progress)
         hits = np.concatenate(parts) if parts else np.zeros(0, bool)
     else:
+        from tqdm.auto import tqdm  # labelling and training only: planning imports this module without it
+
         bar = tqdm(q, desc=desc, disable=not progress, unit="cfg", mininterval=0.5)
         hits = np.array([robot.in_self_collision(x) for x in bar], dtype=bool)
     return np.where(hits, COLLIDING, FREE).astype(np.int8)
@@ -662,6 +663,8 @@ def search(
         survivors.setdefault((C, gamma / 4 if mode == "unit" else gamma, weight), point)
     duplicates = [(p, (p[1], p[2] / 4 if p[0] == "unit" else p[2], p[3])) for p in grid if p not in survivors.values()]
     stages = []
+    from tqdm.auto import tqdm
+
     for stage, size in enumerate(s.search_train):
         pick = order[:size]
         rows = {}

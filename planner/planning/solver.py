@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field, replace
+from typing import get_args
 
 import numpy as np
 
@@ -13,7 +14,7 @@ from ..learned.model import CollisionModel, shared_model, warn_if_no_selfcollisi
 from ..world.cloud import estimate_radius, filter_robot, point_tree, voxel_downsample, within_reach
 from ..world.scene import Scene, as_scene, surface_area
 from .result import PlanResult, path_cost
-from .seed import SeedSettings, plan_joint_path, resample, retreat
+from .seed import SeedSettings, Simplifier, plan_joint_path, resample, retreat
 from .timing import Curve, TimingOptions, curve_check, time_trajectory
 from .trajopt import TrajectoryOptimiser, TrajOptSettings
 from .verify import PathChecker, Verification
@@ -63,6 +64,9 @@ class PlanOptions:
     cloud_seed_resolution: float = 0.05  # rad: the seed's motion checks against a cloud (seed.resolution without
     # one). At 0.1 rad, one of 24 2k/m^2 paths on MBM 0001-0004 (table_pick 0003) touched a true surface near its
     # goal through a 1.5 cm hole between samples; at 0.05 the same problem kept 1 mm
+    cloud_seed_simplifier: Simplifier = "full"  # the seed's simplifier with a cloud (``SeedSettings.simplifier``
+    # without one): the shortcut one's straight runs between corners hug the surfaces, and a rig's path on box_panda
+    # 0002 came within 0.1 mm of a face no camera saw, where the smoothed one keeps clear
     self_filter: bool = True  # remove the cloud points on the robot at the start configuration
     self_filter_padding: float = 0.02  # m
     timing: TimingOptions = field(default_factory=TimingOptions)  # the executed trajectory: spline, limits, rate
@@ -79,6 +83,7 @@ class PlanOptions:
                 f"{self.cloud_max_iter!r}"
             )
         validate.positive(self.cloud_seed_resolution, "cloud_seed_resolution", "rad")
+        validate.choice(self.cloud_seed_simplifier, get_args(Simplifier), "PlanOptions.cloud_seed_simplifier")
         for name in ("cloud_cell", "cloud_clearance", "cloud_ramp", "cloud_floor", "self_filter_padding"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value >= (0 if name != "cloud_cell" else 1e-4)):
@@ -250,7 +255,9 @@ class _Attempts:
         else:
             seed_settings = replace(options.seed, seed=options.seed.seed + attempt)
             if self.checker.cloud is not None:
-                seed_settings = replace(seed_settings, resolution=options.cloud_seed_resolution)
+                seed_settings = replace(
+                    seed_settings, resolution=options.cloud_seed_resolution, simplifier=options.cloud_seed_simplifier
+                )
             quick = replace(seed_settings, time_limit=min(options.seed_quick, seed_settings.time_limit))
             raw, tried = None, False  # tried: the quick run between the retreated endpoints, which failed
             if options.retreat_first:  # an endpoint in a tight spot: plan from its way out, append the way out
