@@ -1,7 +1,5 @@
 """``python -m planner``: the same as the ``planner`` command."""
 
-import sys
+from .tools.cli import console_main
 
-from .tools.cli import main
-
-sys.exit(main())
+console_main()
