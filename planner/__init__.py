@@ -6,8 +6,6 @@
 >>> result = planner.solve(start, goal, pointcloud)
 """
 
-from importlib.metadata import PackageNotFoundError, version
-
 from . import parallel  # planner.parallel.where(scheduler=..., workers=...): where the parallel loops run
 from .cache import clear_caches
 from .errors import InputError, ModelError, PlannerError, ProblemError, RobotError
@@ -25,11 +23,6 @@ from .world.cloudio import load_cloud, save_cloud
 from .world.obstacle import Obstacle
 from .world.scene import Problem, Scene, load_mbm_problem, load_problems, load_scene
 
-try:
-    __version__ = version("planner")
-except PackageNotFoundError:  # a source tree that was not installed
-    __version__ = "0.0.0+unknown"
-
 # public names whose modules import torch (training) or matplotlib (rendering): loaded on first use, so that
 # ``import planner`` and planning stay free of both
 _LAZY = {
@@ -42,7 +35,20 @@ _LAZY = {
 }
 
 
+def _version() -> str:
+    """The installed distribution's version (``importlib.metadata``: 25 ms, paid by whoever asks)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("planner")
+    except PackageNotFoundError:  # a source tree that was not installed
+        return "0.0.0+unknown"
+
+
 def __getattr__(name: str):
+    if name == "__version__":
+        globals()["__version__"] = value = _version()
+        return value
     if name in _LAZY:
         import importlib
 

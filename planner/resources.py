@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.metadata
 import os
 import sys
 from functools import cache
@@ -37,14 +36,26 @@ def cache_dir() -> Path:
     return path
 
 
+PANDA_URDF = Path("robots/panda_description/urdf/panda.urdf")
+
+
 @cache
 def example_robot_data_share() -> Path:
-    """The ``share`` folder of the installed example-robot-data (it resolves ``package://`` paths)."""
+    """The ``share`` folder of the installed example-robot-data (it resolves ``package://`` paths): the wheel's
+    ``cmeel.prefix/share`` on ``sys.path`` where it is there, else wherever the package's metadata says (importing
+    ``importlib.metadata`` costs 25 ms of a cold start)."""
+    marker = Path("example-robot-data") / PANDA_URDF
+    for entry in sys.path:
+        share = Path(entry or ".") / "cmeel.prefix" / "share"
+        if (share / marker).is_file():
+            return share.resolve()
+    import importlib.metadata
+
     try:
         dist = importlib.metadata.distribution("example-robot-data")
     except importlib.metadata.PackageNotFoundError as exc:
         raise RobotError("example-robot-data is not installed; `pip install example-robot-data`") from exc
     for f in dist.files or ():
-        if str(f).endswith("robots/panda_description/urdf/panda.urdf"):
+        if str(f).endswith(str(PANDA_URDF)):
             return Path(dist.locate_file(f)).resolve().parents[4]
     raise RobotError("example-robot-data is installed but its robots folder was not found")
