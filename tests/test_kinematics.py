@@ -73,3 +73,27 @@ def test_joint_axes_and_origins_match_pinocchio(name, rng, request):
             M = robot.data.oMi[j + 1]
             assert np.allclose(origins[:, j], M.translation, atol=1e-10)
             assert np.allclose(axes[:, j], M.rotation @ robot.chain.axes[j], atol=1e-10)
+
+
+def test_collision_parts_are_the_meshes_trimesh_loads(panda):
+    """``Body.parts`` (coal's triangles, read without trimesh) hold the same vertices and oriented triangles as
+    trimesh's ``load(process=True)`` of each collision mesh file, and boxes the same corners and volume."""
+    import trimesh
+
+    from planner.robot.arm import object_part
+
+    def oriented(V, F):  # each triangle as its corners, rotated to start at the smallest: order-free, sign-kept
+        T = np.round(V[F], 9)
+        keys = [tuple(map(tuple, t)) for t in T]
+        return {min(k[i:] + k[:i] for i in range(3)) for k in keys}
+
+    for geom in panda.collision_model.geometryObjects:
+        V, F = object_part(geom)
+        if geom.meshPath and geom.meshPath.lower().endswith(".stl"):
+            mesh = trimesh.load(geom.meshPath, force="mesh", process=True)
+            assert np.array_equal(np.sort(V, axis=0), np.sort(np.asarray(mesh.vertices), axis=0))
+            assert oriented(V, F) == oriented(np.asarray(mesh.vertices), np.asarray(mesh.faces))
+        else:
+            box = trimesh.creation.box(extents=2 * np.asarray(geom.geometry.halfSide))
+            assert np.array_equal(np.unique(V, axis=0), np.unique(box.vertices, axis=0))
+            assert trimesh.Trimesh(V, F).volume == pytest.approx(box.volume, rel=1e-12)
