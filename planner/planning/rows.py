@@ -17,6 +17,7 @@ import numpy as np
 from ..cache import Cache
 from ..learned.sdf.activations import mlp
 from ..learned.sdf.weights import SPHERE_EPS
+from ..robot.kinematics import point_jacobian
 
 
 class BodyNetworks:
@@ -162,7 +163,7 @@ class TrajectoryRows:
                 dk[sel], g_body[sel] = self.nets.distance_and_gradient(k, p_body[sel])
             g = np.einsum("mij,mj->mi", R, g_body)  # world gradient of d in the point
             d[self.coll_terms] = dk
-            J[self.coll_terms] = _chain_rule(g, P, axes, origins, u, self.robot.chain.revolute) * self._coll_moves
+            J[self.coll_terms] = point_jacobian(g, P, axes, origins, self.robot.chain.revolute, self._coll_moves, u)
         if self.n_self:
             d[self.self_terms], J[self.self_terms] = model.selfcollision.score_and_gradient(
                 configs[self.slot[self.self_rows]]
@@ -187,22 +188,6 @@ class TrajectoryRows:
         total = np.add.reduceat(e, starts)
         weight = e / total[self.row_of]
         return low - t * np.log(total), np.add.reduceat(weight[:, None] * J, starts, axis=0)
-
-
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a x b over the last axis (3) of broadcasting arrays: ``np.cross`` without its axis bookkeeping (1.5x)."""
-    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
-    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
-
-
-def _chain_rule(g, P, axes, origins, slot, revolute) -> np.ndarray:
-    """dd/dq (m, n) of terms whose world gradient g (m, 3) in point P (m, 3) is taken at location ``slot`` (m,) of
-    the joint axes and origins (U, n, 3): ``point_jacobian`` with its per-location products made once per
-    location, not per term; joints that do not move a term's body are masked by the caller."""
-    w_x_o = _cross(axes, origins)  # (U, n, 3)
-    rot = np.einsum("mnj,mj->mn", w_x_o[slot], g) - np.einsum("mnj,mj->mn", axes[slot], _cross(P, g))
-    return np.where(np.asarray(revolute, bool), rot, -np.einsum("mnj,mj->mn", axes[slot], g))
 
 
 body_networks: Cache[object, BodyNetworks] = Cache(BodyNetworks, "NumPy networks by model")

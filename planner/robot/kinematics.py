@@ -171,7 +171,13 @@ def batch_kinematics(chain: Chain, Q: np.ndarray) -> tuple[np.ndarray, np.ndarra
 
 
 def point_jacobian(
-    g: np.ndarray, P: np.ndarray, axes: np.ndarray, origins: np.ndarray, revolute, moves: np.ndarray
+    g: np.ndarray,
+    P: np.ndarray,
+    axes: np.ndarray,
+    origins: np.ndarray,
+    revolute,
+    moves: np.ndarray,
+    slot: np.ndarray | None = None,
 ) -> np.ndarray:
     """dd/dq (m, n) of distances d between a robot body and fixed world points P (m, 3), from the world
     gradient g (m, 3) of each d in its point: the one chain rule of the learned rows and the model.
@@ -179,12 +185,22 @@ def point_jacobian(
     Joint j (world axis w_j through o_j) moves a body point y at w_j x (y - o_j) (revolute) or w_j
     (prismatic); moving the body by that equals moving the point the other way, so dd/dq_j =
     -g . (w_j x (p - o_j)) = (w_j x o_j) . g - w_j . (p x g), or -w_j . g. ``axes`` and ``origins``: (n, 3)
-    for one configuration or (m, n, 3), one per point; ``revolute`` (n,) bool; ``moves`` (n,) or (m, n):
-    whether joint j moves the point's body (zero columns where it does not)."""
-    w_x_o = np.cross(axes, origins)
+    for one configuration, (m, n, 3) one per point, or with ``slot`` (m,) (U, n, 3) per location and each point's
+    location (w_j x o_j then made once per location, not per point); ``revolute`` (n,) bool; ``moves`` (n,) or
+    (m, n): whether joint j moves the point's body (zero columns where it does not)."""
+    w_x_o = _cross(axes, origins)
     if axes.ndim == 2:  # one configuration for every point: matrix products
-        rot, trans = g @ w_x_o.T - np.cross(P, g) @ axes.T, -(g @ axes.T)
+        rot, trans = g @ w_x_o.T - _cross(P, g) @ axes.T, -(g @ axes.T)
     else:
-        rot = np.einsum("mnj,mj->mn", w_x_o, g) - np.einsum("mnj,mj->mn", axes, np.cross(P, g))
+        if slot is not None:
+            w_x_o, axes = w_x_o[slot], axes[slot]
+        rot = np.einsum("mnj,mj->mn", w_x_o, g) - np.einsum("mnj,mj->mn", axes, _cross(P, g))
         trans = -np.einsum("mnj,mj->mn", axes, g)
     return np.where(np.asarray(revolute, bool), rot, trans) * moves
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b over the last axis (3) of broadcasting arrays: ``np.cross`` without its axis bookkeeping (1.5x)."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
