@@ -263,19 +263,20 @@ class _Attempts:
             if options.retreat_first:  # an endpoint in a tight spot: plan from its way out, append the way out
                 out_of_start, out_of_goal = self.retreated()
                 if len(out_of_start) > 1 or len(out_of_goal) > 1:
-                    raw = plan_joint_path(self.robot, out_of_start[-1], out_of_goal[-1], self.valid, quick)
+                    raw = self.through_retreats(
+                        plan_joint_path(self.robot, out_of_start[-1], out_of_goal[-1], self.valid, quick)
+                    )
                     tried = raw is None
                     if raw is not None:
-                        raw = np.vstack([out_of_start[:-1], raw, out_of_goal[::-1][1:]])
                         self.info["seed_from_retreat"] = True
             if raw is None:
                 raw = plan_joint_path(self.robot, self.start, self.goal, self.valid, quick)
             if raw is None:  # a hard one: back the endpoints out of their tight spots (once per solve), plan between
                 out_of_start, out_of_goal = self.retreated()
                 same = len(out_of_start) == 1 and len(out_of_goal) == 1  # no way out: the quick run was this one
-                raw = self.restarts(out_of_start[-1], out_of_goal[-1], seed_settings, tried or same)
-                if raw is not None:
-                    raw = np.vstack([out_of_start[:-1], raw, out_of_goal[::-1][1:]])
+                raw = self.through_retreats(
+                    self.restarts(out_of_start[-1], out_of_goal[-1], seed_settings, tried or same)
+                )
         self.info["seeds"] += 1
         self.timings["seed"] += time.perf_counter() - t0
         return raw
@@ -287,6 +288,13 @@ class _Attempts:
                 retreat(self.robot, q, self.valid, self.checker.clear_by) for q in (self.start, self.goal)
             )
         return self.retreats
+
+    def through_retreats(self, between: np.ndarray | None) -> np.ndarray | None:
+        """A path planned between the retreated endpoints, extended by the ways out (None stays None)."""
+        if between is None:
+            return None
+        out_of_start, out_of_goal = self.retreats
+        return np.vstack([out_of_start[:-1], between, out_of_goal[::-1][1:]])
 
     def line_valid(self) -> bool:
         """Whether the straight line's states at the seed's resolution are valid: a few boolean checks (under a
