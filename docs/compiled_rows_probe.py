@@ -6,25 +6,15 @@ of a bookshelf_tall problem). Needs a C compiler."""
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import casadi as ca
 import numpy as np
 
+from planner.bench.common import median_ms
 from planner.learned.model import load_model
 from planner.learned.sdf.activations import mlp
 from planner.planning.rows import body_networks
-
-
-def best_ms(f, repeat: int) -> float:
-    f()
-    times = []
-    for _ in range(repeat):
-        t = time.perf_counter()
-        f()
-        times.append(time.perf_counter() - t)
-    return 1e3 * min(times)
 
 
 def main(points: int = 829, body: int = 6) -> None:
@@ -44,9 +34,9 @@ def main(points: int = 829, body: int = 6) -> None:
         subprocess.run(["gcc", "-O3", "-march=native", "-shared", "-fPIC", str(source), "-o", str(library)], check=True)
         compiled = ca.external(batch.name(), str(library))
         P = np.random.default_rng(0).uniform(-0.2, 0.2, (3, points))
-        c_ms = best_ms(lambda: compiled(P), 20)
+        c_ms = median_ms(lambda: compiled(P), 20)
         x = P.T.copy()
-        np_ms = best_ms(lambda: mlp(x, weights, biases, nets.act, np, True), 50)
+        np_ms = median_ms(lambda: mlp(x, weights, biases, nets.act, np, True), 50)
         diff = np.abs(np.array(compiled(P)[0]).ravel() - mlp(x, weights, biases, nets.act, np, True)[0]).max()
     print(
         f"{points} points, body {body}: compiled C {c_ms:.2f} ms, NumPy {np_ms:.2f} ms ({c_ms / np_ms:.1f}x); "
