@@ -86,12 +86,25 @@ class TrajectoryRows:
     at construction (each row touches the n joints of at most two waypoints).
     """
 
-    def __init__(self, model, start, goal, T: int, taus, entries, cloud: np.ndarray, temperature: float | None = None):
-        self.model, self.robot = model, model.robot
+    def __init__(
+        self,
+        model,
+        start,
+        goal,
+        T: int,
+        taus,
+        entries,
+        cloud: np.ndarray,
+        temperature: float | None = None,
+        held=None,
+    ):
+        """``held``: the held objects (``planner.planning.held.HeldBodies``); their entries have bodies >= K."""
+        self.model, self.robot = model, model.robot if held is None else held.kin
+        self.held = held
         self.start, self.goal, self.T = np.asarray(start, float), np.asarray(goal, float), T
         self.nets = body_networks(model)
         self.temperature = temperature
-        n, K = self.robot.n, self.robot.K
+        n, K = self.robot.n, model.robot.K
         taus = np.asarray(taus, float)
         terms, row_loc, row_body = [], [], []  # terms: (row, location, body, point)
         for i, k, idx in sorted(entries, key=lambda e: (e[0], e[1] if e[1] >= 0 else K)):
@@ -105,7 +118,12 @@ class TrajectoryRows:
         self.loc = np.array(row_loc, dtype=int)  # per row
         self.body = np.array(row_body, dtype=int)
         self.term_body = np.array([t[2] for t in terms], dtype=int)
-        self.points = cloud[[t[3] for t in terms]] if len(cloud) and terms else np.zeros((len(terms), 3))
+        self.points = np.zeros((len(terms), 3))
+        index = np.array([t[3] for t in terms], dtype=int)
+        on_cloud = self.term_body < (K if held is None else K + held.A)
+        if len(cloud) and on_cloud.any():
+            self.points[on_cloud] = cloud[index[on_cloud]]
+        self._held_terms = self._held_gathers(index) if held is not None else None
         self.starts = np.flatnonzero(np.r_[True, np.diff(self.row_of) != 0]) if terms else np.zeros(0, int)
         self.self_rows = np.flatnonzero(self.body < 0)
         self.self_terms = self.starts[self.self_rows]
@@ -117,7 +135,7 @@ class TrajectoryRows:
         self.lo, self.w = lo, taus[self.used] - lo
         self.hi = np.minimum(lo + 1, T - 1)
         # the collision terms (body >= 0), gathered once: their rows' location slots, bodies, points and masks
-        self.coll_terms = np.flatnonzero(self.term_body >= 0)
+        self.coll_terms = np.flatnonzero((self.term_body >= 0) & (self.term_body < K))
         self._coll_slot = self.slot[self.row_of[self.coll_terms]]
         self._coll_body = self.term_body[self.coll_terms]
         self._coll_points = self.points[self.coll_terms]
@@ -135,6 +153,21 @@ class TrajectoryRows:
         rr, cc = np.concatenate(rr).astype(int), np.concatenate(cc).astype(int)
         self.sparsity, mapping = ca.Sparsity.triplet(self.size, n * (T - 2), rr.tolist(), cc.tolist(), True)
         self._order = np.argsort(np.asarray(mapping))  # triplet position of each nonzero (CCS order)
+
+    def _held_gathers(self, index: np.ndarray) -> list:
+        """Per held object a: its terms against the world's points and, per body, against the arm, with the
+        points they use (world points; object-frame surface samples)."""
+        held, K = self.held, self.robot.unheld.K
+        out = []
+        for a in range(held.A):
+            cloud_terms = np.flatnonzero(self.term_body == K + a)
+            arm = {}
+            for k in held.targets[a]:
+                sel = np.flatnonzero(self.term_body == held.code(a, k))
+                if len(sel):
+                    arm[k] = (sel, held.samples[a][index[sel]])
+            out.append((cloud_terms, arm))
+        return out
 
     @property
     def size(self) -> int:
@@ -164,6 +197,8 @@ class TrajectoryRows:
             g = np.einsum("mij,mj->mi", R, g_body)  # world gradient of d in the point
             d[self.coll_terms] = dk
             J[self.coll_terms] = point_jacobian(g, P, axes, origins, self.robot.chain.revolute, self._coll_moves, u)
+        if self._held_terms is not None:
+            self._held_rows(d, J, poses, axes, origins)
         if self.n_self:
             d[self.self_terms], J[self.self_terms] = model.selfcollision.score_and_gradient(
                 configs[self.slot[self.self_rows]]
@@ -177,6 +212,30 @@ class TrajectoryRows:
             ]
         )
         return g_rows, values[self._order]
+
+    def _held_rows(self, d, J, poses, axes, origins) -> None:
+        """Fill the held objects' terms of (d, J): exact object distances to points, learned body distances to
+        object samples (the module docstring of ``planner.planning.held``)."""
+        held, K, revolute = self.held, self.robot.unheld.K, self.robot.chain.revolute
+        term_slot = self.slot[self.row_of]
+        for a, (cloud_terms, arm) in enumerate(self._held_terms):
+            if len(cloud_terms):
+                u, P = term_slot[cloud_terms], self.points[cloud_terms]
+                R, t = poses[u, K + a, :3, :3], poses[u, K + a, :3, 3]
+                da, g_obj = held.distance(a, np.einsum("mji,mj->mi", R, P - t))
+                g = np.einsum("mij,mj->mi", R, g_obj)
+                d[cloud_terms] = da
+                J[cloud_terms] = point_jacobian(g, P, axes, origins, revolute, held.moves[a], u)
+            for k, (sel, S) in arm.items():
+                u = term_slot[sel]
+                Ra, ta = poses[u, K + a, :3, :3], poses[u, K + a, :3, 3]
+                P = np.einsum("mij,mj->mi", Ra, S) + ta  # the samples in the world
+                R, t = poses[u, k, :3, :3], poses[u, k, :3, 3]
+                dk, g_body = self.nets.distance_and_gradient(k, np.einsum("mji,mj->mi", R, P - t))
+                g = np.einsum("mij,mj->mi", R, g_body)
+                d[sel] = dk
+                moves = self.model.ancestors[k].astype(np.float64) - held.moves[a]
+                J[sel] = point_jacobian(g, P, axes, origins, revolute, moves, u)
 
     def _reduce(self, d: np.ndarray, J: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Per-row soft minimum of the terms and its Jacobian (softmax-weighted term Jacobians)."""

@@ -10,12 +10,16 @@ import numpy as np
 
 from .. import validate
 from ..errors import InputError
+from ..cache import Cache
 from ..learned.model import CollisionModel, shared_model, warn_if_no_selfcollision
 from ..world.cloud import estimate_radius, filter_robot, point_tree, voxel_downsample, within_reach
 from ..world.scene import Scene, as_scene, surface_area
+from ..robot.held import with_held
+from .constraints import as_constraints, check_path, project_path
+from .held import HeldBodies
 from .result import PlanResult, path_cost
 from .seed import SeedSettings, Simplifier, plan_joint_path, resample, retreat
-from .timing import Curve, TimingOptions, curve_check, time_trajectory
+from .timing import Curve, TimingOptions, chord_bounds, curve_check, time_trajectory
 from .trajopt import TrajectoryOptimiser, TrajOptSettings
 from .verify import PathChecker, Verification
 
@@ -100,8 +104,17 @@ def solve(
     robot: str | CollisionModel = "panda",
     scene: Scene | None = None,
     options: PlanOptions | None = None,
+    attached=(),
+    constraints=(),
+    approach=None,
+    retreat=None,
 ) -> PlanResult:
     """Plan from start (n,) to goal around ``pointcloud`` (N, 3) and/or the primitives of ``scene``.
+
+    ``attached``: ``planner.Attached`` objects held along the whole path (part of the robot in every check);
+    ``constraints``: ``planner.constraints`` that hold along the whole path; ``approach`` / ``retreat``: a
+    ``planner.Approach`` / ``planner.Retreat``: the last / first part of the motion a straight tool line
+    (``planner.planning.cartesian``).
 
     ``goal``: a joint configuration (n,), a 4x4 world-from-tool transform, or a ``planner.Pose``; pose
     goals go through collision-aware IK and the solutions are planned to in order until one verifies.
@@ -109,6 +122,21 @@ def solve(
     ``scene``: a ``Scene``, or a list of ``Obstacle`` (wrapped in one). ``pointcloud``: finite points within
     ``validate.WORKSPACE_BOUND_M`` of the base (``load_cloud`` drops sensor sentinels; here they raise).
     """
+    if approach is not None or retreat is not None:
+        from .cartesian import solve_with_lines
+
+        return solve_with_lines(
+            start,
+            goal,
+            pointcloud,
+            robot=robot,
+            scene=scene,
+            options=options,
+            attached=attached,
+            constraints=constraints,
+            approach=approach,
+            retreat=retreat,
+        )
     scene = as_scene(scene)
     if pointcloud is not None:  # None stays None: IK then samples the scene's primitives
         pointcloud = validate.cloud(pointcloud, "pointcloud")
@@ -117,10 +145,11 @@ def solve(
     options = options or PlanOptions()
     model = robot if isinstance(robot, CollisionModel) else shared_model(robot)
     warn_if_no_selfcollision(model)
+    task = Task(as_attached(attached), as_constraints(constraints))
     from .ik import Pose, as_pose, ik
 
     if not (isinstance(goal, Pose) or np.shape(goal) == (4, 4)):
-        return _solve_joint(model, start, goal, pointcloud, scene, options)
+        return _solve_joint(model, start, goal, pointcloud, scene, options, task)
     t_start = time.perf_counter()
     start = validate.configuration(start, model.robot.n, "start")
     found = ik(model, as_pose(goal), pointcloud, scene=scene, start=start)
@@ -134,7 +163,7 @@ def solve(
         )
     result = None
     for i, q_goal in enumerate(found.solutions):
-        result = _solve_joint(model, start, q_goal, pointcloud, scene, options)
+        result = _solve_joint(model, start, q_goal, pointcloud, scene, options, task)
         result.info["ik_solution"] = i
         if result.success:
             break
@@ -143,11 +172,34 @@ def solve(
     return result
 
 
-def _solve_joint(model: CollisionModel, start, goal, pointcloud, scene: Scene | None, options: PlanOptions):
+@dataclass(frozen=True)
+class Task:
+    """What a solve carries and keeps besides the empty arm: held objects and task constraints."""
+
+    attached: tuple = ()
+    constraints: tuple = ()
+
+
+def as_attached(value) -> tuple:
+    """``value`` (None, one ``Attached`` or a sequence of them) as a tuple; anything else an ``InputError``."""
+    from ..world.attached import Attached
+
+    if value is None:
+        return ()
+    items = (value,) if isinstance(value, Attached) else tuple(value)
+    bad = [type(a).__name__ for a in items if not isinstance(a, Attached)]
+    if bad:
+        raise InputError(f"attached must be planner.Attached objects; got {bad}")
+    return items
+
+
+def _solve_joint(
+    model: CollisionModel, start, goal, pointcloud, scene: Scene | None, options: PlanOptions, task: Task = Task()
+):
     """``solve`` for a joint-space goal: inputs checked, the cloud prepared, the endpoints judged, then up to
     ``seed_attempts`` seeds, each optimised and repaired (``_Attempts``)."""
     t_start = time.perf_counter()
-    rob = model.robot
+    rob = holding(model.robot, task.attached)  # the arm with what it holds: every exact check judges both
     start = validate.configuration(start, rob.n, "start")
     goal = rob.unwrap_goal(start, validate.configuration(goal, rob.n, "goal"))  # continuous joints: the short way
     cloud = validate.cloud(pointcloud, "pointcloud")
@@ -159,8 +211,12 @@ def _solve_joint(model: CollisionModel, start, goal, pointcloud, scene: Scene | 
     checker = PathChecker(
         rob, scene.obstacles if scene is not None else None, cloud, cloud_radius=radius, cloud_tree=tree
     )
-    attempts = _Attempts(model, checker, start, goal, learned_cloud, scene, options, radius, info, t_start)
-    failure = _endpoint_failure(rob, checker, start, goal, radius, info)
+    attempts = _Attempts(model, checker, start, goal, learned_cloud, scene, options, radius, info, t_start, task)
+    if task.attached:
+        info["attached"] = [a.describe() for a in task.attached]
+    if task.constraints:
+        info["constraints"] = [c.describe() for c in task.constraints]
+    failure = _endpoint_failure(rob, checker, start, goal, radius, info, task.constraints)
     return attempts.fail(*failure) if failure else attempts.run()
 
 
@@ -175,20 +231,29 @@ def cloud_ipopt(options: PlanOptions, radius: float) -> dict:
     return {"max_iter": max_iter, "barrier": options.trajopt.barrier if dense else "adaptive"}
 
 
-def _endpoint_failure(robot, checker: PathChecker, start, goal, radius: float, info: dict) -> tuple[str, str] | None:
-    """(status, message) when start or goal is outside the limits, in self-collision or touching an obstacle;
-    records their exact clearances (and which sit within the cloud radius) in ``info``."""
+def _endpoint_failure(
+    robot, checker: PathChecker, start, goal, radius: float, info: dict, constraints: tuple = ()
+) -> tuple[str, str] | None:
+    """(status, message) when start or goal is outside the limits, in self-collision, touching an obstacle or
+    outside a task constraint (each named); records their exact clearances (and which sit within the cloud
+    radius) in ``info``."""
     for name, q in (("start", start), ("goal", goal)):
+        for c in constraints:
+            v, (lower, upper) = c.value(robot, q), c.bounds()
+            if np.any(v < lower - 1e-9) or np.any(v > upper + 1e-9):
+                return f"invalid_{name}", f"{name} violates {c.describe()}: value {np.round(v, 5).tolist()}"
         bad = np.flatnonzero((q < robot.limit_lower) | (q > robot.limit_upper))
         if bad.size:
             j = int(bad[0])
             limits = f"[{robot.lower[j]:.4f}, {robot.upper[j]:.4f}]"
             return f"invalid_{name}", f"{name}[{j}] = {q[j]:.4f} is outside the joint limits {limits}"
         if robot.in_self_collision(q):
-            return f"invalid_{name}", f"{name} is in self-collision (exact check)"
+            pair = f": {touching_pair(robot, q, checker)}" if robot.held_count else ""
+            return f"invalid_{name}", f"{name} is in self-collision{pair} (exact check)"
         c = checker.clearance(q)
         if c <= 0:
-            return f"invalid_{name}", f"{name} touches an obstacle (exact clearance {c * 1e3:.2f} mm)"
+            pair = f": {touching_pair(robot, q, checker)}" if robot.held_count else ""
+            return f"invalid_{name}", f"{name} touches an obstacle{pair} (exact clearance {c * 1e3:.2f} mm)"
         info[f"{name}_clearance"] = float(c)
         if checker.cloud is not None and c < radius:
             info.setdefault("endpoints_within_radius", []).append(name)
@@ -199,8 +264,10 @@ class _Attempts:
     """One ``solve``'s seeds, optimisations and repairs, with the state they share: timings, counts, the
     exact checks already made (a trajectory is checked once) and the first seed found (the fallback)."""
 
-    def __init__(self, model, checker, start, goal, learned_cloud, scene, options, radius, info, t_start):
+    def __init__(self, model, checker, start, goal, learned_cloud, scene, options, radius, info, t_start, task):
         self.model, self.robot, self.checker = model, model.robot, checker
+        self.task = task
+        self.held = HeldBodies(model, checker.robot) if task.attached else None
         self.start, self.goal, self.learned_cloud, self.scene = start, goal, learned_cloud, scene
         self.options, self.radius, self.info, self.t_start = options, radius, info, t_start
         self.timings = {"seed": 0.0, "optimise": 0.0, "verify": 0.0}
@@ -249,7 +316,7 @@ class _Attempts:
         """The straight line if it verifies (first attempt), else an OMPL path; None when OMPL found none."""
         options, t0 = self.options, time.perf_counter()
         straight = np.vstack([self.start, self.goal])
-        if attempt == 0 and self.line_valid() and self.checker.verify(straight).ok:
+        if attempt == 0 and self.line_valid() and self.checker.verify(straight).ok and self._task_ok(straight):
             raw = straight
             self.info["straight_line"] = True
         else:
@@ -277,9 +344,16 @@ class _Attempts:
                 raw = self.through_retreats(
                     self.restarts(out_of_start[-1], out_of_goal[-1], seed_settings, tried or same)
                 )
+        if raw is not None and self.task.constraints:  # onto the constraints' rows, state by state
+            projected = project_path(self.robot, self.task.constraints, raw)
+            self.info["seed_projected"] = projected is not None
+            raw = raw if projected is None else projected
         self.info["seeds"] += 1
         self.timings["seed"] += time.perf_counter() - t0
         return raw
+
+    def _task_ok(self, Q: np.ndarray) -> bool:
+        return check_path(self.robot, self.task.constraints, Q).ok
 
     def retreated(self) -> tuple[np.ndarray, np.ndarray]:
         """The start's and the goal's way out of a tight spot (``seed.retreat``), made once per solve."""
@@ -335,7 +409,7 @@ class _Attempts:
                     polyline.append(self.checker.verify(Q, every_failure=True))
                 return polyline[0]
 
-            found = curve_check(self.robot, Q, self.checker, self.options.timing, lambda: polyline_check().ok)
+            found = curve_check(self.checker.robot, Q, self.checker, self.options.timing, lambda: polyline_check().ok)
             spline_check, curve = found if found is not None else (None, None)
             if curve is not None:
                 check = spline_check
@@ -347,10 +421,41 @@ class _Attempts:
                     self.info["exact_checks"] += spline_check.checks + spline_check.self_checks
                     if check.ok:
                         self.info["spline_rejected"] = spline_check.reason
+            if check.ok and self.task.constraints:
+                check, curve = self._task_check(Q, check, curve, polyline_check)
             self.checks[key], self.curves[key] = check, curve
             self.timings["verify"] += time.perf_counter() - t0
             self.info["exact_checks"] += check.checks + check.self_checks
         return self.checks[key]
+
+    def _task_check(self, Q: np.ndarray, check: Verification, curve, polyline_check):
+        """The task constraints along what the robot executes: the certified curve (each chord's joint bounds as
+        margin), else the polyline Q stopping at every waypoint. A failure is a failed verification at the
+        place in Q's waypoint units (for the repair)."""
+        constraints = self.task.constraints
+        if curve is not None:
+            found = check_path(self.robot, constraints, curve.polyline, chord_bounds(curve))
+            if found.ok:
+                self.info["task_check"] = {"certified": found.certified, "worst": found.worst, "on": "curve"}
+                return check, curve
+            where = np.interp(found.position, np.arange(len(curve.s)), curve.s)
+            position = float(np.interp(where, curve.knots, np.linspace(0, len(Q) - 1, len(curve.knots))))
+            polyline = polyline_check()
+            if polyline.ok:
+                found = check_path(self.robot, constraints, Q)
+                if found.ok:
+                    self.info["task_check"] = {"certified": found.certified, "worst": found.worst, "on": "polyline"}
+                    return polyline, None
+        else:
+            found = check_path(self.robot, constraints, Q)
+            if found.ok:
+                self.info["task_check"] = {"certified": found.certified, "worst": found.worst, "on": "polyline"}
+                return check, curve
+            position = found.position
+        seg = int(min(np.floor(position), len(Q) - 2))
+        failed = Verification(False, check.min_clearance, check.checks, check.self_checks, found.reason, seg, position)
+        failed.positions = [position]
+        return failed, None
 
     def trajopt_settings(self, raw: np.ndarray) -> TrajOptSettings:
         """The optimiser's settings for this seed: enough waypoints, and with a cloud the certificate's needs."""
@@ -384,7 +489,15 @@ class _Attempts:
             if refine and self.out_of_time():
                 break
             t0, verify_before = time.perf_counter(), self.timings["verify"]
-            optimiser = TrajectoryOptimiser(self.model, self.start, self.goal, self.learned_cloud, settings)
+            optimiser = TrajectoryOptimiser(
+                self.model,
+                self.start,
+                self.goal,
+                self.learned_cloud,
+                settings,
+                held=self.held,
+                constraints=self.task.constraints,
+            )
             result = optimiser.solve(Q0, accept=lambda Q: self.verify(Q).ok)
             self.timings["optimise"] += time.perf_counter() - t0 - (self.timings["verify"] - verify_before)
             info["solves"] += 1
@@ -554,3 +667,50 @@ def _success(
         info=info,
         trajectory=trajectory,
     )
+
+
+def _holding(key: tuple) -> object:
+    robot, attached = key
+    return with_held(robot, attached)
+
+
+_HOLDING: Cache[tuple, object] = Cache(_holding, "robots holding objects")
+
+
+def holding(robot, attached: tuple):
+    """The robot holding ``attached`` (``with_held``), built once per (robot, objects): a pick and place asks
+    for the same one in several stages."""
+    return _HOLDING((robot, tuple(attached))) if attached else robot
+
+
+def touching_pair(robot, q: np.ndarray, checker: PathChecker) -> str:
+    """Which held object touches what at q: "Can1 touches panda_link5" or "Can1 touches obstacle shelf_top"
+    (exact, coal), for the message of an invalid start or goal."""
+    import coal
+    import pinocchio as pin
+
+    geometry = robot.geometry
+    placed = pin.GeometryData(robot.collision_model)
+    pin.updateGeometryPlacements(robot.model, robot.data, robot.collision_model, placed, robot.pin_q(q))
+    objects = robot.collision_model.geometryObjects
+    request, found = coal.DistanceRequest(), []
+
+    def distance(a, shape_b, T_b) -> float:
+        T_a = coal.Transform3s(placed.oMg[a].rotation, placed.oMg[a].translation)
+        return coal.distance(objects[a].geometry, T_a, shape_b, T_b, request, coal.DistanceResult())
+
+    for pair in geometry.self_model.collisionPairs:
+        b = pair.first
+        T_b = coal.Transform3s(placed.oMg[b].rotation, placed.oMg[b].translation)
+        d = distance(pair.second, objects[b].geometry, T_b)
+        found.append((d, f"{robot.geometry_body[pair.second]} touches {robot.geometry_body[b]}"))
+    for g, _ in robot.held_geometries:
+        for ob in checker.obstacles:
+            if ob.name and ob.name in robot.held_allowed_obstacles.get(g, ()):
+                continue
+            d = distance(g, ob.coal_shape(), coal.Transform3s(ob.pose[:3, :3], ob.pose[:3, 3]))
+            found.append((d, f"{robot.geometry_body[g]} touches obstacle {ob.name or '(unnamed)'}"))
+    if not found:
+        return "the arm itself"
+    d, what = min(found, key=lambda f: f[0])
+    return what if d <= 0 else f"the arm (nearest held pair: {what}, {d * 1e3:.2f} mm)"

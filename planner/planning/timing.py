@@ -298,6 +298,14 @@ def curve_check(
     return check, None
 
 
+def chord_bounds(curve: Curve) -> np.ndarray:
+    """(P - 1, n) rad: how far the curve strays per joint from each chord of its certification polyline
+    (``certification_polyline``'s joint bounds, for checks of other quantities along the executed curve)."""
+    at = np.abs(curve.spline(curve.s, 2))
+    h = np.diff(curve.s)[:, None]
+    return h * h / 8.0 * np.maximum(at[:-1], at[1:])
+
+
 def _within_limits(robot, spline: CubicSpline, s: np.ndarray, polyline: np.ndarray, joint: np.ndarray) -> bool:
     """The whole curve within the joint limits: each chord's range widened by its bound, and where that is not
     enough (a waypoint on a limit), the cubic's exact extremes on that chord (roots of its derivative)."""

@@ -38,6 +38,7 @@ from ..errors import InputError
 from ..learned.symbolic import symbolic_model
 from .rows import NumericRows, TrajectoryRows, body_networks
 
+TASK_TOLERANCE = 1e-4  # a round is accepted only with the task rows met to this (their units: cos, m, ...)
 Hessian = Literal["gauss-newton", "limited-memory"]
 RowsBackend = Literal["numpy", "casadi"]
 Barrier = Literal["monotone", "adaptive"]
@@ -291,8 +292,25 @@ def _twin_softmin(d: ca.MX, J: ca.MX, sizes: list[int], t: float) -> tuple[ca.MX
 class TrajectoryOptimiser:
     """Builds and solves the NLP for one model, start, goal and point cloud."""
 
-    def __init__(self, model, start: np.ndarray, goal: np.ndarray, cloud: np.ndarray, settings: TrajOptSettings):
+    def __init__(
+        self,
+        model,
+        start: np.ndarray,
+        goal: np.ndarray,
+        cloud: np.ndarray,
+        settings: TrajOptSettings,
+        *,
+        held=None,
+        constraints: tuple = (),
+    ):
+        """``held``: the held objects (``planner.planning.held.HeldBodies``), kept clear by rows of their own;
+        ``constraints``: task constraints (``planner.constraints``), rows at every location."""
         self.model, self.robot, self.settings = model, model.robot, settings
+        self.held = held
+        self.kin = model.robot if held is None else held.kin  # the robot whose FK places every row's body
+        if held is not None and settings.rows != "numpy":
+            raise InputError("held objects need TrajOptSettings.rows='numpy' (the twin has no rows for them)")
+        self.constraints = tuple(constraints)
         self.sym = symbolic_model(model)
         self.start, self.goal = np.asarray(start, float), np.asarray(goal, float)
         self.bounds = self.robot.planning_bounds(self.start, self.goal)  # (lower, upper) (n,) of every waypoint
@@ -329,7 +347,10 @@ class TrajectoryOptimiser:
         return self.settings.clearance + self.settings.margin + 0.01
 
     def _min_distance(self, q: np.ndarray) -> float:
-        return float(self._per_body(q).min()) if len(self.cloud) else np.inf
+        d = float(self._per_body(q).min()) if len(self.cloud) else np.inf
+        if self.held is not None:
+            d = min(d, self.held.min_distance(q, self.cloud, self._tree))
+        return d
 
     def _locations(self, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(L,) taus and (L, n) configurations of every constrained location of trajectory Q (T, n)."""
@@ -359,7 +380,7 @@ class TrajectoryOptimiser:
                     verdict = True  # a violated verdict outside the rows forces another round
                 active[(i, -1)] = np.zeros(1, dtype=int)
         self.last_min = np.full(len(configs), np.inf)  # learned clearance at each location (inf: none near)
-        if len(self.cloud):
+        if len(self.cloud) or self.held is not None:
             worst = self._select_points(configs, eps, active)
         self.verdict_only = verdict and worst <= s.shortfall
         return active, worst, verdict
@@ -367,17 +388,25 @@ class TrajectoryOptimiser:
     def _select_points(self, configs: np.ndarray, eps: np.ndarray, active: dict) -> float:
         """Grow ``active`` with the closest points of each (location, body); the worst shortfall of all points."""
         s = self.settings
-        poses = self.robot.batch_kinematics(configs)[0]
-        loc, body, point, d = body_networks(self.model).near_pairs(poses, self.cloud, self._cutoff, self._tree)
+        poses = self.kin.batch_kinematics(configs)[0]
+        K = self.robot.K
+        if len(self.cloud):
+            loc, body, point, d = body_networks(self.model).near_pairs(poses[:, :K], self.cloud, self._cutoff, self._tree)
+        else:
+            loc, body, point, d = np.zeros(0, int), np.zeros(0, int), np.zeros(0, int), np.zeros(0)
+        if self.held is not None:
+            extra = [self.held.near_cloud(poses, self.cloud, self._cutoff, self._tree), self.held.near_self(poses, self._cutoff)]
+            loc, body, point, d = (np.concatenate([a, *[e[i] for e in extra]]) for i, a in enumerate((loc, body, point, d)))
         np.minimum.at(self.last_min, loc, d)
         worst = float(np.max(eps[loc] - d, initial=0.0))
         near = np.flatnonzero(d < eps[loc] + s.margin)
         near = near[np.lexsort((d[near], body[near], loc[near]))]  # by location, body, then distance
-        group = loc[near] * self.robot.K + body[near]
+        keys = int(body.max(initial=0)) + 1
+        group = loc[near] * keys + body[near]
         first = np.flatnonzero(np.r_[True, np.diff(group) != 0])
         rank = np.arange(len(near)) - np.repeat(first, np.diff(np.r_[first, len(near)]))
         near = near[rank < s.max_points_per_body]  # the closest points of each (location, body)
-        group = loc[near] * self.robot.K + body[near]
+        group = loc[near] * keys + body[near]
         for start, stop in zip(*_runs(group)):
             key = (int(loc[near[start]]), int(body[near[start]]))
             picked = point[near[start:stop]]
@@ -405,7 +434,14 @@ class TrajectoryOptimiser:
             rows_fn, lb_rows = self._twin_rows(x, cols, T, taus, eps, active, steps, steps_jac, rows)
         lbg.append(lb_rows)
         ubg.append(np.full(len(lb_rows), np.inf))
-        nlp = {"x": x, "f": cost, "g": rows_fn(x)}
+        g = rows_fn(x)
+        if self.constraints:  # task constraints: rows at every location, their Jacobian by CasADi's AD
+            g_task, lb_task, ub_task = self._task_rows(cols, T, taus)
+            g = ca.vertcat(g, g_task)
+            lbg.append(lb_task)
+            ubg.append(ub_task)
+            rows["task"] = len(lb_task)
+        nlp = {"x": x, "f": cost, "g": g}
         n_g = len(np.concatenate(lbg))
         opts = {
             "ipopt.print_level": 5 if _LOG.isEnabledFor(logging.DEBUG - 5) else 0,  # IPOPT's own log below DEBUG
@@ -454,6 +490,34 @@ class TrajectoryOptimiser:
             rows_fn,
         )
 
+    def _task_functions(self) -> tuple[ca.Function, np.ndarray, np.ndarray]:
+        """All task constraints' rows as one Function q -> g with its bounds (built once per optimiser)."""
+        if not hasattr(self, "_task"):
+            q = ca.MX.sym("q", self.robot.n)
+            parts = [c.rows(self.robot) for c in self.constraints]
+            fn = ca.Function("task", [q], [ca.vertcat(*[f(q) for f, _, _ in parts])])
+            self._task = fn, np.concatenate([lo for _, lo, _ in parts]), np.concatenate([up for _, _, up in parts])
+        return self._task
+
+    def _task_rows(self, cols, T: int, taus: np.ndarray):
+        """(g, lower, upper) of the task constraints at every location tau (configurations interpolated)."""
+        fn, lower, upper = self._task_functions()
+        lo = np.floor(taus).astype(int)
+        w = taus - lo
+        hi = np.minimum(lo + 1, T - 1)
+        configs = ca.horzcat(*[(1 - wi) * cols[a] + wi * cols[b] if wi else cols[a] for a, b, wi in zip(lo, hi, w)])
+        g = ca.vec(fn.map(len(taus))(configs))
+        return g, np.tile(lower, len(taus)), np.tile(upper, len(taus))
+
+    def task_violation(self, Q: np.ndarray) -> float:
+        """The largest task-row violation (the rows' own units) at the locations of trajectory Q; 0 with none."""
+        if not self.constraints:
+            return 0.0
+        fn, lower, upper = self._task_functions()
+        configs = self._locations(Q)[1]
+        g = np.asarray(fn.map(len(configs))(configs.T))  # (m, L)
+        return float(np.max(np.maximum(lower[:, None] - g, g - upper[:, None]), initial=0.0))
+
     def _twin_rows(self, x, cols, T, taus, eps, active, steps, steps_jac, rows):
         """The rows as CasADi expressions of the twin (``SymbolicModel.body_rows``), one callback."""
         robot, sym, n = self.robot, self.sym, self.robot.n
@@ -496,7 +560,7 @@ class TrajectoryOptimiser:
         """The step rows (SX) and the collision and S rows (``TrajectoryRows``, NumPy) as one callback."""
         entries = [(i, k, idx) for (i, k), idx in active.items() if idx.size]
         body_rows = TrajectoryRows(
-            self.model, self.start, self.goal, T, taus, entries, self.cloud, self.settings.temperature
+            self.model, self.start, self.goal, T, taus, entries, self.cloud, self.settings.temperature, self.held
         )
         rows["collision"], rows["self"] = body_rows.n_collision, body_rows.n_self
         lb = np.where(body_rows.body < 0, self.s_min if self.s_min is not None else 0.0, eps[body_rows.loc])
@@ -539,7 +603,7 @@ class TrajectoryOptimiser:
             worst = float(np.max(eps - self.last_min, initial=0.0))
         current_worst, current_verdict = worst, verdict
         tol = s.shortfall  # m
-        feasible = worst <= tol and not verdict  # the current trajectory keeps the clearance and the verdicts
+        feasible = worst <= tol and not verdict and self.task_violation(Q0) <= TASK_TOLERANCE  # the current trajectory keeps the clearance and the verdicts
         history, best_cost = [Q0] if feasible else [], np.inf  # accepted, learned-feasible trajectories
         for _ in range(s.refresh):
             rounds += 1
@@ -570,7 +634,7 @@ class TrajectoryOptimiser:
                     float(sol["f"]),
                     time.perf_counter() - t0,
                 )
-            ok = worst <= tol and not verdict
+            ok = worst <= tol and not verdict and self.task_violation(Q) <= TASK_TOLERANCE
             fewer = not verdict and (current_verdict or worst < current_worst - tol)
             if ok or (not feasible and fewer):
                 # no point outside the active set violates the clearance and no verdict is violated (or, from an

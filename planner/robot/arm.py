@@ -175,6 +175,12 @@ class Robot:
             :16
         ]
         self.chain: Chain = chain_from_pinocchio(self.model, [b.frame_id for b in self.bodies_info])
+        # held objects (``planner.robot.held.with_held`` makes a copy that holds some): none here
+        self.held: tuple = ()
+        self.held_count = 0
+        self.held_geometries: list[tuple[int, set[str]]] = []  # (collision object, bodies it may touch)
+        self.held_allowed_obstacles: dict[int, set[str]] = {}  # collision object -> obstacle names it may touch
+        self.unheld: Robot = self  # the robot without what it holds (the learned model's)
 
     @classmethod
     def load(
@@ -214,9 +220,11 @@ class Robot:
                 fid = joint_frame.parentFrame
 
         groups: dict[str, list[Part]] = {}
+        owners = []
         for geom in self.collision_model.geometryObjects:
             link = self.model.frames[geom.parentFrame].name
             body = owner(link)
+            owners.append(body)
             body_frame = self.model.frames[self.model.getFrameId(body)]
             # geometry placements are relative to the parent joint, which merged links share
             T_body_geom = body_frame.placement.inverse() * geom.placement
@@ -229,6 +237,7 @@ class Robot:
                 "<collision> element (a <visual> is not used); the planner needs at least one collision body"
             )
         order = sorted(groups, key=lambda b: self.model.getFrameId(b))
+        self.geometry_body: list[str] = owners  # per collision object: the body it belongs to
         return [Body(b, self.model.getFrameId(b), tuple(groups[b])) for b in order]
 
     @property

@@ -82,6 +82,15 @@ class ExactGeometry:
         if robot.srdf_path is not None:
             pin.removeCollisionPairs(robot.model, gm, str(robot.srdf_path))
         self._remove_adjacent_pairs(gm)
+        if robot.held_count:  # a held object: against every body but the ones it may touch (``robot.held``)
+            from .held import held_pairs
+
+            held = {g for g, _ in robot.held_geometries}
+            for pair in list(gm.collisionPairs):
+                if pair.first in held or pair.second in held:
+                    gm.removeCollisionPair(pair)
+            for a, b in held_pairs(robot):
+                gm.addCollisionPair(pin.CollisionPair(a, b))
         self.self_model = gm
         self._self_data = PerThread(lambda: pin.GeometryData(gm))
         self._collision_data = PerThread(lambda: pin.GeometryData(robot.collision_model))

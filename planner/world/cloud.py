@@ -212,6 +212,10 @@ def _object_sphere(shape) -> tuple[np.ndarray, float]:
     """Centre (3,) and radius (m) of a sphere enclosing a coal shape, in the shape's frame."""
     if isinstance(shape, coal.Box):
         return np.zeros(3), float(np.linalg.norm(shape.halfSide))
+    if isinstance(shape, coal.Sphere):
+        return np.zeros(3), float(shape.radius)
+    if isinstance(shape, coal.Cylinder):
+        return np.zeros(3), float(np.hypot(shape.radius, shape.halfLength))
     vertices = np.asarray(shape.points(), dtype=float).reshape(-1, 3)
     centre = 0.5 * (vertices.min(0) + vertices.max(0))
     return centre, float(np.linalg.norm(vertices - centre, axis=1).max())

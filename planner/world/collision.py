@@ -54,20 +54,24 @@ class SceneCollision:
         self.refine_below = refine_below  # m: hull distances below this are refined with the meshes
         exact = robot.geometry
         meshes = [g.geometry for g in robot.collision_model.geometryObjects]
-        n_obst = len(self.obstacles)
         # boolean model: meshes; self pairs (SRDF-filtered) first, they are cheap and often the cause
         self._mesh, n_robot = _scene_model(robot, self.obstacles, meshes)
         for pair in exact.self_model.collisionPairs:
             self._mesh.addCollisionPair(pin.CollisionPair(pair.first, pair.second))
         self._n_self = len(exact.self_model.collisionPairs)
-        for g in range(n_robot):
-            for i in range(n_obst):
-                self._mesh.addCollisionPair(pin.CollisionPair(g, n_robot + i))
+        allowed = robot.held_allowed_obstacles  # a held object may touch these (its support, while lifted off it)
+        pairs = [
+            (g, n_robot + i)
+            for g in range(n_robot)
+            for i, ob in enumerate(self.obstacles)
+            if not (ob.name and ob.name in allowed.get(g, ()))
+        ]
+        for g, o in pairs:
+            self._mesh.addCollisionPair(pin.CollisionPair(g, o))
         # distance model: hulls against obstacles only
         self._hull, _ = _scene_model(robot, self.obstacles, exact.hulls)
-        for g in range(n_robot):
-            for i in range(n_obst):
-                self._hull.addCollisionPair(pin.CollisionPair(g, n_robot + i))
+        for g, o in pairs:
+            self._hull.addCollisionPair(pin.CollisionPair(g, o))
         self._scratch = PerThread(self._new_scratch)
         self._pairs = [(p.first, p.second) for p in self._hull.collisionPairs]
         self._is_mesh = [shape is not hull for shape, hull in zip(meshes, exact.hulls)]

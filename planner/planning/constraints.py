@@ -1,0 +1,344 @@
+"""Task constraints along the whole path: ``Orientation`` (carry upright), ``PositionBox`` (the tool point in a
+box), ``Custom`` (any ``casadi.Function`` of q), and ``Line`` (a straight tool move; ``solve_cartesian``).
+
+Each is a g(q) within [lower, upper], used three ways (DESIGN §8):
+- in the trajectory optimiser, rows g(q(tau)) within a tightened band at every waypoint, midpoint and repair
+  location (``rows``; CasADi from the symbolic FK, so IPOPT has their exact Jacobian);
+- in the seed: a path is projected onto the band state by state (``project_path``);
+- in the verification, along the executed curve: a value v(q) (an angle, a point, g itself) with a Lipschitz
+  bound |v(q + dq) - v(q)| <= w . |dq| per joint, so conservative advancement certifies every point between
+  samples, not only the samples (``check_path``). A revolute joint turns every vector downstream by at most its
+  own angle (w = 1 rad/rad); it moves the tool point by at most its lever (m/rad, ``tool_levers``). ``Custom``
+  takes its bound from the user, or estimates it and says the check is then sampled, not certified.
+
+Writing a ``Custom``: ``fk = robot.tool_fk_casadi`` maps q (n,) to the 4x4 world-from-tool transform as CasADi
+expressions; for instance the tool height above 0.3 m::
+
+    q = casadi.SX.sym("q", robot.n)
+    height = casadi.Function("height", [q], [robot.tool_fk_casadi(q)[2, 3]])
+    planner.constraints.Custom(height, lower=[0.3], upper=[np.inf], lipschitz=planner.constraints.tool_levers(robot))
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from .. import validate
+from ..errors import InputError
+
+ROW_SHARE = 0.7  # of a tolerance: the optimiser's rows ask for this much of it, the rest is the certificate's room
+# between constraint locations (a waypoint step turns the tool by up to ~0.2 rad; the rows at midpoints and the
+# repair catch what remains)
+
+
+def tool_levers(robot) -> np.ndarray:
+    """(n,) m/rad: for each joint, an upper bound on how far the tool point moves per radian of it (the distance
+    from its axis to the tool point, by the triangle inequality along the chain); 1 m/m for a prismatic joint."""
+    from ..robot.kinematics import chain_from_pinocchio
+
+    chain = chain_from_pinocchio(robot.model, [robot.tool_frame_id])
+    lever = np.zeros(chain.n)
+    reach = float(np.linalg.norm(chain.T_joint_body[0][:3, 3]))
+    j = chain.body_joint[0]
+    while j >= 0:
+        lever[j] = reach
+        reach += float(np.linalg.norm(chain.T_parent_joint[j][:3, 3]))
+        j = chain.parents[j]
+    return np.where(np.array(chain.revolute), lever, 1.0)
+
+
+def _turns(robot) -> np.ndarray:
+    """(n,) rad/rad: how far a joint turns any vector downstream (1 revolute, 0 prismatic)."""
+    return np.array(robot.chain.revolute, dtype=float)
+
+
+def _unit(v, name: str) -> np.ndarray:
+    v = validate.finite_array(v, name, (3,))
+    norm = float(np.linalg.norm(v))
+    if norm < 1e-9:
+        raise InputError(f"{name} must be a non-zero 3-vector; got {v.tolist()}")
+    return v / norm
+
+
+def _angle(a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.arctan2(np.linalg.norm(np.cross(a, b)), np.dot(a, b)))
+
+
+@dataclass(frozen=True, eq=False)
+class Orientation:
+    """The tool axis ``tool_axis`` (tool frame) within ``tolerance`` rad of ``world_axis`` along the whole path:
+    ``Orientation((0, 0, 1), (0, 0, 1), np.radians(10))`` keeps a cup held along tool z upright."""
+
+    tool_axis: tuple = (0.0, 0.0, 1.0)
+    world_axis: tuple = (0.0, 0.0, 1.0)
+    tolerance: float = np.radians(10.0)
+    name: str = "orientation"
+
+    def __post_init__(self):
+        object.__setattr__(self, "tool_axis", _unit(self.tool_axis, "Orientation.tool_axis"))
+        object.__setattr__(self, "world_axis", _unit(self.world_axis, "Orientation.world_axis"))
+        _tolerance(self.tolerance, "Orientation.tolerance", "rad", upper=np.pi)
+
+    def rows(self, robot) -> tuple[ca.Function, np.ndarray, np.ndarray]:
+        q = ca.SX.sym("q", robot.n)
+        R = robot.tool_fk_casadi(q)[:3, :3]
+        g = ca.dot(ca.mtimes(R, ca.DM(self.tool_axis)), ca.DM(self.world_axis))
+        return ca.Function(self.name, [q], [g]), np.array([np.cos(ROW_SHARE * self.tolerance)]), np.array([1.0])
+
+    def value(self, robot, q) -> np.ndarray:
+        R = robot.frame_pose(q)[:3, :3]
+        return np.array([_angle(R @ self.tool_axis, self.world_axis)])
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        return np.array([-np.inf]), np.array([self.tolerance])
+
+    def lipschitz(self, robot) -> np.ndarray:
+        return _turns(robot)[None]
+
+    def describe(self) -> str:
+        return f"{self.name} (tool {self.tool_axis.round(3).tolist()} within {np.degrees(self.tolerance):.1f} deg of world {self.world_axis.round(3).tolist()})"
+
+
+@dataclass(frozen=True, eq=False)
+class PositionBox:
+    """The tool point within the axis-aligned box [lower, upper] (m, base frame) along the whole path."""
+
+    lower: tuple
+    upper: tuple
+    name: str = "position_box"
+
+    def __post_init__(self):
+        lower = validate.finite_array(self.lower, "PositionBox.lower", (3,))
+        upper = validate.finite_array(self.upper, "PositionBox.upper", (3,))
+        if np.any(upper <= lower):
+            raise InputError(f"PositionBox.upper must exceed lower on every axis; got {lower.tolist()}, {upper.tolist()}")
+        object.__setattr__(self, "lower", lower)
+        object.__setattr__(self, "upper", upper)
+
+    def rows(self, robot) -> tuple[ca.Function, np.ndarray, np.ndarray]:
+        q = ca.SX.sym("q", robot.n)
+        room = np.minimum(0.005, 0.5 * (1 - ROW_SHARE) * (self.upper - self.lower))
+        fn = ca.Function(self.name, [q], [robot.tool_fk_casadi(q)[:3, 3]])
+        return fn, self.lower + room, self.upper - room
+
+    def value(self, robot, q) -> np.ndarray:
+        return robot.frame_pose(q)[:3, 3]
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.lower, self.upper
+
+    def lipschitz(self, robot) -> np.ndarray:
+        return np.tile(tool_levers(robot), (3, 1))
+
+    def describe(self) -> str:
+        return f"{self.name} (tool point in {self.lower.round(3).tolist()} .. {self.upper.round(3).tolist()} m)"
+
+
+@dataclass(frozen=True, eq=False)
+class Custom:
+    """g(q) = ``fn(q)`` within [lower, upper], ``fn`` a ``casadi.Function`` of q (n,) returning (m,).
+
+    ``lipschitz``: |g_i(q + dq) - g_i(q)| <= lipschitz_i . |dq| (per joint (n,), per row and joint (m, n), or
+    one number per rad of any joint), which makes the verification a certificate; None estimates it from the
+    Jacobian along the path (twice its largest entries), and the check is then sampled, not certified."""
+
+    fn: ca.Function
+    lower: tuple
+    upper: tuple
+    lipschitz_bound: object = None
+    name: str = "custom"
+    _m: int = field(default=0, init=False, repr=False)
+
+    def __post_init__(self):
+        if not isinstance(self.fn, ca.Function):
+            raise InputError(f"Custom.fn must be a casadi.Function of q (n,); got {type(self.fn).__name__}")
+        if self.fn.n_in() != 1 or self.fn.size2_in(0) != 1 or self.fn.n_out() < 1 or self.fn.size2_out(0) != 1:
+            raise InputError(
+                f"Custom.fn must take one column q (n, 1) and return one column (m, 1); got inputs "
+                f"{[self.fn.size_in(i) for i in range(self.fn.n_in())]}, outputs "
+                f"{[self.fn.size_out(i) for i in range(self.fn.n_out())]}"
+            )
+        m = self.fn.size1_out(0)
+        lower = np.broadcast_to(np.asarray(self.lower, float), (m,)).copy()
+        upper = np.broadcast_to(np.asarray(self.upper, float), (m,)).copy()
+        if np.any(np.isnan(lower)) or np.any(np.isnan(upper)) or np.any(upper < lower):
+            raise InputError(f"Custom bounds must be numbers with lower <= upper for its {m} rows; got {lower}, {upper}")
+        object.__setattr__(self, "lower", lower)
+        object.__setattr__(self, "upper", upper)
+        object.__setattr__(self, "_m", m)
+
+    def _check(self, robot) -> None:
+        if self.fn.size1_in(0) != robot.n:
+            raise InputError(f"Custom.fn takes q of size {self.fn.size1_in(0)}; the robot has n = {robot.n} joints")
+
+    def rows(self, robot) -> tuple[ca.Function, np.ndarray, np.ndarray]:
+        self._check(robot)
+        q = ca.MX.sym("q", robot.n)
+        return ca.Function(self.name, [q], [self.fn(q)]), self.lower, self.upper
+
+    def value(self, robot, q) -> np.ndarray:
+        return np.asarray(self.fn(np.asarray(q, float))).ravel()
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.lower, self.upper
+
+    def lipschitz(self, robot, path: np.ndarray | None = None) -> np.ndarray | None:
+        """(m, n) bound, or None when it must be estimated along ``path``."""
+        self._check(robot)
+        if self.lipschitz_bound is None:
+            return None
+        w = np.asarray(self.lipschitz_bound, float)
+        if w.ndim == 0:
+            w = np.full(robot.n, float(w))
+        w = np.broadcast_to(w, (self._m, robot.n)) if w.ndim == 1 else w
+        if w.shape != (self._m, robot.n) or np.any(~np.isfinite(w)) or np.any(w < 0):
+            raise InputError(f"Custom.lipschitz_bound must be >= 0 and shaped (), ({robot.n},) or ({self._m}, {robot.n})")
+        return w
+
+    def describe(self) -> str:
+        return f"{self.name} ({self.fn.name()} within {self.lower.tolist()} .. {self.upper.tolist()})"
+
+
+@dataclass(frozen=True, eq=False)
+class Line:
+    """The tool point within ``position_tolerance`` m of the line through ``origin`` along ``direction`` and the
+    tool's rotation within ``angle_tolerance`` rad of ``rotation``: a straight move (verification only; the
+    Cartesian planner keeps it by construction)."""
+
+    origin: np.ndarray
+    direction: np.ndarray
+    rotation: np.ndarray
+    position_tolerance: float = 1e-3
+    angle_tolerance: float = np.radians(1.0)
+    name: str = "line"
+
+    def value(self, robot, q) -> np.ndarray:
+        T = robot.frame_pose(q)
+        off = T[:3, 3] - self.origin
+        across = off - np.dot(off, self.direction) * self.direction
+        R = self.rotation.T @ T[:3, :3]
+        angle = float(np.arccos(np.clip(0.5 * (np.trace(R) - 1.0), -1.0, 1.0)))
+        return np.array([np.linalg.norm(across), angle])
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        return np.array([-np.inf, -np.inf]), np.array([self.position_tolerance, self.angle_tolerance])
+
+    def lipschitz(self, robot) -> np.ndarray:
+        return np.vstack([tool_levers(robot), _turns(robot)])
+
+    def describe(self) -> str:
+        return f"{self.name} (within {self.position_tolerance * 1e3:.1f} mm and {np.degrees(self.angle_tolerance):.1f} deg)"
+
+
+def _tolerance(value, name: str, unit: str, upper: float = np.inf) -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating)) or not (0 <= value <= upper):
+        raise InputError(f"{name} must be a number in [0, {upper:g}] {unit}; got {value!r}")
+
+
+def as_constraints(value) -> tuple:
+    """``value`` (None, one constraint or a sequence of them) as a tuple; anything else an ``InputError``."""
+    kinds = (Orientation, PositionBox, Custom, Line)
+    if value is None:
+        return ()
+    items = (value,) if isinstance(value, kinds) else tuple(value)
+    bad = [type(c).__name__ for c in items if not isinstance(c, kinds)]
+    if bad:
+        raise InputError(f"constraints must be planner.constraints.Orientation, PositionBox or Custom; got {bad}")
+    return items
+
+
+@dataclass
+class ConstraintCheck:
+    ok: bool
+    worst: dict  # constraint name -> largest value / bound ratio seen (<= 1 inside)
+    reason: str = ""
+    position: float | None = None  # where it fails, in waypoint units of the checked polyline
+    certified: bool = True  # False when a Custom's bound was estimated (sampled, not certified)
+    checks: int = 0
+
+
+def check_path(robot, constraints, path: np.ndarray, joint_bounds: np.ndarray | None = None) -> ConstraintCheck:
+    """Whether every constraint holds everywhere on the polyline ``path`` (M, n), and on any curve that strays at
+    most ``joint_bounds`` (M - 1, n) rad per joint from its chords: conservative advancement on each value with
+    its Lipschitz bound (module docstring). The worst value seen, as a share of its tolerance, per constraint."""
+    path = np.asarray(path, float)
+    out = ConstraintCheck(True, {})
+    if not constraints:
+        return out
+    for c in constraints:
+        lower, upper = c.bounds()
+        W = c.lipschitz(robot)
+        if W is None:  # a Custom without a bound: twice the largest Jacobian entries along the path
+            J = ca.Function("J", [q := ca.MX.sym("q", robot.n)], [ca.jacobian(c.fn(q), q)])
+            W = 2.0 * np.max([np.abs(np.asarray(J(p))) for p in path], axis=0)
+            out.certified = False
+        worst = -np.inf
+        for seg in range(max(len(path) - 1, 1)):
+            qa = path[seg]
+            qb = path[seg + 1] if len(path) > 1 else qa
+            dq = qb - qa
+            L = W @ np.abs(dq)  # (m,) value change bound over the whole segment
+            extra = W @ joint_bounds[seg] if joint_bounds is not None and len(path) > 1 else np.zeros(len(L))
+            s = 0.0
+            for _ in range(2000):
+                v = c.value(robot, qa + s * dq)
+                out.checks += 1
+                room = np.minimum(upper - v, v - lower) - extra  # (m,) how far from a bound, less the curve's
+                scale = np.where(np.isfinite(upper), np.abs(upper), 1.0)
+                worst = max(worst, float(np.max(np.where(np.isfinite(upper), v / np.maximum(scale, 1e-12), -np.inf))))
+                if np.any(room <= 0):
+                    i = int(np.argmin(room))
+                    out.ok = False
+                    out.position = seg + s
+                    out.reason = f"{c.describe()} violated on segment {seg} at s={s:.3f}: value {v[i]:.5g}"
+                    out.worst[c.name] = worst
+                    return out
+                with np.errstate(divide="ignore"):
+                    step = float(np.min(np.where(L > 0, room / L, np.inf)))
+                if s + step >= 1.0:
+                    break
+                s += max(step, 1e-4)
+            else:
+                out.ok, out.position = False, seg + s
+                out.reason = f"{c.describe()} too close to its bound to certify segment {seg}"
+                return out
+        out.worst[c.name] = worst
+    return out
+
+
+def project_path(robot, constraints, path: np.ndarray, max_step: float = 0.05) -> np.ndarray | None:
+    """The path (M, n) densified to ``max_step`` rad and each state moved onto the constraints' rows (least-norm
+    Gauss-Newton steps from the previous projected state plus the path's own step); None if a state cannot be
+    brought inside (the seed then starts infeasible and the optimiser's rows pull it in)."""
+    if not constraints:
+        return path
+    rows = [c.rows(robot) for c in constraints]
+    q = ca.MX.sym("q", robot.n)
+    g = ca.vertcat(*[fn(q) for fn, _, _ in rows])
+    lower = np.concatenate([lo for _, lo, _ in rows])
+    upper = np.concatenate([up for _, _, up in rows])
+    fg = ca.Function("g", [q], [g, ca.jacobian(g, q)])
+    steps = np.maximum(1, np.ceil(np.max(np.abs(np.diff(path, axis=0)), axis=1) / max_step)).astype(int)
+    dense = [path[0]]
+    for a, b, k in zip(path[:-1], path[1:], steps):
+        dense += [a + (b - a) * (i / k) for i in range(1, k + 1)]
+    out = [dense[0]]
+    for i in range(1, len(dense)):
+        x = out[-1] + (dense[i] - dense[i - 1])
+        if i == len(dense) - 1:
+            x = dense[-1]  # the goal stays the goal
+        else:
+            for _ in range(20):
+                value, J = fg(x)
+                value, J = np.asarray(value).ravel(), np.asarray(J)
+                miss = value - np.clip(value, lower, upper)
+                if np.all(np.abs(miss) < 1e-9):
+                    break
+                x = np.clip(x - np.linalg.lstsq(J, miss * 1.05, rcond=None)[0], robot.limit_lower, robot.limit_upper)
+            else:
+                return None
+        out.append(x)
+    return np.array(out)
