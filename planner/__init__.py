@@ -10,6 +10,8 @@ from . import parallel  # planner.parallel.where(scheduler=..., workers=...): wh
 from .cache import clear_caches
 from .errors import InputError, ModelError, PlannerError, ProblemError, RobotError
 from .learned.model import CollisionModel, load_model
+from .planning import constraints
+from .planning.cartesian import Approach, CartesianSettings, Retreat, solve_cartesian
 from .planning.ik import IKResult, IKSettings, Pose, ik
 from .planning.result import PlanResult
 from .planning.seed import SeedSettings
@@ -20,6 +22,7 @@ from .robot.arm import Robot
 from .world.camera import DepthCamera, camera_rig, capture_cloud
 from .world.cloud import CloudCollision, estimate_radius, filter_robot, voxel_downsample
 from .world.cloudio import load_cloud, save_cloud
+from .world.attached import Attached, attach_from_scene
 from .world.obstacle import Obstacle
 from .world.scene import Problem, Scene, load_mbm_problem, load_problems, load_scene
 
@@ -60,6 +63,13 @@ def __getattr__(name: str):
 
 
 __all__ = [
+    "Approach",
+    "Attached",
+    "CartesianSettings",
+    "Retreat",
+    "attach_from_scene",
+    "constraints",
+    "solve_cartesian",
     "CloudCollision",
     "CollisionModel",
     "DepthCamera",

@@ -21,6 +21,7 @@ STATUSES = (
     "solver_failed",
     "verification_failed",
     "ik_failed",
+    "partial",  # a Cartesian path certified only part of the way (``info["fraction"]``)
 )
 
 

@@ -71,6 +71,8 @@ class PlanOptions:
     cloud_seed_simplifier: Simplifier = "full"  # the seed's simplifier with a cloud (``SeedSettings.simplifier``
     # without one): the shortcut one's straight runs between corners hug the surfaces, and a rig's path on box_panda
     # 0002 came within 0.1 mm of a face no camera saw, where the smoothed one keeps clear
+    tool_line_seed: bool = True  # with a held object or a task constraint, the first seed tried is the tool's straight
+    # line from start to goal (``_Attempts.tool_line``), before OMPL
     self_filter: bool = True  # remove the cloud points on the robot at the start configuration
     self_filter_padding: float = 0.02  # m
     timing: TimingOptions = field(default_factory=TimingOptions)  # the executed trajectory: spline, limits, rate
@@ -178,6 +180,10 @@ class Task:
 
     attached: tuple = ()
     constraints: tuple = ()
+
+    @property
+    def held_or_constrained(self) -> bool:
+        return bool(self.attached or self.constraints)
 
 
 def as_attached(value) -> tuple:
@@ -316,9 +322,13 @@ class _Attempts:
         """The straight line if it verifies (first attempt), else an OMPL path; None when OMPL found none."""
         options, t0 = self.options, time.perf_counter()
         straight = np.vstack([self.start, self.goal])
+        tool_line = self.tool_line() if attempt == 0 and options.tool_line_seed and self.task.held_or_constrained else None
         if attempt == 0 and self.line_valid() and self.checker.verify(straight).ok and self._task_ok(straight):
             raw = straight
             self.info["straight_line"] = True
+        elif tool_line is not None:
+            raw = tool_line
+            self.info["tool_line_seed"] = True
         else:
             seed_settings = replace(options.seed, seed=options.seed.seed + attempt)
             if self.checker.cloud is not None:
@@ -351,6 +361,22 @@ class _Attempts:
         self.info["seeds"] += 1
         self.timings["seed"] += time.perf_counter() - t0
         return raw
+
+    def tool_line(self) -> np.ndarray | None:
+        """A seed for a held or constrained motion: the tool on the straight line from the start's pose to the
+        goal's (orientation by slerp, ``cartesian.track``), then joint-space to the goal configuration (the arm's
+        redundancy may end elsewhere), if the exact check passes it. A carry sideways in a shelf bay: OMPL took
+        4 s with the object held (bookshelf_tall 0002), this line a few ms."""
+        from .cartesian import CartesianSettings, track
+
+        rob = self.robot
+        settings = CartesianSettings(step=0.02, angle_step=np.radians(5.0), jump=0.3)
+        T_a, T_b = rob.frame_pose(self.start), rob.frame_pose(self.goal)
+        Q, complete, _ = track(rob, self.start, T_a, T_b, self.valid, settings, toward=self.goal)
+        if not complete:
+            return None
+        Q = np.vstack([Q, self.goal]) if np.max(np.abs(Q[-1] - self.goal)) > 1e-9 else Q
+        return Q if self.checker.verify(Q).ok and self._task_ok(Q) else None
 
     def _task_ok(self, Q: np.ndarray) -> bool:
         return check_path(self.robot, self.task.constraints, Q).ok

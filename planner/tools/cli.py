@@ -20,6 +20,7 @@ import numpy as np
 from ..errors import InputError, PlannerError
 from ..learned.sdf.activations import ACTIVATIONS
 
+CLOUD_SOURCES = "primitives,surface2k,surface20k,rig"  # ``bench cloud``'s default --sources
 TORCH_COMMANDS = {"train", "eval", "reconstruct", "bench", "react"}  # the others plan without importing torch
 
 
@@ -391,6 +392,19 @@ def cmd_bench(args) -> int:
         out = bench_reactive(
             trials=args.trials, parked=args.parked, sensing=tuple(Sensing(m) for m in modes), plot_path=plot
         )
+    elif args.what == "manipulation":
+        from ..bench.manipulation import SOURCES as HELD_SOURCES
+        from ..bench.manipulation import bench_manipulation, markdown_table
+
+        given = args.sources if args.sources != CLOUD_SOURCES else ",".join(HELD_SOURCES)
+        sources = tuple(s for s in given.split(",") if s)
+        unknown = sorted(set(sources) - set(HELD_SOURCES))
+        if unknown:
+            raise InputError(f"--sources: unknown {unknown}; valid for manipulation: {list(HELD_SOURCES)}")
+        out = bench_manipulation(
+            per_family=args.families, first=args.first, sources=sources, ignored=not args.no_ignored
+        )
+        print(markdown_table(out))
     elif args.what == "scaleout":  # starts its own local clusters: in-process, then 1 and 2 workers
         from ..bench.scaleout import bench_scaleout, markdown
 
@@ -596,12 +610,14 @@ def build_parser() -> argparse.ArgumentParser:
     r.set_defaults(func=cmd_reconstruct)
 
     b = sub.add_parser("bench", help="benchmarks, JSON out")
-    b.add_argument("what", choices=["distance", "trajopt", "reactive", "ik", "posegoal", "cloud", "scaleout"])
+    b.add_argument(
+        "what", choices=["distance", "trajopt", "reactive", "ik", "posegoal", "cloud", "scaleout", "manipulation"]
+    )
     b.add_argument("--json", help="write the results here")
     b.add_argument("--repeats", type=int, default=50, help="distance: timed repetitions")
     b.add_argument("--problems", type=int, default=50, help="trajopt, posegoal, scaleout: problems per scene")
     b.add_argument("--poses", type=int, default=1000, help="ik: reachable poses per scene")
-    b.add_argument("--families", type=int, default=10, help="trajopt: MBM problems per family")
+    b.add_argument("--families", type=int, default=10, help="trajopt, cloud, manipulation: MBM problems per family")
     b.add_argument("--rrtstar-budget", type=float, default=50.0, help="trajopt: RRT* seconds")
     b.add_argument(
         "--planners",
@@ -622,9 +638,14 @@ def build_parser() -> argparse.ArgumentParser:
         "--sensing", default="spheres,samples,camera", help="reactive: comma-separated, from spheres, samples, camera"
     )
     b.add_argument("--plot", help="reactive: the distance / pose-error figure (.png; default beside --json)")
-    b.add_argument("--first", type=int, default=0, help="cloud: index of the first MBM problem per family")
+    b.add_argument("--first", type=int, default=0, help="cloud, manipulation: index of the first MBM problem per family")
     b.add_argument(
-        "--sources", default="primitives,surface2k,surface20k,rig", help="cloud: comma-separated cloud sources"
+        "--sources",
+        default=CLOUD_SOURCES,
+        help="cloud: comma-separated cloud sources; manipulation: from primitives, rig (default both)",
+    )
+    b.add_argument(
+        "--no-ignored", action="store_true", help="manipulation: skip the run with the object ignored while carried"
     )
     b.add_argument("--no-scaling", action="store_true", help="cloud: skip the 10k / 100k / 1M point timings")
     _add_where(b)

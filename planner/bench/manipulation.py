@@ -1,0 +1,454 @@
+"""``planner bench manipulation``: pick and place on MotionBenchMaker problems, stage by stage.
+
+The sequence (``pick_and_place``), each stage one public call, on every problem with a valid grasp goal:
+
+1. approach: ``solve(start, q_grasp, approach=Approach(d, axis))``, the target still an obstacle;
+2. grasp and attach: ``attach_from_scene(scene, target, q_grasp)``: the target (the obstacle nearest the tool point
+   at the grasp) leaves the world and is held; the obstacles it touches at the grasp (MBM sinks its cans up to 1 cm
+   into their boards) are its support, which it may touch during the lift only (MoveIt's allowed collision
+   matrix), nothing else at any time;
+3. lift: ``solve_cartesian`` straight up by the sink depth + ``LIFT`` m, then retreat: straight back along the
+   approach axis by d (the held object may touch nothing);
+4. carry: ``solve(..., attached=[held], constraints=[Orientation(object axis, world z, UPRIGHT)])`` to above the
+   place pose;
+5. place: ``solve_cartesian`` in along the approach axis, then straight down to the place pose;
+6. detach: the object joins the world at its place pose; 7. retreat: straight back along the approach axis by d.
+
+Fixed rules: the approach axis is the first of tool +z, world -z, tool +-x, tool +-y along which the line of
+``APPROACH`` m (else ``APPROACH_SHORT``) out of the grasp is free and trackable; the place pose is the object's
+start pose moved 0.20, 0.15 or 0.25 m (in that order) along world +-x, +-y or a diagonal, standing on the top of the
+obstacle under it 1 mm above it, at least 5 mm from every other obstacle, with a verified IK solution at which the
+held object is clear, and free lines in and down. Sources: the primitives, and the workspace depth rig's cloud of
+the scene (``bench.cloud.rig_cloud``; the target's points within 1.5 cm of it removed at the attach, samples of it
+added at the place). Every stage's executed trajectory is judged at every 100 Hz sample by the exact geometry with
+the object attached, against the true primitives. Side by side: the same sequence with the object ignored while
+carried (no ``attached``, no constraint), judged the same way, and the carry without the constraint (its time).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+
+import numpy as np
+
+from .. import parallel
+from ..learned.model import shared_model
+from ..planning.cartesian import Approach, CartesianSettings, solve_cartesian, track
+from ..planning.constraints import Orientation
+from ..planning.ik import forget_solutions, ik
+from ..planning.solver import PlanOptions, holding, solve
+from ..planning.verify import PathChecker
+from ..world.attached import attach_from_scene
+from ..world.collision import SceneCollision
+from ..world.scene import Problem, Scene, load_mbm_family, mbm_families
+from .common import machine
+
+APPROACH, APPROACH_SHORT = 0.08, 0.05  # m: the straight approach into the grasp (and retreat out of the place)
+LIFTS = (0.03, 0.02, 0.01, 0.005)  # m above the object's start (beyond the depth it sits in its support), in order
+LIFT_ENOUGH = 0.003  # m: a lift cut short (a joint limit, a shelf above) still counts once the object is this far
+# above its support: the retreat that follows is certified clear of it
+UPRIGHT = np.radians(10.0)  # rad: the carry's orientation tolerance
+PLACE_GAP = 0.001  # m: the placed object's bottom above its support
+IK_CANDIDATES = 4  # place candidates that may ask collision-aware IK when no straight tool line reaches one
+SOURCES = ("primitives", "rig")
+STAGES = ("approach", "lift", "retreat", "carry", "place", "release")
+
+
+def grasp_target(problem: Problem, robot) -> str:
+    """The obstacle whose centre is nearest the tool point at the grasp goal (MBM names its target in none of its
+    files: bookshelf goals grasp Can2-Can9 as often as Can1)."""
+    p = robot.frame_pose(problem.goal)[:3, 3]
+    return min(problem.scene.obstacles, key=lambda o: np.linalg.norm(o.pose[:3, 3] - p)).name
+
+
+def _vertices(obstacle) -> np.ndarray:
+    return np.asarray(obstacle.mesh().vertices)
+
+
+def _support_top(obstacles, target) -> tuple[object | None, float]:
+    """(the obstacle under the target, the height of its top): the highest top below the target's bottom + 1.5 cm
+    whose footprint holds the target's centre."""
+    bottom, centre = _vertices(target)[:, 2].min(), target.pose[:3, 3]
+    best, top = None, -np.inf
+    for o in obstacles:
+        V = _vertices(o)
+        lo, hi = V.min(0), V.max(0)
+        if lo[0] <= centre[0] <= hi[0] and lo[1] <= centre[1] <= hi[1] and top < hi[2] <= bottom + 0.015:
+            best, top = o, hi[2]
+    return best, top
+
+
+def _free_line(arm, checker, q, T, offset, settings) -> np.ndarray | None:
+    """The configurations of a straight tool move by ``offset`` (3,) m from q (tool pose T), if trackable."""
+    T_to = T.copy()
+    T_to[:3, 3] += offset
+    Q, complete, _ = track(arm, q, T, T_to, checker.valid, settings)
+    return Q if complete else None
+
+
+def approach_axis(arm, checker, q_grasp) -> tuple[Approach, np.ndarray] | None:
+    """The approach (``Approach``) by the rule of the module docstring and its world direction (3,), or None."""
+    T = arm.frame_pose(q_grasp)
+    settings = CartesianSettings()
+    candidates = [((0, 0, 1), "tool"), ((0, 0, -1), "world")]
+    candidates += [(tuple(s * e), "tool") for e in np.eye(3)[:2] for s in (1, -1)]
+    for distance in (APPROACH, APPROACH_SHORT):
+        for axis, frame in candidates:
+            move = Approach(distance, axis, frame)
+            if _free_line(arm, checker, q_grasp, T, -move.offset(T), settings) is not None:
+                return move, move.offset(T) / distance
+    return None
+
+
+def lift_height(arm, lifting, carrying, q_grasp, sink: float, back: np.ndarray) -> float:
+    """The lift (m) by the rule: the first of sink + 3, 2, 1, 0.5 cm whose straight line up (the support allowed,
+    ``lifting``) and then back by ``back`` (3,) (``carrying``) are free and trackable; sink + 3 cm if none is (the
+    certified lift then says how far it got)."""
+    T = arm.frame_pose(q_grasp)
+    settings = CartesianSettings()
+    for extra in LIFTS:
+        up = _free_line(arm, lifting, q_grasp, T, np.array([0.0, 0.0, sink + extra]), settings)
+        if up is not None and _free_line(arm, carrying, up[-1], arm.frame_pose(up[-1]), back, settings) is not None:
+            return sink + extra
+    return sink + LIFTS[0]
+
+
+def _lines_in(arm, checker, q, forward: np.ndarray, lift: float, settings) -> np.ndarray | None:
+    """The configuration at the end of the straight moves in by ``forward`` (3,) and down by ``lift``, if free."""
+    into = _free_line(arm, checker, q, arm.frame_pose(q), forward, settings)
+    if into is None:
+        return None
+    down = _free_line(arm, checker, into[-1], arm.frame_pose(into[-1]), np.array([0.0, 0.0, -lift]), settings)
+    return None if down is None else down[-1]
+
+
+def place_pose(model, held, world: list, target, q_grasp, q_from, direction, distance, lift):
+    """(object pose (4, 4), q at the place, q above and out of it) by the rule of the module docstring, or None.
+    ``q_from``: where the carry starts; a place the tool reaches from it on a straight line is taken first."""
+    arm = model.robot
+    rob = holding(arm, (held,))
+    support, top = _support_top(world, target)
+    if support is None:
+        return None
+    checker = PathChecker(rob, world)
+    others = [o for o in world if o is not support]
+    T_tool_object = np.linalg.inv(arm.frame_pose(q_grasp)) @ target.pose
+    half_height = target.pose[2, 3] - _vertices(target)[:, 2].min()
+    settings = CartesianSettings()
+    line_settings = CartesianSettings(step=0.02, angle_step=np.radians(5.0), jump=0.3)
+    S = held.surface_samples(200)
+    V = _vertices(support)
+    free = []  # the candidates in order whose object pose is over the support and clear of everything else
+    for shift in (0.20, 0.15, 0.25):
+        for angle in np.radians([0, 90, 180, 270, 45, 135, 225, 315]):
+            T_obj = target.pose.copy()
+            T_obj[:2, 3] += shift * np.array([np.cos(angle), np.sin(angle)])
+            T_obj[2, 3] = top + half_height + PLACE_GAP
+            samples = S @ T_obj[:3, :3].T + T_obj[:3, 3]
+            if np.any(samples[:, :2] < V.min(0)[:2]) or np.any(samples[:, :2] > V.max(0)[:2]):
+                continue  # not over the support's top
+            if others and Scene(others).signed_distance(samples).min() < 0.005:
+                continue
+            free.append(T_obj)
+    for T_obj in free:  # first from where the arm is: the tool's straight line there, then the lines in and down
+        T_tool = T_obj @ np.linalg.inv(T_tool_object)
+        T_above = T_tool.copy()
+        T_above[:3, 3] += np.array([0.0, 0.0, lift]) - distance * direction
+        Q, complete, _ = track(arm, q_from, arm.frame_pose(q_from), T_above, checker.valid, line_settings)
+        if complete:
+            down = _lines_in(arm, checker, Q[-1], distance * direction, lift, settings)
+            if down is not None:
+                return T_obj, down, Q[-1]
+    for T_obj in free[:IK_CANDIDATES]:  # else collision-aware IK at the place, and the lines up and out of it
+        T_tool = T_obj @ np.linalg.inv(T_tool_object)
+        found = ik(model, T_tool, scene=Scene(world), start=q_from)
+        for q in found.solutions if found.success else []:
+            if not checker.valid(q):
+                continue
+            up = _free_line(arm, checker, q, T_tool, np.array([0, 0, lift]), settings)
+            out = None if up is None else _free_line(arm, checker, up[-1], arm.frame_pose(up[-1]), -distance * direction, settings)
+            if out is not None:
+                return T_obj, q, out[-1]
+    return None
+
+
+def judge(robot, obstacles, trajectory, line=None, upright=None) -> dict:
+    """The executed trajectory (its 100 Hz samples) checked by the exact geometry: contact of the robot and what it
+    holds with the obstacles or itself, the object's upright error, the deviation from a straight line."""
+    scene = SceneCollision(robot, obstacles)
+    Q = trajectory.q
+    clearance = np.array([scene.clearance(q) for q in Q])
+    self_contact = any(robot.in_self_collision(q) for q in Q[:: max(1, len(Q) // 200)])
+    out = {
+        "contact": bool(clearance.min(initial=np.inf) <= 0 or self_contact),
+        "depth_mm": float(max(0.0, -clearance.min(initial=np.inf)) * 1e3),
+        "self_contact": bool(self_contact),
+        "samples": len(Q),
+    }
+    arm = robot.unheld
+    if upright is not None:
+        axis = upright
+        errors = [np.arccos(np.clip((arm.frame_pose(q)[:3, :3] @ axis)[2], -1, 1)) for q in Q]
+        out["upright_error_deg"] = float(np.degrees(max(errors)))
+    if line is not None:
+        origin, direction, R0 = line
+        dev_p, dev_r = 0.0, 0.0
+        for q in Q:
+            T = arm.frame_pose(q)
+            off = T[:3, 3] - origin
+            dev_p = max(dev_p, float(np.linalg.norm(off - np.dot(off, direction) * direction)))
+            dev_r = max(dev_r, float(np.arccos(np.clip(0.5 * (np.trace(R0.T @ T[:3, :3]) - 1), -1, 1))))
+        out["line_mm"], out["line_deg"] = dev_p * 1e3, float(np.degrees(dev_r))
+    return out
+
+
+def _line_of(arm, q_from, q_to):
+    """(origin, direction, rotation) of the straight tool move between two configurations."""
+    Ta, Tb = arm.frame_pose(q_from), arm.frame_pose(q_to)
+    d = Tb[:3, 3] - Ta[:3, 3]
+    return Ta[:3, 3], d / max(np.linalg.norm(d), 1e-12), Ta[:3, :3]
+
+
+def pick_and_place(problem: Problem, source: str = "primitives", ignore_object: bool = False, seed: int = 0) -> dict:
+    """The whole sequence on one problem (module docstring): per stage success, status, time and the judge's
+    verdict; ``ignore_object``: plan the held stages as if the hand were empty (what a user had before)."""
+    from .cloud import rig_cloud
+
+    model = shared_model(problem.robot)
+    arm = model.robot
+    forget_solutions()
+    world = list(problem.scene.obstacles)
+    name = grasp_target(problem, arm)
+    target = next(o for o in world if o.name == name)
+    options = PlanOptions()
+    cloud = None
+    if source == "rig":
+        from ..world.cloud import filter_robot
+
+        cloud = filter_robot(rig_cloud(problem, seed), arm, problem.start, 0.02)
+    out = {"problem": problem.name, "target": name, "source": source, "object_ignored": ignore_object, "stages": {}}
+    stages = out["stages"]
+
+    def plan_world(obstacles, pts):
+        return {"scene": Scene(obstacles)} if pts is None else {"pointcloud": pts}
+
+    def record(stage, result, judged_robot, obstacles, **judge_kw) -> bool:
+        row = {"success": bool(result.success), "status": result.status, "time_s": float(result.timings["total"])}
+        if result.trajectory is not None and len(result.q):
+            row.update(judge(judged_robot, obstacles, result.trajectory, **judge_kw))
+            row["ok"] = bool(result.success and not row["contact"])
+        else:
+            row["ok"] = False
+        row["message"] = result.message[:200]
+        keys = ("source", "seeds", "solves", "iterations", "straight_line", "seed_projected", "last_failure")
+        row["info"] = {k: result.info[k] for k in keys if k in result.info}
+        row["timings"] = {k: float(v) for k, v in result.timings.items()}
+        stages[stage] = row
+        return row["ok"]
+
+    t_all = time.perf_counter()
+    # 1. approach, the target still in the world
+    chooser = PathChecker(arm, world)
+    found = approach_axis(arm, chooser, problem.goal)
+    if found is None:
+        out["failed_at"], out["why"] = "approach", "no free straight approach into the grasp"
+        return _done(out, t_all)
+    move, direction = found
+    out["approach_axis"] = {"axis": move.axis.tolist(), "frame": move.frame, "distance": move.distance}
+    r = solve(problem.start, problem.goal, cloud, robot=model, options=options, approach=move, **({"scene": Scene(world)} if cloud is None else {}))
+    if not record("approach", r, arm, world):
+        return _done(out, t_all, "approach")
+    q_grasp = problem.goal
+    # 2. grasp + attach: the target leaves the world
+    held, rest = attach_from_scene(Scene(world), name, q_grasp, robot=arm)
+    world_rest = list(rest.obstacles)
+    cloud_rest = None if cloud is None else cloud[target.signed_distance(cloud) > 0.015]
+    lifting = () if ignore_object else (held,)
+    _, top = _support_top(world_rest, target)
+    sink = max(0.0, top - _vertices(target)[:, 2].min()) if np.isfinite(top) else 0.0
+    clean = replace(held, allowed_obstacles=())
+    lift = lift_height(arm, PathChecker(holding(arm, (held,)), world_rest), PathChecker(holding(arm, (clean,)), world_rest), q_grasp, sink, -move.distance * direction)
+    out["sink_mm"], out["lift_mm"] = sink * 1e3, lift * 1e3
+    # 3. lift (support contact allowed), then retreat out along the approach axis
+    T = arm.frame_pose(q_grasp)
+    T_up = T.copy()
+    T_up[2, 3] += lift
+    r = solve_cartesian(q_grasp, [T_up], robot=model, attached=lifting, options=options, **plan_world(world_rest, cloud_rest))
+    if r.status == "partial" and len(r.q):  # a joint limit on the way up: enough once the object is clear by 1 cm
+        rise = arm.frame_pose(r.q[-1])[2, 3] - T[2, 3]
+        if rise >= sink + LIFT_ENOUGH:
+            r.success, r.status = True, "success"
+            r.message = f"lifted {rise * 1e3:.1f} mm of {lift * 1e3:.1f} (a joint limit): clear of the support"
+    judge_held = holding(arm, (held,))  # the lift's judge allows the support, as the plan does
+    if not record("lift", r, judge_held, world_rest, line=_line_of(arm, q_grasp, r.q[-1]) if len(r.q) else None):
+        return _done(out, t_all, "lift")
+    carried = () if ignore_object else (clean,)
+    holding_robot = holding(arm, (clean,))
+    q = r.q[-1]
+    T_out = arm.frame_pose(q)
+    T_out[:3, 3] -= move.distance * direction
+    r = solve_cartesian(q, [T_out], robot=model, attached=carried, options=options, **plan_world(world_rest, cloud_rest))
+    if not record("retreat", r, holding_robot, world_rest, line=_line_of(arm, q, r.q[-1]) if len(r.q) else None):
+        return _done(out, t_all, "retreat")
+    q_carry = r.q[-1]
+    # 4. carry, upright, to above the place pose
+    t0 = time.perf_counter()
+    placed = place_pose(model, clean, world_rest, target, q_grasp, q_carry, direction, move.distance, lift)
+    out["place_choice_s"] = time.perf_counter() - t0
+    if placed is None:
+        out["failed_at"], out["why"] = "carry", "no place pose by the rule"
+        return _done(out, t_all)
+    T_obj, q_place, q_above = placed
+    out["place_shift_m"] = float(np.linalg.norm(T_obj[:2, 3] - target.pose[:2, 3]))
+    axis_tool = arm.frame_pose(q_grasp)[:3, :3].T @ target.pose[:3, 2]
+    upright = () if ignore_object else (Orientation(axis_tool, (0, 0, 1), UPRIGHT, name="upright"),)
+    out["carry_endpoints"] = [q_carry.tolist(), q_above.tolist()]
+    r = solve(q_carry, q_above, cloud_rest, robot=model, options=options, attached=carried, constraints=upright, **({"scene": Scene(world_rest)} if cloud_rest is None else {}))
+    ok = record("carry", r, holding_robot, world_rest, upright=axis_tool)
+    if not ignore_object and source == "primitives":  # the same stage without the constraint: what it costs
+        free = solve(q_carry, q_above, robot=model, options=options, attached=carried, scene=Scene(world_rest))
+        stages["carry"]["unconstrained_time_s"] = float(free.timings["total"])
+        stages["carry"]["unconstrained_success"] = bool(free.success)
+    if not ok:
+        return _done(out, t_all, "carry")
+    # 5. place: in along the approach axis, then down
+    T_place = arm.frame_pose(q_place)
+    T_in = T_place.copy()
+    T_in[2, 3] += lift
+    r = solve_cartesian(q_above, [T_in, T_place], robot=model, attached=carried, options=options, **plan_world(world_rest, cloud_rest))
+    if not record("place", r, holding_robot, world_rest):
+        return _done(out, t_all, "place")
+    q_placed = r.q[-1]
+    # 6. detach: the object stands at its place pose; 7. retreat out of it
+    obj = clean.as_obstacle(T_obj)
+    world_after = world_rest + [obj]
+    cloud_after = None
+    if cloud_rest is not None:
+        cloud_after = np.vstack([cloud_rest, obj.sample_surface(int(20000 * _area(obj)), np.random.default_rng(seed), "grid")])
+    T_back = arm.frame_pose(q_placed)
+    T_back[:3, 3] -= move.distance * direction
+    r = solve_cartesian(q_placed, [T_back], robot=model, options=options, **plan_world(world_after, cloud_after))
+    record("release", r, arm, world_after, line=_line_of(arm, q_placed, r.q[-1]) if len(r.q) else None)
+    return _done(out, t_all, None if stages["release"]["ok"] else "release")
+
+
+def _area(obstacle) -> float:
+    from ..world.scene import surface_area
+
+    return surface_area(obstacle)
+
+
+def _done(out: dict, t_all: float, failed: str | None = None) -> dict:
+    if failed is not None:
+        out["failed_at"] = failed
+    out["success"] = "failed_at" not in out and all(s["ok"] for s in out["stages"].values())
+    out["time_s"] = float(sum(s["time_s"] for s in out["stages"].values()))
+    out["wall_s"] = time.perf_counter() - t_all
+    return out
+
+
+def _task(problem: Problem, source: str, ignore: bool) -> dict:
+    import torch
+
+    torch.set_num_threads(1)
+    return pick_and_place(problem, source, ignore)
+
+
+def _valid_goal(problem: Problem) -> bool:
+    robot = shared_model(problem.robot).robot
+    g = problem.goal
+    return bool(
+        np.all((g >= robot.limit_lower) & (g <= robot.limit_upper))
+        and not robot.in_self_collision(g)
+        and problem.scene.clearance(robot, g) > 0
+    )
+
+
+def summarise(rows: list[dict]) -> dict:
+    """Per family and overall: whole-task and per-stage success, contacts among successes, worst upright and line
+    errors, median times."""
+    def stats(sel: list[dict]) -> dict:
+        if not sel:
+            return {}
+        out = {"problems": len(sel), "task_success": float(np.mean([r["success"] for r in sel]))}
+        ok = [r for r in sel if r["success"]]
+        out["contacts_among_successes"] = int(sum(any(s.get("contact") for s in r["stages"].values()) for r in ok))
+        out["task_time_median_s"] = float(np.median([r["time_s"] for r in ok])) if ok else None
+        for stage in STAGES:
+            reached = [r["stages"][stage] for r in sel if stage in r["stages"]]
+            attempted = len(reached) + sum(r.get("failed_at") == stage and stage not in r["stages"] for r in sel)
+            if attempted:
+                out[f"{stage}_success"] = float(sum(s["ok"] for s in reached) / attempted)
+                out[f"{stage}_attempted"] = attempted
+                times = [s["time_s"] for s in reached if s["ok"]]
+                out[f"{stage}_time_median_s"] = float(np.median(times)) if times else None
+        carries = [r["stages"]["carry"] for r in ok if "carry" in r["stages"]]
+        if carries:
+            out["upright_error_max_deg"] = float(max(c.get("upright_error_deg", 0.0) for c in carries))
+            ratios = [c["time_s"] / c["unconstrained_time_s"] for c in carries if c.get("unconstrained_time_s")]
+            if ratios:
+                out["carry_time_ratio_median"] = float(np.median(ratios))
+        lines = [s for r in ok for s in r["stages"].values() if "line_mm" in s]
+        if lines:
+            out["line_max_mm"] = float(max(s["line_mm"] for s in lines))
+            out["line_max_deg"] = float(max(s["line_deg"] for s in lines))
+        return out
+
+    by_family = {}
+    for r in rows:
+        by_family.setdefault(r["problem"].split("/")[0], []).append(r)
+    return {"families": {f: stats(v) for f, v in sorted(by_family.items())}, "all": stats(rows)}
+
+
+def bench_manipulation(
+    per_family: int = 10, first: int = 0, sources: tuple[str, ...] = SOURCES, ignored: bool = True, families=None
+) -> dict:
+    """The sequence on problems ``first`` .. ``first + per_family - 1`` of every MBM family with a valid grasp goal,
+    from every source, and (``ignored``) with the object ignored; one task per problem and variant."""
+    problems = []
+    for family in families or mbm_families():
+        for p in load_mbm_family_range(family, first, per_family):
+            if _valid_goal(p):
+                problems.append(p)
+    out = {"machine": machine(), "threads": 1, "first": first, "per_family": per_family, "rows": {}}
+    for source in sources:
+        variants = [False, True] if ignored else [False]
+        for ignore in variants:
+            key = source + ("_object_ignored" if ignore else "")
+            tasks = [(p, source, ignore) for p in problems]
+            rows = parallel.current().map(_task, tasks, desc=f"bench manipulation {key}")
+            out["rows"][key] = {"summary": summarise(rows), "problems": rows}
+    return out
+
+
+def load_mbm_family_range(family: str, first: int, count: int) -> list[Problem]:
+    """Problems ``first`` .. ``first + count - 1`` (0-based, in file order: index 0 is 0001) of an MBM family."""
+    from ..world.scene import mbm_root
+
+    return load_mbm_family(mbm_root() / family)[first : first + count]
+
+
+def markdown_table(out: dict) -> str:
+    """Per family and source: whole-task and stage success, contacts, errors and times, as a Markdown table."""
+    head = "| source | family | problems | task | approach | lift | retreat | carry | place | release | contacts | upright max | line max | median task s | carry / unconstrained |"
+    lines = [head, "|" + " --- |" * 15]
+    for key, block in out["rows"].items():
+        summary = block["summary"]
+        for family, row in [*summary["families"].items(), ("all", summary["all"])]:
+            def pct(name):
+                v = row.get(name)
+                return "-" if v is None else f"{100 * v:.0f} %"
+
+            def num(name, fmt):
+                v = row.get(name)
+                return "-" if v is None else fmt.format(v)
+
+            lines.append(
+                f"| {key} | {family} | {row.get('problems', 0)} | {pct('task_success')} | "
+                + " | ".join(pct(f"{s}_success") for s in STAGES)
+                + f" | {row.get('contacts_among_successes', '-')} | {num('upright_error_max_deg', '{:.1f} deg')} | "
+                f"{num('line_max_mm', '{:.3f} mm')} / {num('line_max_deg', '{:.3f} deg')} | {num('task_time_median_s', '{:.2f}')} | "
+                f"{num('carry_time_ratio_median', '{:.2f}')} |"
+            )
+    return "\n".join(lines)
