@@ -44,12 +44,19 @@ from ..world.collision import SceneCollision
 from ..world.scene import Problem, Scene, load_mbm_family, mbm_families
 from .common import machine
 
-APPROACH, APPROACH_SHORT = 0.08, 0.05  # m: the straight approach into the grasp (and retreat out of the place)
+RETREATS = (0.2, 0.15, 0.1)  # m: the retreat out of the grasp and the line into the place, longest free first
+APPROACHES = (0.08, 0.05, 0.03)  # m: the straight approach into the grasp (and out of the place), longest first
 LIFTS = (0.03, 0.02, 0.01, 0.005)  # m above the object's start (beyond the depth it sits in its support), in order
-LIFT_ENOUGH = 0.003  # m: a lift cut short (a joint limit, a shelf above) still counts once the object is this far
+LIFT_ENOUGH = 0.002  # m: a lift cut short (a joint limit, a shelf above) still counts once the object is this far
 # above its support: the retreat that follows is certified clear of it
 UPRIGHT = np.radians(10.0)  # rad: the carry's orientation tolerance
 PLACE_GAP = 0.001  # m: the placed object's bottom above its support
+PLACE_SHIFTS = (0.20, 0.15, 0.25, 0.175, 0.225)  # m from the object's start, in this order
+REACH = 0.8  # m from the shoulder (the Panda's second joint): place tool points farther are not tried
+PLACE_ROOM = 0.1  # m: candidates with at least this much room around the object rank equal (then in the order above)
+PLACE_ANGLES = np.radians([0, 90, 180, 270, 45, 135, 225, 315, 22.5, 112.5, 202.5, 292.5, 67.5, 157.5, 247.5, 337.5])
+PLACE_YAWS = np.radians([0.0, 30.0, -30.0, 60.0, -60.0, 90.0, -90.0])  # the object turned about its vertical axis
+LINE_CANDIDATES = 60  # place candidates tried with a straight tool line from where the carry starts
 IK_CANDIDATES = 4  # place candidates that may ask collision-aware IK when no straight tool line reaches one
 SOURCES = ("primitives", "rig")
 STAGES = ("approach", "lift", "retreat", "carry", "place", "release")
@@ -93,7 +100,7 @@ def approach_axis(arm, checker, q_grasp) -> tuple[Approach, np.ndarray] | None:
     settings = CartesianSettings()
     candidates = [((0, 0, 1), "tool"), ((0, 0, -1), "world")]
     candidates += [(tuple(s * e), "tool") for e in np.eye(3)[:2] for s in (1, -1)]
-    for distance in (APPROACH, APPROACH_SHORT):
+    for distance in APPROACHES:
         for axis, frame in candidates:
             move = Approach(distance, axis, frame)
             if _free_line(arm, checker, q_grasp, T, -move.offset(T), settings) is not None:
@@ -103,15 +110,45 @@ def approach_axis(arm, checker, q_grasp) -> tuple[Approach, np.ndarray] | None:
 
 def lift_height(arm, lifting, carrying, q_grasp, sink: float, back: np.ndarray) -> float:
     """The lift (m) by the rule: the first of sink + 3, 2, 1, 0.5 cm whose straight line up (the support allowed,
-    ``lifting``) and then back by ``back`` (3,) (``carrying``) are free and trackable; sink + 3 cm if none is (the
-    certified lift then says how far it got)."""
+    ``lifting``) and then back by ``back`` (3,) (``carrying``) are free and trackable; else the first with any
+    retreat (``retreat_move``); else as high as the line up goes less 1 mm, if that is 2 mm clear of the support;
+    else sink + 3 cm (the certified lift then says how far it got)."""
     T = arm.frame_pose(q_grasp)
     settings = CartesianSettings()
-    for extra in LIFTS:
-        up = _free_line(arm, lifting, q_grasp, T, np.array([0.0, 0.0, sink + extra]), settings)
-        if up is not None and _free_line(arm, carrying, up[-1], arm.frame_pose(up[-1]), back, settings) is not None:
-            return sink + extra
+    for straight_back in (True, False):  # a lift from which the object backs straight out first, any retreat after
+        for extra in LIFTS:
+            up = _free_line(arm, lifting, q_grasp, T, np.array([0.0, 0.0, sink + extra]), settings)
+            if up is None:
+                continue
+            if straight_back and _free_line(arm, carrying, up[-1], arm.frame_pose(up[-1]), back, settings) is not None:
+                return sink + extra
+            if not straight_back and retreat_move(arm, carrying, up[-1], back, settings) is not None:
+                return sink + extra
+    # none: as high as the line up goes (a shelf above, a joint limit), less 1 mm, if that clears the support
+    T_top = T.copy()
+    T_top[2, 3] += sink + LIFTS[0]
+    Q, _, _ = track(arm, q_grasp, T, T_top, lifting.valid, settings)
+    rise = arm.frame_pose(Q[-1])[2, 3] - T[2, 3] - 0.001
+    if rise >= sink + LIFT_ENOUGH:
+        up = _free_line(arm, lifting, q_grasp, T, np.array([0.0, 0.0, rise]), settings)
+        if up is not None and retreat_move(arm, carrying, up[-1], back, settings) is not None:
+            return rise
     return sink + LIFTS[0]
+
+
+def retreat_move(arm, checker, q, back: np.ndarray, settings) -> np.ndarray | None:
+    """The retreat's displacement (3,) by the rule: along ``back`` (the approach, reversed) as far as ``RETREATS`` allow
+    (out of a shelf bay, not only out of the grasp), at least ``back``'s length; else the first free one of that length
+    up (world +z) or along the tool's -z, +-x, +-y; None if none is free."""
+    T = arm.frame_pose(q)
+    length = float(np.linalg.norm(back))
+    unit = back / max(length, 1e-12)
+    options = [unit * extra for extra in RETREATS if extra > length] + [back, np.array([0.0, 0.0, length])]
+    options += [length * s * T[:3, i] for i, s in ((2, -1), (0, 1), (0, -1), (1, 1), (1, -1))]
+    for move in options:
+        if _free_line(arm, checker, q, T, move, settings) is not None:
+            return move
+    return None
 
 
 def _lines_in(arm, checker, q, forward: np.ndarray, lift: float, settings) -> np.ndarray | None:
@@ -123,9 +160,17 @@ def _lines_in(arm, checker, q, forward: np.ndarray, lift: float, settings) -> np
     return None if down is None else down[-1]
 
 
-def place_pose(model, held, world: list, target, q_grasp, q_from, direction, distance, lift):
-    """(object pose (4, 4), q at the place, q above and out of it) by the rule of the module docstring, or None.
-    ``q_from``: where the carry starts; a place the tool reaches from it on a straight line is taken first."""
+def place_pose(
+    model, held, world: list, target, q_grasp, q_from, direction, distance, lift, gap=PLACE_GAP, tally=None
+):
+    """(object pose (4, 4), q at the place, q above and out of it, in-direction (3,)) by the rule of the module
+    docstring, or None. ``q_from``: where the carry starts; a place the tool reaches from it on a straight line is
+    taken first. ``tally``: a dict that counts why candidates were turned down."""
+    tally = {} if tally is None else tally
+
+    def no(why: str) -> None:
+        tally[why] = tally.get(why, 0) + 1
+
     arm = model.robot
     rob = holding(arm, (held,))
     support, top = _support_top(world, target)
@@ -139,38 +184,72 @@ def place_pose(model, held, world: list, target, q_grasp, q_from, direction, dis
     line_settings = CartesianSettings(step=0.02, angle_step=np.radians(5.0), jump=0.3)
     S = held.surface_samples(200)
     V = _vertices(support)
-    free = []  # the candidates in order whose object pose is over the support and clear of everything else
-    for shift in (0.20, 0.15, 0.25):
-        for angle in np.radians([0, 90, 180, 270, 45, 135, 225, 315]):
-            T_obj = target.pose.copy()
-            T_obj[:2, 3] += shift * np.array([np.cos(angle), np.sin(angle)])
-            T_obj[2, 3] = top + half_height + PLACE_GAP
-            samples = S @ T_obj[:3, :3].T + T_obj[:3, 3]
-            if np.any(samples[:, :2] < V.min(0)[:2]) or np.any(samples[:, :2] > V.max(0)[:2]):
-                continue  # not over the support's top
-            if others and Scene(others).signed_distance(samples).min() < 0.005:
-                continue
-            free.append(T_obj)
-    for T_obj in free:  # first from where the arm is: the tool's straight line there, then the lines in and down
+    shoulder = arm.frame_pose(np.zeros(arm.n), arm.bodies[2])[:3, 3]
+    free = []  # (room, |yaw|, object pose, in-direction): over the support, clear of everything else
+    for shift in PLACE_SHIFTS:
+        for angle in PLACE_ANGLES:
+            for yaw in PLACE_YAWS:
+                c, s_ = np.cos(yaw), np.sin(yaw)
+                Rz = np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]])
+                T_obj = target.pose.copy()
+                T_obj[:3, :3] = Rz @ target.pose[:3, :3]  # turned about the vertical through the object
+                T_obj[:2, 3] += shift * np.array([np.cos(angle), np.sin(angle)])
+                T_obj[2, 3] = top + half_height + gap
+                samples = S @ T_obj[:3, :3].T + T_obj[:3, 3]
+                if np.any(samples[:, :2] < V.min(0)[:2]) or np.any(samples[:, :2] > V.max(0)[:2]):
+                    continue  # not over the support's top
+                room = Scene(others).signed_distance(samples).min() if others else np.inf
+                tool = (T_obj @ np.linalg.inv(T_tool_object))[:3, 3]
+                if room >= 0.005 and np.linalg.norm(tool - shoulder) <= REACH:  # beyond reach: no IK anyway
+                    free.append((-min(room, PLACE_ROOM), abs(yaw), T_obj, Rz @ direction))
+    free = [(T, d) for *_, T, d in sorted(free, key=lambda c: (c[0], c[1]))]  # roomiest, least turned first
+    for T_obj, into in free[:LINE_CANDIDATES]:  # from where the arm is: the tool's straight line, then in and down
         T_tool = T_obj @ np.linalg.inv(T_tool_object)
         T_above = T_tool.copy()
-        T_above[:3, 3] += np.array([0.0, 0.0, lift]) - distance * direction
-        Q, complete, _ = track(arm, q_from, arm.frame_pose(q_from), T_above, checker.valid, line_settings)
-        if complete:
-            down = _lines_in(arm, checker, Q[-1], distance * direction, lift, settings)
+        T_above[:3, 3] += np.array([0.0, 0.0, lift]) - distance * into
+        middle = 0.5 * (arm.lower + arm.upper)  # the redundancy drifts to mid-range: MBM grasps sit near limits
+        Q, complete, why = track(arm, q_from, arm.frame_pose(q_from), T_above, checker.valid, line_settings, middle)
+        if not complete:
+            no(f"line from the carry's start: {why}")
+        elif not checker.verify(Q).ok:  # certified as a polyline: the carry's tool-line seed will pass
+            no("line from the carry's start: not certified")
+        else:
+            down = _lines_in(arm, checker, Q[-1], distance * into, lift, settings)
             if down is not None:
-                return T_obj, down, Q[-1]
-    for T_obj in free[:IK_CANDIDATES]:  # else collision-aware IK at the place, and the lines up and out of it
+                return T_obj, down, Q[-1], into
+            no("lines in and down")
+    for T_obj, into in free[:IK_CANDIDATES]:  # else collision-aware IK at the place, and the lines up and out of it
         T_tool = T_obj @ np.linalg.inv(T_tool_object)
         found = ik(model, T_tool, scene=Scene(world), start=q_from)
+        if not found.success:
+            no("IK")
         for q in found.solutions if found.success else []:
             if not checker.valid(q):
                 continue
             up = _free_line(arm, checker, q, T_tool, np.array([0, 0, lift]), settings)
-            out = None if up is None else _free_line(arm, checker, up[-1], arm.frame_pose(up[-1]), -distance * direction, settings)
+            out = None if up is None else _free_line(arm, checker, up[-1], arm.frame_pose(up[-1]), -distance * into, settings)
             if out is not None:
-                return T_obj, q, out[-1]
+                return T_obj, q, out[-1], into
     return None
+
+
+class _CloudMargin:
+    """A state check against what the planner sees: the primitives, or a cloud with its certificate's radius r as
+    the margin (a straight move chosen on it can be certified from it)."""
+
+    def __init__(self, robot, cloud):
+        from ..world.cloud import estimate_radius
+
+        self.radius = estimate_radius(cloud)
+        self.checker = PathChecker(robot, None, cloud, cloud_radius=self.radius)
+
+    def valid(self, q) -> bool:
+        return self.checker.valid(q, self.radius)
+
+
+def _chooser(robot, world: list, cloud):
+    """How the lift and retreat are chosen: on the primitives, or on the cloud (``_CloudMargin``)."""
+    return PathChecker(robot, world) if cloud is None else _CloudMargin(robot, cloud)
 
 
 def judge(robot, obstacles, trajectory, line=None, upright=None) -> dict:
@@ -237,7 +316,8 @@ def pick_and_place(problem: Problem, source: str = "primitives", ignore_object: 
         row = {"success": bool(result.success), "status": result.status, "time_s": float(result.timings["total"])}
         if result.trajectory is not None and len(result.q):
             row.update(judge(judged_robot, obstacles, result.trajectory, **judge_kw))
-            row["ok"] = bool(result.success and not row["contact"])
+            tilted = row.get("upright_error_deg", 0.0) > np.degrees(UPRIGHT) + 1e-9
+            row["ok"] = bool(result.success and not row["contact"] and not tilted)
         else:
             row["ok"] = False
         row["message"] = result.message[:200]
@@ -245,7 +325,7 @@ def pick_and_place(problem: Problem, source: str = "primitives", ignore_object: 
         row["info"] = {k: result.info[k] for k in keys if k in result.info}
         row["timings"] = {k: float(v) for k, v in result.timings.items()}
         stages[stage] = row
-        return row["ok"]
+        return row["success"]  # the sequence goes on where the planner claims success: the judge only records
 
     t_all = time.perf_counter()
     # 1. approach, the target still in the world
@@ -268,7 +348,8 @@ def pick_and_place(problem: Problem, source: str = "primitives", ignore_object: 
     _, top = _support_top(world_rest, target)
     sink = max(0.0, top - _vertices(target)[:, 2].min()) if np.isfinite(top) else 0.0
     clean = replace(held, allowed_obstacles=())
-    lift = lift_height(arm, PathChecker(holding(arm, (held,)), world_rest), PathChecker(holding(arm, (clean,)), world_rest), q_grasp, sink, -move.distance * direction)
+    lifting_check, carrying_check = (_chooser(holding(arm, (h,)), world_rest, cloud_rest) for h in (held, clean))
+    lift = lift_height(arm, lifting_check, carrying_check, q_grasp, sink, -move.distance * direction)
     out["sink_mm"], out["lift_mm"] = sink * 1e3, lift * 1e3
     # 3. lift (support contact allowed), then retreat out along the approach axis
     T = arm.frame_pose(q_grasp)
@@ -287,19 +368,34 @@ def pick_and_place(problem: Problem, source: str = "primitives", ignore_object: 
     holding_robot = holding(arm, (clean,))
     q = r.q[-1]
     T_out = arm.frame_pose(q)
-    T_out[:3, 3] -= move.distance * direction
+    away = retreat_move(arm, carrying_check, q, -move.distance * direction, CartesianSettings())
+    T_out[:3, 3] += -move.distance * direction if away is None else away
+    out["retreat_move_m"] = None if away is None else away.tolist()
+    out_len = move.distance if away is None or abs(np.dot(away, direction)) < 1e-9 else float(np.linalg.norm(away))
     r = solve_cartesian(q, [T_out], robot=model, attached=carried, options=options, **plan_world(world_rest, cloud_rest))
     if not record("retreat", r, holding_robot, world_rest, line=_line_of(arm, q, r.q[-1]) if len(r.q) else None):
         return _done(out, t_all, "retreat")
     q_carry = r.q[-1]
     # 4. carry, upright, to above the place pose
     t0 = time.perf_counter()
-    placed = place_pose(model, clean, world_rest, target, q_grasp, q_carry, direction, move.distance, lift)
+    gap = PLACE_GAP
+    if cloud_rest is not None:  # released where the cloud's certificate holds: r above the seen support, and 2 mm
+        from ..world.cloud import estimate_radius
+
+        gap = estimate_radius(cloud_rest) + 0.002
+    out["place_gap_mm"] = gap * 1e3
+    tally = out["place_refused"] = {}
+    placed = None
+    for length in sorted({out_len, move.distance}, reverse=True):  # in as far as the pick came out, else the approach
+        placed = place_pose(model, clean, world_rest, target, q_grasp, q_carry, direction, length, lift, gap, tally)
+        if placed is not None:
+            out["place_line_m"] = length
+            break
     out["place_choice_s"] = time.perf_counter() - t0
     if placed is None:
         out["failed_at"], out["why"] = "carry", "no place pose by the rule"
         return _done(out, t_all)
-    T_obj, q_place, q_above = placed
+    T_obj, q_place, q_above, into = placed
     out["place_shift_m"] = float(np.linalg.norm(T_obj[:2, 3] - target.pose[:2, 3]))
     axis_tool = arm.frame_pose(q_grasp)[:3, :3].T @ target.pose[:3, 2]
     upright = () if ignore_object else (Orientation(axis_tool, (0, 0, 1), UPRIGHT, name="upright"),)
@@ -327,7 +423,7 @@ def pick_and_place(problem: Problem, source: str = "primitives", ignore_object: 
     if cloud_rest is not None:
         cloud_after = np.vstack([cloud_rest, obj.sample_surface(int(20000 * _area(obj)), np.random.default_rng(seed), "grid")])
     T_back = arm.frame_pose(q_placed)
-    T_back[:3, 3] -= move.distance * direction
+    T_back[:3, 3] -= out["place_line_m"] * into
     r = solve_cartesian(q_placed, [T_back], robot=model, options=options, **plan_world(world_after, cloud_after))
     record("release", r, arm, world_after, line=_line_of(arm, q_placed, r.q[-1]) if len(r.q) else None)
     return _done(out, t_all, None if stages["release"]["ok"] else "release")
@@ -373,6 +469,10 @@ def summarise(rows: list[dict]) -> dict:
             return {}
         out = {"problems": len(sel), "task_success": float(np.mean([r["success"] for r in sel]))}
         ok = [r for r in sel if r["success"]]
+        claimed = [r for r in sel if "failed_at" not in r or all(st["success"] for st in r["stages"].values())]
+        claimed = [r for r in claimed if len(r["stages"]) == len(STAGES) and all(st["success"] for st in r["stages"].values())]
+        out["claimed_success"] = len(claimed)  # every stage's planner said success
+        out["claimed_but_wrong"] = int(sum(not r["success"] for r in claimed))  # ... and the judge disagrees
         out["contacts_among_successes"] = int(sum(any(s.get("contact") for s in r["stages"].values()) for r in ok))
         out["task_time_median_s"] = float(np.median([r["time_s"] for r in ok])) if ok else None
         for stage in STAGES:

@@ -268,13 +268,15 @@ def solve_cartesian(
         if complete and len(Q) == 1:  # already there
             continue
         while len(Q) >= 2:
-            part, reason = line_part(arm, checker, Q, T_from, T, constraints, settings, options.timing)
+            part, failed = line_part(arm, checker, Q, T_from, T, constraints, settings, options.timing)
             if part is not None:
                 break
+            why = why if not complete else f"the certificate: {failed}"
             Q = Q[: max(1, (len(Q) * 3) // 4)]  # certify what can be: a shorter part of the line
             complete = False
         else:
             part = None
+            reason = why
         if part is None:
             reason = reason or "the first step of the line could not be tracked"
             break

@@ -148,11 +148,70 @@ def _robot_of(name: str):
     return shared_robot(name)
 
 
-def _plan_task(start, goal, cloud, robot: str, scene, options):
-    """One problem of ``planner plan`` (a task: on a Dask worker or here; the model is loaded once per process)."""
+def _plan_task(start, goal, cloud, robot: str, scene, options, task=None):
+    """One problem of ``planner plan`` (a task: on a Dask worker or here; the model is loaded once per process).
+    ``task``: (attach specs, upright degrees or None, approach m or None, retreat m or None) from the command line."""
     from ..planning.solver import solve
 
-    return solve(start, goal, cloud, robot=robot, scene=scene, options=options)
+    if task is None:
+        return solve(start, goal, cloud, robot=robot, scene=scene, options=options)
+    from ..planning.cartesian import Approach, Retreat
+    from ..planning.constraints import Orientation
+
+    specs, upright, approach, retreat = task
+    rob = _robot_of(robot)
+    attached = [parse_attach(spec, rob) for spec in specs]
+    constraints = ()
+    if upright is not None:  # the tool axis that points up at the start stays within the tolerance of up
+        axis = rob.frame_pose(np.asarray(start, float))[:3, :3].T @ np.array([0.0, 0.0, 1.0])
+        constraints = (Orientation(axis, (0.0, 0.0, 1.0), np.radians(upright), name="upright"),)
+    return solve(
+        start,
+        goal,
+        cloud,
+        robot=robot,
+        scene=scene,
+        options=options,
+        attached=attached,
+        constraints=constraints,
+        approach=None if approach is None else Approach(approach),
+        retreat=None if retreat is None else Retreat(retreat),
+    )
+
+
+def parse_attach(spec: str, robot):
+    """``KIND:SIZES[@LINK][+X,Y,Z]`` as a ``planner.Attached``: KIND box (x,y,z), cylinder (height,radius), sphere
+    (r) in m, or ``mesh:FILE``; LINK a robot body (default the tool's, ``panda_hand``); X,Y,Z the object's centre
+    in the link frame (default the tool point), axes as the tool's."""
+    from ..robot.held import holding_link
+    from ..world.attached import Attached
+
+    text = spec
+    offset = None
+    if "+" in text:
+        text, _, rest = text.rpartition("+")
+        try:
+            offset = np.array([float(v) for v in rest.split(",")])
+        except ValueError:
+            offset = None
+        if offset is None or offset.shape != (3,):
+            raise InputError(f"--attach {spec!r}: the offset after '+' must be X,Y,Z in m")
+    text, _, link = text.partition("@")
+    kind, _, sizes = text.partition(":")
+    if kind not in ("box", "cylinder", "sphere", "mesh") or not sizes:
+        raise InputError(f"--attach {spec!r}: give KIND:SIZES[@LINK][+X,Y,Z], KIND box, cylinder, sphere or mesh:FILE")
+    link = holding_link(robot, link or None)
+    T_link_tool = np.linalg.inv(robot.frame_pose(np.zeros(robot.n), link)) @ robot.frame_pose(np.zeros(robot.n))
+    if offset is not None:
+        T_link_tool[:3, 3] = offset
+    if kind == "mesh":
+        shape = sizes
+    else:
+        try:
+            shape = (kind, tuple(float(v) for v in sizes.split(",")))
+        except ValueError as exc:
+            raise InputError(f"--attach {spec!r}: sizes must be numbers in m, comma-separated") from exc
+    return Attached(shape, link, T_link_tool, name=f"held_{kind}")
 
 
 def cmd_plan(args) -> int:
@@ -207,7 +266,19 @@ def cmd_plan(args) -> int:
         )
     if args.index is not None and not args.problem:  # a PROBLEM's loader has picked it already
         problems = pick_index(problems, args.index, args.request or args.cloud)
-    tasks = [(p.start, p.goal, cloud, p.robot, p.scene, options) for p in problems]
+    task = None
+    if args.attach or args.upright is not None or args.approach is not None or args.retreat is not None:
+        from ..planning.cartesian import Approach, Retreat
+
+        for spec in args.attach or []:  # bad specs fail here, before planning
+            parse_attach(spec, _robot_of(problems[0].robot))
+        if args.upright is not None and not 0.0 <= args.upright <= 180.0:
+            raise InputError(f"--upright must be a tolerance in degrees, 0 to 180; got {args.upright}")
+        for move, value in ((Approach, args.approach), (Retreat, args.retreat)):
+            if value is not None:
+                move(value)
+        task = (tuple(args.attach or ()), args.upright, args.approach, args.retreat)
+    tasks = [(p.start, p.goal, cloud, p.robot, p.scene, options, task) for p in problems]
     ok, times, rows = 0, [], [None] * len(problems)
     for i, r in parallel.current().imap(_plan_task, tasks, desc="planning", progress=len(problems) > 1):
         p = problems[i]  # in the order they finish; rows and files are per problem
@@ -550,6 +621,16 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--acc-scale", type=float, default=1.0, help="fraction of the acceleration limits, (0, 1]")
     pl.add_argument("--stop-at-waypoints", action="store_true", help="no spline: rest at every waypoint")
     pl.add_argument("--plot", help="PNG of the executed trajectory (positions, velocities, accelerations)")
+    pl.add_argument(
+        "--attach",
+        action="append",
+        metavar="KIND:SIZES[@LINK][+X,Y,Z]",
+        help="an object held the whole way, e.g. box:0.05,0.05,0.1@panda_hand or cylinder:0.12,0.03 (at the tool point "
+        "unless +X,Y,Z in the link frame is given) or mesh:cup.stl; repeatable",
+    )
+    pl.add_argument("--upright", type=float, metavar="DEG", help="keep the tool axis that points up at the start within DEG of up")
+    pl.add_argument("--approach", type=float, metavar="M", help="the last M metres a straight line along the tool z")
+    pl.add_argument("--retreat", type=float, metavar="M", help="the first M metres a straight line back along the tool -z")
     pl.add_argument("--index", type=int, help="only this problem of the file (0 to its count - 1)")
     pl.add_argument(
         "--robot", help="default: the robot the problem file names (panda for MotionBenchMaker and clouds); must match"

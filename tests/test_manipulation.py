@@ -1,0 +1,254 @@
+"""Manipulation: held objects, task constraints, straight moves; each check is one that can fail."""
+
+import casadi as ca
+import numpy as np
+import pytest
+
+import planner
+from planner.planning.cartesian import CartesianSettings, certify_line, track
+from planner.planning.constraints import Line, Orientation, PositionBox, check_path, tool_levers
+from planner.planning.held import HeldBodies
+from planner.planning.rows import TrajectoryRows
+from planner.planning.solver import holding
+from planner.planning.verify import PathChecker
+from planner.robot.held import held_pairs
+from planner.world.obstacle import Obstacle
+from planner.world.scene import Scene
+
+READY = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
+
+
+def _box(model, size=(0.05, 0.05, 0.12), below=0.08):
+    """A box held under the tool point: ``below`` m further along the tool z."""
+    arm = model.robot
+    T_link_tool = np.linalg.inv(arm.frame_pose(READY, "panda_hand")) @ arm.frame_pose(READY)
+    T = T_link_tool.copy()
+    T[:3, 3] += T[:3, 2] * below
+    return planner.Attached(("box", size), "panda_hand", T, name="box")
+
+
+@pytest.fixture(scope="module")
+def model():
+    return planner.load_model("panda")
+
+
+def test_attached_bad_input_names_what_was_given(tmp_path, panda):
+    with pytest.raises(planner.InputError, match="positive"):
+        planner.Attached(("box", (0.05, -0.01, 0.1)))
+    with pytest.raises(planner.InputError, match="not found"):
+        planner.Attached(str(tmp_path / "missing.stl"))
+    bad = tmp_path / "bad.stl"
+    bad.write_text("not a mesh")
+    with pytest.raises(planner.InputError, match="bad.stl"):
+        planner.Attached(str(bad))
+    with pytest.raises(planner.InputError, match="rigid"):
+        planner.Attached(("sphere", 0.03), T_link_object=np.diag([2.0, 1, 1, 1]))
+    with pytest.raises(planner.InputError, match="one of the robot's bodies"):
+        holding(panda, (planner.Attached(("sphere", 0.03), link="panda_link99"),))
+    with pytest.raises(planner.InputError, match=r"\.stl"):
+        planner.Attached(str(tmp_path / "cup.xyz"))
+
+
+def test_held_object_is_checked_against_the_arm_except_its_allowed_bodies(model):
+    rob = holding(model.robot, (_box(model),))
+    pairs = {(rob.geometry_body[a], rob.geometry_body[b]) for a, b in held_pairs(rob)}
+    bodies = {a for a, _ in pairs}
+    assert "panda_hand" not in bodies and "panda_link5" in bodies and "panda_link0" in bodies
+    assert rob.geometry.num_self_pairs == model.robot.geometry.num_self_pairs + len(held_pairs(rob))
+
+
+def test_a_held_box_that_would_hit_a_shelf_fails_the_path_that_passes_without_it(model):
+    arm = model.robot
+    pose = np.eye(4)
+    pose[:3, 3] = arm.frame_pose(READY)[:3, 3] + [0.0, 0.0, -0.135]  # under the tool: the box reaches it, the arm not
+    shelf = Obstacle("box", (0.25, 0.06, 0.02), pose, name="shelf")  # narrow: only the middle of the swing meets it
+    a, b = READY.copy(), READY.copy()
+    a[0], b[0] = -0.3, 0.3
+    path = np.vstack([a, b])
+    assert PathChecker(arm, [shelf]).verify(path).ok
+    held = holding(arm, (_box(model),))
+    assert PathChecker(held, [shelf]).clearance(a) > 0 and PathChecker(held, [shelf]).clearance(b) > 0
+    assert PathChecker(held, [shelf]).clearance(0.5 * (a + b)) < 0  # the box is in the shelf half way
+    assert not PathChecker(held, [shelf]).verify(path).ok
+    # the planner, told about the box, goes around it: the executed path keeps the box clear by the exact check
+    result = planner.solve(a, b, scene=[shelf], attached=[_box(model)], robot=model)
+    assert result.success, result.message
+    assert PathChecker(held, [shelf]).verify(result.trajectory.q).ok
+    blind = planner.solve(a, b, scene=[shelf], robot=model)  # the arm alone: the straight swing, through the box
+    assert blind.success and not PathChecker(held, [shelf]).verify(blind.trajectory.q).ok
+
+
+def test_invalid_start_names_the_touching_pair(model):
+    arm = model.robot
+    tool = arm.frame_pose(READY)[:3, 3]
+    pose = np.eye(4)
+    pose[:3, 3] = tool + [0.0, 0.0, -0.12]
+    block = Obstacle("box", (0.3, 0.3, 0.02), pose, name="board")
+    goal = READY + 0.3
+    r = planner.solve(READY, goal, scene=[block], attached=[_box(model)], robot=model)
+    assert r.status == "invalid_start" and "box touches obstacle board" in r.message
+
+
+def test_held_rows_jacobian_against_finite_differences(model):
+    arm = model.robot
+    held = HeldBodies(model, holding(arm, (_box(model),)))
+    rng = np.random.default_rng(3)
+    tool = arm.frame_pose(READY)[:3, 3]
+    cloud = tool + rng.uniform(-0.2, 0.2, (40, 3))
+    T = 5
+    start, goal = READY, READY + 0.2
+    taus = np.array([1.0, 1.5, 2.0, 2.5, 3.0])
+    K = arm.K
+    entries = [(i, K, np.arange(40)) for i in range(len(taus))]  # the box against every point
+    entries += [(i, held.code(0, 5), np.arange(0, 160, 7)) for i in range(len(taus))]  # its samples against link5
+    rows = TrajectoryRows(model, start, goal, T, taus, entries, cloud, temperature=0.001, held=held)
+    X = np.linspace(start, goal, T)[1:-1].ravel() + rng.normal(0, 0.05, 3 * arm.n)
+    g, values = rows.evaluate(X)
+    J = np.asarray(ca.DM(rows.sparsity, values))
+    fd = np.zeros_like(J)
+    for j in range(len(X)):
+        e = np.zeros_like(X)
+        e[j] = 1e-6
+        fd[:, j] = (rows.evaluate(X + e)[0] - rows.evaluate(X - e)[0]) / 2e-6
+    assert np.allclose(J, fd, atol=1e-4, rtol=1e-3), np.abs(J - fd).max()
+    # the object's own distance rows are its exact signed distance (the soft minimum sits just below the minimum)
+    configs = rows.configurations(X)
+    poses = holding(arm, (_box(model),)).batch_kinematics(configs)[0]
+    Tb = poses[0, K]
+    exact = Obstacle("box", (0.05, 0.05, 0.12), Tb).signed_distance(cloud).min()
+    assert exact - 0.005 < g[0] <= exact + 1e-9
+
+
+def test_upright_violated_between_waypoints_is_caught(panda):
+    """Two configurations with the tool pointing straight down whose straight joint segment tilts it by 20 degrees
+    in between (found by projecting random configurations onto the constraint)."""
+    c = Orientation((0, 0, 1), (0, 0, -1), np.radians(10.0))
+    a = np.array([0.2872, -0.9749, 0.2058, -2.3528, 0.1727, 1.3905, 1.034])
+    b = np.array([-0.5716, 0.3697, -0.5061, -2.5153, 0.5428, 2.7955, 1.8292])
+    assert c.value(panda, a)[0] < 1e-3 and c.value(panda, b)[0] < 1e-3
+    angles = [c.value(panda, a + s * (b - a))[0] for s in np.linspace(0, 1, 101)]
+    assert max(angles) > c.tolerance  # the segment leaves the tolerance between its ends
+    found = check_path(panda, (c,), np.vstack([a, b]))
+    assert not found.ok and "orientation" in found.reason and 0 < found.position < 1
+    assert check_path(panda, (Orientation((0, 0, 1), (0, 0, -1), 0.4),), np.vstack([a, b])).ok  # 23 deg: it holds
+
+
+def test_position_box_and_custom_are_checked_along_the_path(panda):
+    tool = panda.frame_pose(READY)[:3, 3]
+    box = PositionBox(tool - 0.05, tool + 0.05)
+    moved = READY.copy()
+    moved[0] += 0.5  # the tool swings ~20 cm: out of the box
+    assert check_path(panda, (box,), np.vstack([READY, READY])).ok
+    assert not check_path(panda, (box,), np.vstack([READY, moved])).ok
+    q = ca.SX.sym("q", panda.n)
+    height = ca.Function("height", [q], [panda.tool_fk_casadi(q)[2, 3]])
+    low = planner.constraints.Custom(height, tool[2] - 0.01, np.inf, lipschitz_bound=tool_levers(panda))
+    assert check_path(panda, (low,), np.vstack([READY, moved])).ok  # turning about z keeps the height
+    dropped = READY.copy()
+    dropped[1] += 0.4  # the shoulder leans forward: the tool goes down
+    assert panda.frame_pose(dropped)[2, 3] < tool[2] - 0.05
+    assert not check_path(panda, (low,), np.vstack([READY, dropped])).ok
+
+
+def test_constraint_bad_input():
+    with pytest.raises(planner.InputError, match="tolerance"):
+        Orientation((0, 0, 1), (0, 0, 1), -0.1)
+    with pytest.raises(planner.InputError, match="non-zero"):
+        Orientation((0, 0, 0), (0, 0, 1), 0.1)
+    x = ca.SX.sym("x", 2, 2)
+    with pytest.raises(planner.InputError, match="one column"):
+        planner.constraints.Custom(ca.Function("f", [x], [x]), 0, 1)
+    with pytest.raises(planner.InputError, match="casadi.Function"):
+        planner.constraints.Custom(lambda q: q, 0, 1)
+    with pytest.raises(planner.InputError, match="exceed"):
+        PositionBox((0, 0, 0), (1, -1, 1))
+
+
+def test_a_goal_that_violates_a_constraint_is_invalid_goal(model):
+    c = Orientation((0, 0, 1), (0, 0, -1), np.radians(5.0))
+    goal = READY.copy()
+    goal[5] += 0.5  # tilts the tool 0.5 rad
+    r = planner.solve(READY, goal, robot=model, constraints=[c])
+    assert r.status == "invalid_goal" and "orientation" in r.message
+
+
+def test_upright_carry_is_certified_and_holds_at_every_executed_sample(model):
+    arm = model.robot
+    c = Orientation((0, 0, 1), (0, 0, -1), np.radians(10.0), name="upright")
+    goal = READY.copy()
+    goal[0] += 1.2
+    goal[3] += 0.3
+    goal[5] -= 0.3  # the tool turns about the world z and moves, still pointing down
+    pose = np.eye(4)
+    pose[:3, 3] = [0.45, 0.25, 0.25]
+    pillar = Obstacle("box", (0.08, 0.08, 0.5), pose, name="pillar")
+    r = planner.solve(READY, goal, scene=[pillar], robot=model, attached=[_box(model)], constraints=[c])
+    assert r.success, r.message
+    angles = [c.value(arm, q)[0] for q in r.trajectory.q]
+    assert max(angles) <= c.tolerance
+    held = holding(arm, (_box(model),))
+    assert PathChecker(held, [pillar]).verify(r.trajectory.q).ok
+    assert r.info["attached"][0]["name"] == "box" and "upright" in r.info["constraints"][0]
+
+
+def test_a_straight_move_that_deviates_is_rejected(panda):
+    T_a = panda.frame_pose(READY)
+    T_b = T_a.copy()
+    T_b[:3, 3] += [0.0, 0.0, -0.08]
+    Q, complete, _ = track(panda, READY, T_a, T_b, lambda q: True, CartesianSettings())
+    assert complete and len(Q) > 5
+    line = Line(T_a[:3, 3], np.array([0.0, 0.0, -1.0]), T_a[:3, :3])
+    checker = PathChecker(panda, [])
+    timing = planner.PlanOptions().timing
+    assert certify_line(panda, checker, Q, line, (), timing)[0]
+    bent = Q.copy()
+    bent[len(Q) // 2] += 0.01  # one waypoint off: the tool leaves the line by millimetres
+    ok, reason, *_ = certify_line(panda, checker, bent, line, (), timing)
+    assert not ok and "line" in reason
+
+
+def test_solve_cartesian_reports_the_fraction_it_certified(model):
+    arm = model.robot
+    T = arm.frame_pose(READY)
+    T_down = T.copy()
+    T_down[:3, 3] += [0.0, 0.0, -0.2]
+    pose = np.eye(4)
+    pose[:3, 3] = T[:3, 3] + [0.0, 0.0, -0.2]
+    floor = Obstacle("box", (0.4, 0.4, 0.02), pose, name="floor")  # the line ends inside it
+    r = planner.solve_cartesian(READY, [T_down], robot=model, scene=[floor])
+    assert not r.success and r.status == "partial"
+    assert 0.3 < r.info["fraction"] < 1.0
+    assert PathChecker(arm, [floor]).verify(r.trajectory.q).ok  # what it returns is certified
+    free = planner.solve_cartesian(READY, [T_down], robot=model)
+    assert free.success and free.info["fraction"] == 1.0
+    assert np.linalg.norm(arm.frame_pose(free.q[-1])[:3, 3] - T_down[:3, 3]) < 1e-5
+
+
+def test_approach_ends_on_a_straight_line_into_the_goal(model):
+    arm = model.robot
+    goal = READY.copy()
+    goal[0] += 0.6
+    r = planner.solve(READY, goal, robot=model, approach=planner.Approach(0.06))
+    assert r.success, r.message
+    assert r.info["stages"] == ["plan", "approach"]
+    T_goal = arm.frame_pose(goal)
+    z = T_goal[:3, 2]
+    tail = [q for q in r.trajectory.q if np.dot(T_goal[:3, 3] - arm.frame_pose(q)[:3, 3], z) <= 0.06 - 1e-4]
+    off = [np.linalg.norm(np.cross(arm.frame_pose(q)[:3, 3] - T_goal[:3, 3], z)) for q in tail[-20:]]
+    assert max(off) < 1e-3
+
+
+def test_attach_from_scene_takes_the_object_out_and_names_its_support(panda):
+    q = READY
+    tool = panda.frame_pose(q)
+    can = Obstacle("cylinder", (0.12, 0.03), tool, name="can")
+    pose = tool.copy()
+    pose[:3, :3] = np.eye(3)
+    pose[2, 3] = tool[2, 3] - 0.07  # a board the can's end sits in
+    board = Obstacle("box", (0.3, 0.3, 0.02), pose, name="board")
+    held, rest = planner.attach_from_scene(Scene([can, board]), "can", q, robot=panda)
+    assert [o.name for o in rest.obstacles] == ["board"] and held.allowed_obstacles == ("board",)
+    T_world_object = panda.frame_pose(q, "panda_hand") @ held.T_link_object
+    assert np.allclose(T_world_object, can.pose, atol=1e-9)
+    with pytest.raises(planner.InputError, match="no obstacle named"):
+        planner.attach_from_scene(Scene([can]), "cup", q, robot=panda)
