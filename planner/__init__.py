@@ -19,10 +19,10 @@ from .planning.solver import PlanOptions, solve
 from .planning.trajopt import TrajectoryOptimiser, TrajOptSettings
 from .planning.verify import PathChecker
 from .robot.arm import Robot
+from .world.attached import Attached, attach_from_scene
 from .world.camera import DepthCamera, camera_rig, capture_cloud
 from .world.cloud import CloudCollision, estimate_radius, filter_robot, voxel_downsample
 from .world.cloudio import load_cloud, save_cloud
-from .world.attached import Attached, attach_from_scene
 from .world.obstacle import Obstacle
 from .world.scene import Problem, Scene, load_mbm_problem, load_problems, load_scene
 
@@ -66,10 +66,6 @@ __all__ = [
     "Approach",
     "Attached",
     "CartesianSettings",
-    "Retreat",
-    "attach_from_scene",
-    "constraints",
-    "solve_cartesian",
     "CloudCollision",
     "CollisionModel",
     "DepthCamera",
@@ -85,6 +81,7 @@ __all__ = [
     "Pose",
     "Problem",
     "ProblemError",
+    "Retreat",
     "Robot",
     "RobotError",
     "Scene",
@@ -93,9 +90,11 @@ __all__ = [
     "SeedSettings",
     "TrajOptSettings",
     "TrajectoryOptimiser",
+    "attach_from_scene",
     "camera_rig",
     "capture_cloud",
     "clear_caches",
+    "constraints",
     "estimate_radius",
     "filter_robot",
     "generate_sdf_data",
@@ -110,6 +109,7 @@ __all__ = [
     "render_png",
     "save_cloud",
     "solve",
+    "solve_cartesian",
     "train_sdf",
     "voxel_downsample",
 ]

@@ -39,7 +39,7 @@ def test_attached_bad_input_names_what_was_given(tmp_path, panda):
         planner.Attached(str(tmp_path / "missing.stl"))
     bad = tmp_path / "bad.stl"
     bad.write_text("not a mesh")
-    with pytest.raises(planner.InputError, match="bad.stl"):
+    with pytest.raises(planner.InputError, match=r"bad\.stl"):
         planner.Attached(str(bad))
     with pytest.raises(planner.InputError, match="rigid"):
         planner.Attached(("sphere", 0.03), T_link_object=np.diag([2.0, 1, 1, 1]))
@@ -158,7 +158,7 @@ def test_constraint_bad_input():
     x = ca.SX.sym("x", 2, 2)
     with pytest.raises(planner.InputError, match="one column"):
         planner.constraints.Custom(ca.Function("f", [x], [x]), 0, 1)
-    with pytest.raises(planner.InputError, match="casadi.Function"):
+    with pytest.raises(planner.InputError, match=r"casadi\.Function"):
         planner.constraints.Custom(lambda q: q, 0, 1)
     with pytest.raises(planner.InputError, match="exceed"):
         PositionBox((0, 0, 0), (1, -1, 1))

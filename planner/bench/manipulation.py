@@ -59,6 +59,7 @@ PLACE_YAWS = np.radians([0.0, 30.0, -30.0, 60.0, -60.0, 90.0, -90.0])  # the obj
 LINE_CANDIDATES = 60  # place candidates tried with a straight tool line from where the carry starts
 IK_CANDIDATES = 4  # place candidates that may ask collision-aware IK when no straight tool line reaches one
 SOURCES = ("primitives", "rig")
+TUNED_ON = 4  # the rules above were chosen on MBM problems 0001-0004 of every family; the rest are held out
 STAGES = ("approach", "lift", "retreat", "carry", "place", "release")
 
 
@@ -160,9 +161,7 @@ def _lines_in(arm, checker, q, forward: np.ndarray, lift: float, settings) -> np
     return None if down is None else down[-1]
 
 
-def place_pose(
-    model, held, world: list, target, q_grasp, q_from, direction, distance, lift, gap=PLACE_GAP, tally=None
-):
+def place_pose(model, held, world: list, target, q_grasp, q_from, direction, distance, lift, gap=PLACE_GAP, tally=None):
     """(object pose (4, 4), q at the place, q above and out of it, in-direction (3,)) by the rule of the module
     docstring, or None. ``q_from``: where the carry starts; a place the tool reaches from it on a straight line is
     taken first. ``tally``: a dict that counts why candidates were turned down."""
@@ -227,7 +226,11 @@ def place_pose(
             if not checker.valid(q):
                 continue
             up = _free_line(arm, checker, q, T_tool, np.array([0, 0, lift]), settings)
-            out = None if up is None else _free_line(arm, checker, up[-1], arm.frame_pose(up[-1]), -distance * into, settings)
+            out = (
+                None
+                if up is None
+                else _free_line(arm, checker, up[-1], arm.frame_pose(up[-1]), -distance * into, settings)
+            )
             if out is not None:
                 return T_obj, q, out[-1], into
     return None
@@ -336,7 +339,15 @@ def pick_and_place(problem: Problem, source: str = "primitives", ignore_object: 
         return _done(out, t_all)
     move, direction = found
     out["approach_axis"] = {"axis": move.axis.tolist(), "frame": move.frame, "distance": move.distance}
-    r = solve(problem.start, problem.goal, cloud, robot=model, options=options, approach=move, **({"scene": Scene(world)} if cloud is None else {}))
+    r = solve(
+        problem.start,
+        problem.goal,
+        cloud,
+        robot=model,
+        options=options,
+        approach=move,
+        **({"scene": Scene(world)} if cloud is None else {}),
+    )
     if not record("approach", r, arm, world):
         return _done(out, t_all, "approach")
     q_grasp = problem.goal
@@ -355,7 +366,9 @@ def pick_and_place(problem: Problem, source: str = "primitives", ignore_object: 
     T = arm.frame_pose(q_grasp)
     T_up = T.copy()
     T_up[2, 3] += lift
-    r = solve_cartesian(q_grasp, [T_up], robot=model, attached=lifting, options=options, **plan_world(world_rest, cloud_rest))
+    r = solve_cartesian(
+        q_grasp, [T_up], robot=model, attached=lifting, options=options, **plan_world(world_rest, cloud_rest)
+    )
     if r.status == "partial" and len(r.q):  # a joint limit on the way up: enough once the object is clear by 1 cm
         rise = arm.frame_pose(r.q[-1])[2, 3] - T[2, 3]
         if rise >= sink + LIFT_ENOUGH:
@@ -372,7 +385,9 @@ def pick_and_place(problem: Problem, source: str = "primitives", ignore_object: 
     T_out[:3, 3] += -move.distance * direction if away is None else away
     out["retreat_move_m"] = None if away is None else away.tolist()
     out_len = move.distance if away is None or abs(np.dot(away, direction)) < 1e-9 else float(np.linalg.norm(away))
-    r = solve_cartesian(q, [T_out], robot=model, attached=carried, options=options, **plan_world(world_rest, cloud_rest))
+    r = solve_cartesian(
+        q, [T_out], robot=model, attached=carried, options=options, **plan_world(world_rest, cloud_rest)
+    )
     if not record("retreat", r, holding_robot, world_rest, line=_line_of(arm, q, r.q[-1]) if len(r.q) else None):
         return _done(out, t_all, "retreat")
     q_carry = r.q[-1]
@@ -400,7 +415,16 @@ def pick_and_place(problem: Problem, source: str = "primitives", ignore_object: 
     axis_tool = arm.frame_pose(q_grasp)[:3, :3].T @ target.pose[:3, 2]
     upright = () if ignore_object else (Orientation(axis_tool, (0, 0, 1), UPRIGHT, name="upright"),)
     out["carry_endpoints"] = [q_carry.tolist(), q_above.tolist()]
-    r = solve(q_carry, q_above, cloud_rest, robot=model, options=options, attached=carried, constraints=upright, **({"scene": Scene(world_rest)} if cloud_rest is None else {}))
+    r = solve(
+        q_carry,
+        q_above,
+        cloud_rest,
+        robot=model,
+        options=options,
+        attached=carried,
+        constraints=upright,
+        **({"scene": Scene(world_rest)} if cloud_rest is None else {}),
+    )
     ok = record("carry", r, holding_robot, world_rest, upright=axis_tool)
     if not ignore_object and source == "primitives":  # the same stage without the constraint: what it costs
         free = solve(q_carry, q_above, robot=model, options=options, attached=carried, scene=Scene(world_rest))
@@ -412,7 +436,9 @@ def pick_and_place(problem: Problem, source: str = "primitives", ignore_object: 
     T_place = arm.frame_pose(q_place)
     T_in = T_place.copy()
     T_in[2, 3] += lift
-    r = solve_cartesian(q_above, [T_in, T_place], robot=model, attached=carried, options=options, **plan_world(world_rest, cloud_rest))
+    r = solve_cartesian(
+        q_above, [T_in, T_place], robot=model, attached=carried, options=options, **plan_world(world_rest, cloud_rest)
+    )
     if not record("place", r, holding_robot, world_rest):
         return _done(out, t_all, "place")
     q_placed = r.q[-1]
@@ -421,7 +447,9 @@ def pick_and_place(problem: Problem, source: str = "primitives", ignore_object: 
     world_after = world_rest + [obj]
     cloud_after = None
     if cloud_rest is not None:
-        cloud_after = np.vstack([cloud_rest, obj.sample_surface(int(20000 * _area(obj)), np.random.default_rng(seed), "grid")])
+        cloud_after = np.vstack(
+            [cloud_rest, obj.sample_surface(int(20000 * _area(obj)), np.random.default_rng(seed), "grid")]
+        )
     T_back = arm.frame_pose(q_placed)
     T_back[:3, 3] -= out["place_line_m"] * into
     r = solve_cartesian(q_placed, [T_back], robot=model, options=options, **plan_world(world_after, cloud_after))
@@ -464,13 +492,16 @@ def _valid_goal(problem: Problem) -> bool:
 def summarise(rows: list[dict]) -> dict:
     """Per family and overall: whole-task and per-stage success, contacts among successes, worst upright and line
     errors, median times."""
+
     def stats(sel: list[dict]) -> dict:
         if not sel:
             return {}
         out = {"problems": len(sel), "task_success": float(np.mean([r["success"] for r in sel]))}
         ok = [r for r in sel if r["success"]]
         claimed = [r for r in sel if "failed_at" not in r or all(st["success"] for st in r["stages"].values())]
-        claimed = [r for r in claimed if len(r["stages"]) == len(STAGES) and all(st["success"] for st in r["stages"].values())]
+        claimed = [
+            r for r in claimed if len(r["stages"]) == len(STAGES) and all(st["success"] for st in r["stages"].values())
+        ]
         out["claimed_success"] = len(claimed)  # every stage's planner said success
         out["claimed_but_wrong"] = int(sum(not r["success"] for r in claimed))  # ... and the judge disagrees
         out["contacts_among_successes"] = int(sum(any(s.get("contact") for s in r["stages"].values()) for r in ok))
@@ -498,7 +529,14 @@ def summarise(rows: list[dict]) -> dict:
     by_family = {}
     for r in rows:
         by_family.setdefault(r["problem"].split("/")[0], []).append(r)
-    return {"families": {f: stats(v) for f, v in sorted(by_family.items())}, "all": stats(rows)}
+    tuned = [r for r in rows if int(r["problem"].split("/")[-1]) <= TUNED_ON]
+    held_out = [r for r in rows if int(r["problem"].split("/")[-1]) > TUNED_ON]
+    return {
+        "families": {f: stats(v) for f, v in sorted(by_family.items())},
+        "all": stats(rows),
+        f"tuned_on (0001-{TUNED_ON:04d})": stats(tuned),
+        f"held_out (from {TUNED_ON + 1:04d})": stats(held_out),
+    }
 
 
 def bench_manipulation(
@@ -531,24 +569,36 @@ def load_mbm_family_range(family: str, first: int, count: int) -> list[Problem]:
 
 def markdown_table(out: dict) -> str:
     """Per family and source: whole-task and stage success, contacts, errors and times, as a Markdown table."""
-    head = "| source | family | problems | task | approach | lift | retreat | carry | place | release | contacts | upright max | line max | median task s | carry / unconstrained |"
-    lines = [head, "|" + " --- |" * 15]
+    columns = ["source", "family", "problems", "task", *STAGES, "contacts", "claimed but wrong", "upright max"]
+    columns += ["line max", "median task s", "carry / unconstrained"]
+    lines = ["| " + " | ".join(columns) + " |", "|" + " --- |" * len(columns)]
     for key, block in out["rows"].items():
         summary = block["summary"]
-        for family, row in [*summary["families"].items(), ("all", summary["all"])]:
-            def pct(name):
-                v = row.get(name)
-                return "-" if v is None else f"{100 * v:.0f} %"
-
-            def num(name, fmt):
-                v = row.get(name)
-                return "-" if v is None else fmt.format(v)
-
-            lines.append(
-                f"| {key} | {family} | {row.get('problems', 0)} | {pct('task_success')} | "
-                + " | ".join(pct(f"{s}_success") for s in STAGES)
-                + f" | {row.get('contacts_among_successes', '-')} | {num('upright_error_max_deg', '{:.1f} deg')} | "
-                f"{num('line_max_mm', '{:.3f} mm')} / {num('line_max_deg', '{:.3f} deg')} | {num('task_time_median_s', '{:.2f}')} | "
-                f"{num('carry_time_ratio_median', '{:.2f}')} |"
-            )
+        splits = [(k, v) for k, v in summary.items() if k.startswith(("tuned_on", "held_out"))]
+        for family, row in [*summary["families"].items(), ("all", summary["all"]), *splits]:
+            lines.append("| " + " | ".join([key, family, *_cells(row)]) + " |")
     return "\n".join(lines)
+
+
+def _cells(row: dict) -> list[str]:
+    """The table's cells of one summary row (``summarise``)."""
+
+    def pct(name: str) -> str:
+        v = row.get(name)
+        return "-" if v is None else f"{100 * v:.0f} %"
+
+    def num(name: str, fmt: str) -> str:
+        v = row.get(name)
+        return "-" if v is None else fmt.format(v)
+
+    return [
+        str(row.get("problems", 0)),
+        pct("task_success"),
+        *[pct(f"{s}_success") for s in STAGES],
+        str(row.get("contacts_among_successes", "-")),
+        f"{row.get('claimed_but_wrong', '-')} of {row.get('claimed_success', '-')}",
+        num("upright_error_max_deg", "{:.1f} deg"),
+        f"{num('line_max_mm', '{:.3f} mm')} / {num('line_max_deg', '{:.3f} deg')}",
+        num("task_time_median_s", "{:.2f}"),
+        num("carry_time_ratio_median", "{:.2f}"),
+    ]

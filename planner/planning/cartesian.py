@@ -13,7 +13,7 @@ degree, by conservative advancement with the tool's Lipschitz bounds) between ev
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Literal, get_args
 
 import numpy as np
@@ -122,9 +122,7 @@ def _reach(robot, x: np.ndarray, T: np.ndarray, toward: np.ndarray | None = None
     return None
 
 
-def track(
-    robot, q0: np.ndarray, T_a: np.ndarray, T_b: np.ndarray, valid, settings: CartesianSettings, toward=None
-):
+def track(robot, q0: np.ndarray, T_a: np.ndarray, T_b: np.ndarray, valid, settings: CartesianSettings, toward=None):
     """((k, n) configurations, whether they reach T_b, why not): q0 and configurations along the tool line from T_a
     (q0's pose) to T_b, ending at T_b when it could be tracked all the way, else before the first place it could
     not: a step that needs more than ``jump`` rad (near a singularity) is halved, down to 1/32 of ``step``.
@@ -202,6 +200,12 @@ def line_part(
     ok, reason, clearance, curve, worst = certify_line(robot, checker, Q, line, constraints, timing)
     if not ok:
         return None, reason
+    peak = worst.get(line.name, [np.nan, np.nan])
+    worst = {
+        "line_mm": peak[0] * 1e3,
+        "line_deg": float(np.degrees(peak[1])),
+        **{k: v for k, v in worst.items() if k != line.name},
+    }
     trajectory = time_trajectory(robot, Q if curve is None else curve.polyline, curve, timing)
     return LinePart(Q if curve is None else curve.polyline, trajectory, clearance, 1.0, worst), ""
 
@@ -219,17 +223,19 @@ def _joint_q(model, goal, start, pointcloud, scene):
 def solve_cartesian(
     start,
     poses,
+    pointcloud=None,
     *,
+    step: float | None = None,
     robot="panda",
     scene=None,
-    pointcloud=None,
     attached=(),
     constraints=(),
     options=None,
     settings: CartesianSettings | None = None,
 ) -> PlanResult:
-    """A straight tool path from ``start`` (n,) through ``poses`` (each a ``Pose`` or 4x4 world-from-tool),
-    certified: no contact (held objects included) and the tool within ``settings``' tolerances of each line.
+    """A straight tool path from ``start`` (n,) through ``poses`` (each a ``Pose`` or 4x4 world-from-tool) among
+    ``pointcloud`` (N, 3) and/or ``scene``, certified: no contact (held objects included) and the tool within
+    ``settings``' tolerances of each line. ``step`` (m): the tracked targets' spacing (``settings.step``).
 
     ``success`` when the whole path was tracked and certified; otherwise status ``partial`` with the part that was
     (``info["fraction"]`` of the total tool length), or ``invalid_start``. The trajectory rests at each pose."""
@@ -240,6 +246,8 @@ def solve_cartesian(
 
     t0 = time.perf_counter()
     settings = settings or CartesianSettings()
+    if step is not None:
+        settings = replace(settings, step=validate.positive(step, "step", "m"))
     options = options or PlanOptions()
     model = robot if isinstance(robot, CollisionModel) else shared_model(robot)
     arm = model.robot
@@ -255,10 +263,14 @@ def solve_cartesian(
     info: dict = {"exact_checks": 0}
     cloud = validate.cloud(pointcloud, "pointcloud")
     cloud, radius, _, tree = _prepare_cloud(rob, cloud, start, options, info)
-    checker = PathChecker(rob, scene.obstacles if scene is not None else None, cloud, cloud_radius=radius, cloud_tree=tree)
+    checker = PathChecker(
+        rob, scene.obstacles if scene is not None else None, cloud, cloud_radius=radius, cloud_tree=tree
+    )
     failure = _endpoint_failure(rob, checker, start, start, radius, info, constraints)
     if failure:
-        return PlanResult.failure("invalid_start", failure[1], arm.joint_names, {"total": time.perf_counter() - t0}, info)
+        return PlanResult.failure(
+            "invalid_start", failure[1], arm.joint_names, {"total": time.perf_counter() - t0}, info
+        )
     parts, reason = [], ""
     total = sum(float(np.linalg.norm(b[:3, 3] - a[:3, 3])) for a, b in zip([arm.frame_pose(start)] + targets, targets))
     done, q = 0.0, start
@@ -347,7 +359,17 @@ def concatenate(parts: list[Trajectory]) -> Trajectory:
 
 
 def solve_with_lines(
-    start, goal, pointcloud=None, *, robot="panda", scene=None, options=None, attached=(), constraints=(), approach=None, retreat=None
+    start,
+    goal,
+    pointcloud=None,
+    *,
+    robot="panda",
+    scene=None,
+    options=None,
+    attached=(),
+    constraints=(),
+    approach=None,
+    retreat=None,
 ) -> PlanResult:
     """``solve`` whose first part is ``retreat`` and/or last part ``approach``: straight tool lines (certified as
     in ``solve_cartesian``) joined by an ordinary plan between their far ends."""
@@ -374,7 +396,9 @@ def solve_with_lines(
     info: dict = {"exact_checks": 0}
     cloud = validate.cloud(pointcloud, "pointcloud")
     prepared, radius, _, tree = _prepare_cloud(rob, cloud, start, options, info)
-    checker = PathChecker(rob, scene.obstacles if scene is not None else None, prepared, cloud_radius=radius, cloud_tree=tree)
+    checker = PathChecker(
+        rob, scene.obstacles if scene is not None else None, prepared, cloud_radius=radius, cloud_tree=tree
+    )
     failure = _endpoint_failure(rob, checker, start, q_goal, radius, info, constraints)
     if failure:
         return PlanResult.failure(*failure, arm.joint_names, {"total": time.perf_counter() - t0}, info)
@@ -387,7 +411,13 @@ def solve_with_lines(
         Q, complete, why = track(arm, start, T, T_out, checker.valid, settings)
         part, reason = line_part(arm, checker, Q, T, T_out, constraints, settings, options.timing)
         if part is None or not complete:
-            return PlanResult.failure("verification_failed", f"retreat: {reason or why}", arm.joint_names, {"total": time.perf_counter() - t0}, info)
+            return PlanResult.failure(
+                "verification_failed",
+                f"retreat: {reason or why}",
+                arm.joint_names,
+                {"total": time.perf_counter() - t0},
+                info,
+            )
         parts.append(("retreat", part))
         a = part.q[-1]
     tail = None
@@ -397,13 +427,23 @@ def solve_with_lines(
         T_pre[:3, 3] -= approach.offset(T)
         back, complete, why = track(arm, q_goal, T, T_pre, checker.valid, settings)
         if not complete:
-            return PlanResult.failure("verification_failed", f"approach: the line into the goal could not be tracked: {why}", arm.joint_names, {"total": time.perf_counter() - t0}, info)
+            return PlanResult.failure(
+                "verification_failed",
+                f"approach: the line into the goal could not be tracked: {why}",
+                arm.joint_names,
+                {"total": time.perf_counter() - t0},
+                info,
+            )
         part, reason = line_part(arm, checker, back[::-1], T_pre, T, constraints, settings, options.timing)
         if part is None:
-            return PlanResult.failure("verification_failed", f"approach: {reason}", arm.joint_names, {"total": time.perf_counter() - t0}, info)
+            return PlanResult.failure(
+                "verification_failed", f"approach: {reason}", arm.joint_names, {"total": time.perf_counter() - t0}, info
+            )
         tail = ("approach", part)
         b = part.q[0]
-    middle = solve(a, b, pointcloud, robot=model, scene=scene, options=options, attached=attached, constraints=constraints)
+    middle = solve(
+        a, b, pointcloud, robot=model, scene=scene, options=options, attached=attached, constraints=constraints
+    )
     info.update({f"middle_{k}": v for k, v in middle.info.items() if k in ("source", "seeds", "solves", "task_check")})
     if not middle.success:
         middle.info.update(info)
@@ -417,4 +457,3 @@ def solve_with_lines(
     result = _combined(arm, pieces, info, t0, "", True)
     result.timings.update({f"plan_{k}": v for k, v in middle.timings.items()})
     return result
-

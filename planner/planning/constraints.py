@@ -99,7 +99,8 @@ class Orientation:
         return _turns(robot)[None]
 
     def describe(self) -> str:
-        return f"{self.name} (tool {self.tool_axis.round(3).tolist()} within {np.degrees(self.tolerance):.1f} deg of world {self.world_axis.round(3).tolist()})"
+        tool, world = self.tool_axis.round(3).tolist(), self.world_axis.round(3).tolist()
+        return f"{self.name} (tool {tool} within {np.degrees(self.tolerance):.1f} deg of world {world})"
 
 
 @dataclass(frozen=True, eq=False)
@@ -114,7 +115,9 @@ class PositionBox:
         lower = validate.finite_array(self.lower, "PositionBox.lower", (3,))
         upper = validate.finite_array(self.upper, "PositionBox.upper", (3,))
         if np.any(upper <= lower):
-            raise InputError(f"PositionBox.upper must exceed lower on every axis; got {lower.tolist()}, {upper.tolist()}")
+            raise InputError(
+                f"PositionBox.upper must exceed lower on every axis; got {lower.tolist()}, {upper.tolist()}"
+            )
         object.__setattr__(self, "lower", lower)
         object.__setattr__(self, "upper", upper)
 
@@ -165,7 +168,9 @@ class Custom:
         lower = np.broadcast_to(np.asarray(self.lower, float), (m,)).copy()
         upper = np.broadcast_to(np.asarray(self.upper, float), (m,)).copy()
         if np.any(np.isnan(lower)) or np.any(np.isnan(upper)) or np.any(upper < lower):
-            raise InputError(f"Custom bounds must be numbers with lower <= upper for its {m} rows; got {lower}, {upper}")
+            raise InputError(
+                f"Custom bounds must be numbers with lower <= upper for its {m} rows; got {lower}, {upper}"
+            )
         object.__setattr__(self, "lower", lower)
         object.__setattr__(self, "upper", upper)
         object.__setattr__(self, "_m", m)
@@ -195,7 +200,9 @@ class Custom:
             w = np.full(robot.n, float(w))
         w = np.broadcast_to(w, (self._m, robot.n)) if w.ndim == 1 else w
         if w.shape != (self._m, robot.n) or np.any(~np.isfinite(w)) or np.any(w < 0):
-            raise InputError(f"Custom.lipschitz_bound must be >= 0 and shaped (), ({robot.n},) or ({self._m}, {robot.n})")
+            raise InputError(
+                f"Custom.lipschitz_bound must be >= 0 and shaped (), ({robot.n},) or ({self._m}, {robot.n})"
+            )
         return w
 
     def describe(self) -> str:
@@ -230,7 +237,8 @@ class Line:
         return np.vstack([tool_levers(robot), _turns(robot)])
 
     def describe(self) -> str:
-        return f"{self.name} (within {self.position_tolerance * 1e3:.1f} mm and {np.degrees(self.angle_tolerance):.1f} deg)"
+        mm, deg = self.position_tolerance * 1e3, np.degrees(self.angle_tolerance)
+        return f"{self.name} (within {mm:.1f} mm and {deg:.1f} deg)"
 
 
 def _tolerance(value, name: str, unit: str, upper: float = np.inf) -> None:
@@ -253,7 +261,7 @@ def as_constraints(value) -> tuple:
 @dataclass
 class ConstraintCheck:
     ok: bool
-    worst: dict  # constraint name -> largest value / bound ratio seen (<= 1 inside)
+    worst: dict  # constraint name -> the largest value of each row at the samples (rad, m, the fn's units)
     reason: str = ""
     position: float | None = None  # where it fails, in waypoint units of the checked polyline
     certified: bool = True  # False when a Custom's bound was estimated (sampled, not certified)
@@ -263,7 +271,7 @@ class ConstraintCheck:
 def check_path(robot, constraints, path: np.ndarray, joint_bounds: np.ndarray | None = None) -> ConstraintCheck:
     """Whether every constraint holds everywhere on the polyline ``path`` (M, n), and on any curve that strays at
     most ``joint_bounds`` (M - 1, n) rad per joint from its chords: conservative advancement on each value with
-    its Lipschitz bound (module docstring). The worst value seen, as a share of its tolerance, per constraint."""
+    its Lipschitz bound (module docstring). ``worst``: each constraint's largest values at the samples it checked."""
     path = np.asarray(path, float)
     out = ConstraintCheck(True, {})
     if not constraints:
@@ -275,7 +283,7 @@ def check_path(robot, constraints, path: np.ndarray, joint_bounds: np.ndarray | 
             J = ca.Function("J", [q := ca.MX.sym("q", robot.n)], [ca.jacobian(c.fn(q), q)])
             W = 2.0 * np.max([np.abs(np.asarray(J(p))) for p in path], axis=0)
             out.certified = False
-        worst = -np.inf
+        worst = np.full(len(lower), -np.inf)
         for seg in range(max(len(path) - 1, 1)):
             qa = path[seg]
             qb = path[seg + 1] if len(path) > 1 else qa
@@ -287,14 +295,13 @@ def check_path(robot, constraints, path: np.ndarray, joint_bounds: np.ndarray | 
                 v = c.value(robot, qa + s * dq)
                 out.checks += 1
                 room = np.minimum(upper - v, v - lower) - extra  # (m,) how far from a bound, less the curve's
-                scale = np.where(np.isfinite(upper), np.abs(upper), 1.0)
-                worst = max(worst, float(np.max(np.where(np.isfinite(upper), v / np.maximum(scale, 1e-12), -np.inf))))
+                worst = np.maximum(worst, v)
                 if np.any(room <= 0):
                     i = int(np.argmin(room))
                     out.ok = False
                     out.position = seg + s
                     out.reason = f"{c.describe()} violated on segment {seg} at s={s:.3f}: value {v[i]:.5g}"
-                    out.worst[c.name] = worst
+                    out.worst[c.name] = worst.tolist()
                     return out
                 with np.errstate(divide="ignore"):
                     step = float(np.min(np.where(L > 0, room / L, np.inf)))
@@ -305,7 +312,7 @@ def check_path(robot, constraints, path: np.ndarray, joint_bounds: np.ndarray | 
                 out.ok, out.position = False, seg + s
                 out.reason = f"{c.describe()} too close to its bound to certify segment {seg}"
                 return out
-        out.worst[c.name] = worst
+        out.worst[c.name] = worst.tolist()
     return out
 
 

@@ -9,12 +9,12 @@ from typing import get_args
 import numpy as np
 
 from .. import validate
-from ..errors import InputError
 from ..cache import Cache
+from ..errors import InputError
 from ..learned.model import CollisionModel, shared_model, warn_if_no_selfcollision
+from ..robot.held import with_held
 from ..world.cloud import estimate_radius, filter_robot, point_tree, voxel_downsample, within_reach
 from ..world.scene import Scene, as_scene, surface_area
-from ..robot.held import with_held
 from .constraints import as_constraints, check_path, project_path
 from .held import HeldBodies
 from .result import PlanResult, path_cost
@@ -322,7 +322,9 @@ class _Attempts:
         """The straight line if it verifies (first attempt), else an OMPL path; None when OMPL found none."""
         options, t0 = self.options, time.perf_counter()
         straight = np.vstack([self.start, self.goal])
-        tool_line = self.tool_line() if attempt == 0 and options.tool_line_seed and self.task.held_or_constrained else None
+        tool_line = (
+            self.tool_line() if attempt == 0 and options.tool_line_seed and self.task.held_or_constrained else None
+        )
         if attempt == 0 and self.line_valid() and self.checker.verify(straight).ok and self._task_ok(straight):
             raw = straight
             self.info["straight_line"] = True

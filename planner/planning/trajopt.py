@@ -391,12 +391,19 @@ class TrajectoryOptimiser:
         poses = self.kin.batch_kinematics(configs)[0]
         K = self.robot.K
         if len(self.cloud):
-            loc, body, point, d = body_networks(self.model).near_pairs(poses[:, :K], self.cloud, self._cutoff, self._tree)
+            loc, body, point, d = body_networks(self.model).near_pairs(
+                poses[:, :K], self.cloud, self._cutoff, self._tree
+            )
         else:
             loc, body, point, d = np.zeros(0, int), np.zeros(0, int), np.zeros(0, int), np.zeros(0)
         if self.held is not None:
-            extra = [self.held.near_cloud(poses, self.cloud, self._cutoff, self._tree), self.held.near_self(poses, self._cutoff)]
-            loc, body, point, d = (np.concatenate([a, *[e[i] for e in extra]]) for i, a in enumerate((loc, body, point, d)))
+            extra = [
+                self.held.near_cloud(poses, self.cloud, self._cutoff, self._tree),
+                self.held.near_self(poses, self._cutoff),
+            ]
+            loc, body, point, d = (
+                np.concatenate([a, *[e[i] for e in extra]]) for i, a in enumerate((loc, body, point, d))
+            )
         np.minimum.at(self.last_min, loc, d)
         worst = float(np.max(eps[loc] - d, initial=0.0))
         near = np.flatnonzero(d < eps[loc] + s.margin)
@@ -603,7 +610,9 @@ class TrajectoryOptimiser:
             worst = float(np.max(eps - self.last_min, initial=0.0))
         current_worst, current_verdict = worst, verdict
         tol = s.shortfall  # m
-        feasible = worst <= tol and not verdict and self.task_violation(Q0) <= TASK_TOLERANCE  # the current trajectory keeps the clearance and the verdicts
+        feasible = (
+            worst <= tol and not verdict and self.task_violation(Q0) <= TASK_TOLERANCE
+        )  # the current trajectory keeps the clearance and the verdicts
         history, best_cost = [Q0] if feasible else [], np.inf  # accepted, learned-feasible trajectories
         for _ in range(s.refresh):
             rounds += 1

@@ -79,7 +79,13 @@ def with_held(robot: Robot, held: Sequence[HeldShape]) -> Robot:
         T = np.asarray(item.T_link_object, dtype=float)
         placement = link_frame.placement * pin.SE3(T[:3, :3].copy(), T[:3, 3].copy())
         frame_id = out.model.addFrame(
-            pin.Frame(f"held_{item.name}", link_frame.parentJoint, out.model.getFrameId(link), placement, pin.FrameType.OP_FRAME)
+            pin.Frame(
+                f"held_{item.name}",
+                link_frame.parentJoint,
+                out.model.getFrameId(link),
+                placement,
+                pin.FrameType.OP_FRAME,
+            )
         )
         geom = pin.GeometryObject(f"held_{item.name}", link_frame.parentJoint, frame_id, placement, item.coal_shape())
         out.collision_model.addGeometryObject(geom)

@@ -628,9 +628,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="an object held the whole way, e.g. box:0.05,0.05,0.1@panda_hand or cylinder:0.12,0.03 (at the tool point "
         "unless +X,Y,Z in the link frame is given) or mesh:cup.stl; repeatable",
     )
-    pl.add_argument("--upright", type=float, metavar="DEG", help="keep the tool axis that points up at the start within DEG of up")
+    pl.add_argument(
+        "--upright", type=float, metavar="DEG", help="keep the tool axis that points up at the start within DEG of up"
+    )
     pl.add_argument("--approach", type=float, metavar="M", help="the last M metres a straight line along the tool z")
-    pl.add_argument("--retreat", type=float, metavar="M", help="the first M metres a straight line back along the tool -z")
+    pl.add_argument(
+        "--retreat", type=float, metavar="M", help="the first M metres a straight line back along the tool -z"
+    )
     pl.add_argument("--index", type=int, help="only this problem of the file (0 to its count - 1)")
     pl.add_argument(
         "--robot", help="default: the robot the problem file names (panda for MotionBenchMaker and clouds); must match"
@@ -719,7 +723,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--sensing", default="spheres,samples,camera", help="reactive: comma-separated, from spheres, samples, camera"
     )
     b.add_argument("--plot", help="reactive: the distance / pose-error figure (.png; default beside --json)")
-    b.add_argument("--first", type=int, default=0, help="cloud, manipulation: index of the first MBM problem per family")
+    b.add_argument(
+        "--first", type=int, default=0, help="cloud, manipulation: index of the first MBM problem per family"
+    )
     b.add_argument(
         "--sources",
         default=CLOUD_SOURCES,

@@ -63,7 +63,9 @@ class Attached:
         object.__setattr__(self, "shape", shape)
         T = validate.finite_array(self.T_link_object, "Attached.T_link_object", (4, 4))
         R = T[:3, :3]
-        if not (np.allclose(R.T @ R, np.eye(3), atol=1e-6) and np.linalg.det(R) > 0 and np.allclose(T[3], [0, 0, 0, 1])):
+        if not (
+            np.allclose(R.T @ R, np.eye(3), atol=1e-6) and np.linalg.det(R) > 0 and np.allclose(T[3], [0, 0, 0, 1])
+        ):
             raise InputError("Attached.T_link_object must be a rigid transform (a rotation and a translation)")
         object.__setattr__(self, "T_link_object", T)
         if not isinstance(self.name, str) or not self.name:
