@@ -119,3 +119,27 @@ def test_train_an_arm_from_its_urdf_and_srdf(tmp_path):
     assert meta["robot"] == "z1" and "gripperStator" in meta["bodies"]
     bad = run("train", "sdf", "--robot", "panda", "--srdf", str(robots / "srdf" / "z1.srdf"))
     assert bad.returncode == 2 and "--srdf is for a --robot given as a URDF path" in bad.stderr
+
+
+def test_plan_holding_an_object_with_a_straight_approach(tmp_path):
+    out = run(
+        "plan",
+        "problems/simple.yaml",
+        "--index",
+        "0",
+        "--attach",
+        "box:0.04,0.04,0.08",
+        "--approach",
+        "0.05",
+        "--out",
+        str(tmp_path / "held.json"),
+    )
+    assert out.returncode == 0, out.stdout + out.stderr
+    plan = json.loads((tmp_path / "held.json").read_text())
+    assert plan["success"] and plan["info"]["attached"][0]["shape"] == {"kind": "box", "size": [0.04, 0.04, 0.08]}
+    assert plan["info"]["stages"] == ["plan", "approach"] and len(plan["info"]["attached"][0]["T_link_object"]) == 4
+    out = run("plan", "problems/simple.yaml", "--index", "0", "--upright", "30", "--out", str(tmp_path / "u.json"))
+    assert out.returncode == 1 and "invalid_goal" in out.stdout and "upright" in out.stdout  # its goal tilts 35 deg
+    for bad, says in (("box:0.04,-1,0.08", "positive sizes"), ("box:0.04@panda_link99", "one of the robot's bodies")):
+        out = run("plan", "problems/simple.yaml", "--index", "0", "--attach", bad, "--out", str(tmp_path / "x.json"))
+        assert out.returncode == 2 and says in out.stderr and "Traceback" not in out.stderr

@@ -252,3 +252,23 @@ def test_attach_from_scene_takes_the_object_out_and_names_its_support(panda):
     assert np.allclose(T_world_object, can.pose, atol=1e-9)
     with pytest.raises(planner.InputError, match="no obstacle named"):
         planner.attach_from_scene(Scene([can]), "cup", q, robot=panda)
+
+
+def test_the_exported_plan_names_the_held_object_and_the_viewer_draws_it(model, tmp_path):
+    from planner.tools.viewer import holding_robot
+
+    goal = READY.copy()
+    goal[0] += 0.5
+    r = planner.solve(READY, goal, robot=model, attached=[_box(model)])
+    assert r.success, r.message
+    r.save(tmp_path / "plan.json")
+    loaded = planner.PlanResult.load(tmp_path / "plan.json")
+    entry = loaded.info["attached"][0]
+    assert entry["name"] == "box" and entry["link"] == "panda_hand" and entry["shape"]["kind"] == "box"
+    drawn = holding_robot(model.robot, loaded.info["attached"])
+    assert drawn.bodies[-1] == "box" and drawn.K == model.robot.K + 1
+    T = drawn.body_poses(goal)[-1]
+    expected = model.robot.frame_pose(goal, "panda_hand") @ _box(model).T_link_object
+    assert np.allclose(T, expected, atol=1e-9)
+    png = planner.render_png(drawn, goal, path=tmp_path / "held.png")  # the object drawn on its link
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and (tmp_path / "held.png").stat().st_size > 10_000

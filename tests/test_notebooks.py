@@ -36,6 +36,7 @@ def test_one_walkthrough_per_capability():
         "04_pointcloud",
         "05_reactive",
         "06_pose_goals_and_new_robot",
+        "07_pick_and_place",
     ]
 
 

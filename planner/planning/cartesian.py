@@ -261,6 +261,8 @@ def solve_cartesian(
     rob = holding(arm, as_attached(attached))
     scene = as_scene(scene)
     info: dict = {"exact_checks": 0}
+    if rob.held:
+        info["attached"] = [a.describe(arm) for a in rob.held]
     cloud = validate.cloud(pointcloud, "pointcloud")
     cloud, radius, _, tree = _prepare_cloud(rob, cloud, start, options, info)
     checker = PathChecker(
@@ -394,6 +396,10 @@ def solve_with_lines(
     attached, constraints = as_attached(attached), as_constraints(constraints)
     rob = holding(arm, attached)
     info: dict = {"exact_checks": 0}
+    if attached:
+        info["attached"] = [a.describe(arm) for a in attached]
+    if constraints:
+        info["constraints"] = [c.describe() for c in constraints]
     cloud = validate.cloud(pointcloud, "pointcloud")
     prepared, radius, _, tree = _prepare_cloud(rob, cloud, start, options, info)
     checker = PathChecker(

@@ -219,7 +219,7 @@ def _solve_joint(
     )
     attempts = _Attempts(model, checker, start, goal, learned_cloud, scene, options, radius, info, t_start, task)
     if task.attached:
-        info["attached"] = [a.describe() for a in task.attached]
+        info["attached"] = [a.describe(model.robot) for a in task.attached]
     if task.constraints:
         info["constraints"] = [c.describe() for c in task.constraints]
     failure = _endpoint_failure(rob, checker, start, goal, radius, info, task.constraints)

@@ -341,6 +341,16 @@ def robot_for_joints(joint_names: Sequence[str]) -> Robot:
     raise InputError(f"no known robot has joints {list(joint_names)}; known robots: {sorted(ROBOTS)}")
 
 
+def holding_robot(robot: Robot, attached: Sequence[dict] | None) -> Robot:
+    """``robot`` holding the objects a plan describes (``info["attached"]``); ``robot`` itself when there are none."""
+    if not attached:
+        return robot
+    from ..planning.solver import holding
+    from ..world.attached import Attached
+
+    return holding(robot, tuple(Attached.from_description(d) for d in attached))
+
+
 def view_cli(
     plan_path: str | Path,
     scene_path: str | Path | None = None,
@@ -355,8 +365,9 @@ def view_cli(
     from ..world.scene import load_scene
 
     plan = _read_plan(plan_path)
-    robot = robot_for_joints(plan.joint_names)
-    plan = _plan(plan, robot)
+    arm = robot_for_joints(plan.joint_names)
+    plan = _plan(plan, arm)
+    robot = holding_robot(arm, plan.info.get("attached"))  # the plan's held objects drawn on their links
     scene = load_scene(scene_path) if scene_path is not None else None
     pointcloud = scene.pointcloud() if scene is not None and scene.obstacles else None
     if cloud_path is not None:
@@ -366,7 +377,7 @@ def view_cli(
     model = None
     if pointcloud is not None:
         try:
-            model = load_model(robot)
+            model = load_model(arm)
         except ModelError as exc:
             print(f"no learned model, the cloud is drawn uncoloured: {exc}")
     if png is not None:

@@ -159,8 +159,27 @@ class Attached:
             return Obstacle(self.shape.kind, self.shape.size, np.asarray(T_world_object, float), self.name)
         return None
 
-    def describe(self) -> dict:
-        """The object for an exported plan: its name, shape, link and pose in the link (row-major 4x4)."""
+    @classmethod
+    def from_description(cls, data: dict) -> Attached:
+        """The object ``describe`` wrote (an exported plan's ``info["attached"]`` entry); an ``InputError`` when the
+        entry is not one."""
+        try:
+            shape = data["shape"]
+            kind = shape["kind"]
+            source = shape["mesh"] if kind == "mesh" else (kind, tuple(shape["size"]))
+            return cls(
+                source,
+                data.get("link"),
+                np.asarray(data["T_link_object"], float),
+                name=data.get("name", "object"),
+                allowed=tuple(data.get("allowed", ())),
+            )
+        except (KeyError, TypeError, ValueError) as exc:
+            raise InputError(f"not a held object's description (name, shape, link, T_link_object): {exc}") from exc
+
+    def describe(self, robot=None) -> dict:
+        """The object for an exported plan: its name, shape, link (resolved on ``robot`` when the default) and pose
+        in the link (row-major 4x4)."""
         shape = {"kind": self.kind}
         if isinstance(self.shape, Obstacle):
             shape["size"] = list(self.shape.size)
@@ -169,7 +188,7 @@ class Attached:
         return {
             "name": self.name,
             "shape": shape,
-            "link": self.link,
+            "link": self.link if robot is None or self.link else _default_link(robot),
             "T_link_object": self.T_link_object.tolist(),
             "allowed": list(self.allowed),
         }
@@ -275,3 +294,9 @@ def _touching(a: Obstacle, b: Obstacle, margin: float = 1e-4) -> bool:
     Ta = coal.Transform3s(a.pose[:3, :3], a.pose[:3, 3])
     Tb = coal.Transform3s(b.pose[:3, :3], b.pose[:3, 3])
     return coal.distance(a.coal_shape(), Ta, b.coal_shape(), Tb, request, result) <= margin
+
+
+def _default_link(robot) -> str:
+    from ..robot.held import holding_link
+
+    return holding_link(robot, None)
