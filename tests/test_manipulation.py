@@ -272,3 +272,40 @@ def test_the_exported_plan_names_the_held_object_and_the_viewer_draws_it(model, 
     assert np.allclose(T, expected, atol=1e-9)
     png = planner.render_png(drawn, goal, path=tmp_path / "held.png")  # the object drawn on its link
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and (tmp_path / "held.png").stat().st_size > 10_000
+
+
+def test_a_held_mesh_is_exact_and_its_points_leave_the_cloud(model, tmp_path):
+    import trimesh
+
+    path = tmp_path / "block.stl"
+    trimesh.creation.box(extents=(0.05, 0.05, 0.12)).export(path)
+    mesh_box = planner.Attached(str(path), "panda_hand", _box(model).T_link_object, name="box")
+    p = np.random.default_rng(0).uniform(-0.1, 0.1, (200, 3))
+    d_mesh, g_mesh = mesh_box.signed_distance(p)
+    d_box, g_box = _box(model).signed_distance(p)
+    assert np.allclose(d_mesh, d_box, atol=1e-9)  # libigl on the mesh = the analytic box
+    outside = d_box > 1e-3
+    assert np.allclose(g_mesh[outside], g_box[outside], atol=1e-6)
+    # the cloud the cameras see includes the held block: solve's self filter removes it at the start
+    arm = model.robot
+    T = arm.frame_pose(READY, "panda_hand") @ mesh_box.T_link_object
+    on_block = Obstacle("box", (0.05, 0.05, 0.12), T).sample_surface(300, np.random.default_rng(1), "grid")
+    far = np.array([[0.6, 0.4, 0.2], [0.6, -0.4, 0.2]])
+    goal = READY.copy()
+    goal[0] += 0.4
+    r = planner.solve(READY, goal, np.vstack([on_block, far]), robot=model, attached=[mesh_box])
+    assert r.success, r.message
+    assert r.info["self_filter_removed"] == len(on_block)
+
+
+def test_attach_from_a_cloud_region(panda):
+    tool = panda.frame_pose(READY)
+    rng = np.random.default_rng(0)
+    can = Obstacle("cylinder", (0.12, 0.03), tool).sample_surface(400, rng, "grid")
+    wall = np.c_[rng.uniform(0.5, 0.7, 300), rng.uniform(-0.2, 0.2, 300), np.full(300, 0.1)]
+    region = (tool[:3, 3] - 0.08, tool[:3, 3] + 0.08)
+    held, rest = planner.attach_from_scene(np.vstack([can, wall]), region, READY, robot=panda)
+    assert len(rest) == len(wall) and held.kind == "box"
+    assert np.allclose(sorted(held.shape.size), [0.06, 0.06, 0.12], atol=0.01)  # the box bounding the points
+    with pytest.raises(planner.InputError, match="no cloud point"):
+        planner.attach_from_scene(wall, region, READY, robot=panda)
