@@ -292,7 +292,9 @@ def _line_of(arm, q_from, q_to):
     return Ta[:3, 3], d / max(np.linalg.norm(d), 1e-12), Ta[:3, :3]
 
 
-def pick_and_place(problem: Problem, source: str = "primitives", ignore_object: bool = False, seed: int = 0) -> dict:
+def pick_and_place(
+    problem: Problem, source: str = "primitives", ignore_object: bool = False, seed: int = 0, options=None
+) -> dict:
     """The whole sequence on one problem (module docstring): per stage success, status, time and the judge's
     verdict; ``ignore_object``: plan the held stages as if the hand were empty (what a user had before)."""
     from .cloud import rig_cloud
@@ -303,7 +305,7 @@ def pick_and_place(problem: Problem, source: str = "primitives", ignore_object: 
     world = list(problem.scene.obstacles)
     name = grasp_target(problem, arm)
     target = next(o for o in world if o.name == name)
-    options = PlanOptions()
+    options = options or PlanOptions()
     cloud = None
     if source == "rig":
         from ..world.cloud import filter_robot

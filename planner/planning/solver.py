@@ -71,6 +71,7 @@ class PlanOptions:
     cloud_seed_simplifier: Simplifier = "full"  # the seed's simplifier with a cloud (``SeedSettings.simplifier``
     # without one): the shortcut one's straight runs between corners hug the surfaces, and a rig's path on box_panda
     # 0002 came within 0.1 mm of a face no camera saw, where the smoothed one keeps clear
+    project_seed: bool = True  # with task constraints, each seed is projected onto their rows (``project_path``)
     tool_line_seed: bool = True  # with a held object or a task constraint, the first seed tried is the tool's straight
     # line from start to goal (``_Attempts.tool_line``), before OMPL
     self_filter: bool = True  # remove the cloud points on the robot at the start configuration
@@ -356,7 +357,7 @@ class _Attempts:
                 raw = self.through_retreats(
                     self.restarts(out_of_start[-1], out_of_goal[-1], seed_settings, tried or same)
                 )
-        if raw is not None and self.task.constraints:  # onto the constraints' rows, state by state
+        if raw is not None and self.task.constraints and options.project_seed:  # onto the rows, state by state
             projected = project_path(self.robot, self.task.constraints, raw)
             self.info["seed_projected"] = projected is not None
             raw = raw if projected is None else projected

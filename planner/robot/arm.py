@@ -399,12 +399,17 @@ def object_part(geom: pin.GeometryObject) -> Part:
         faces = np.array([[t[0], t[1], t[2]] for t in triangles], dtype=np.int64).reshape(-1, 3)
         return vertices, faces
     if kind == "Box":
-        corners = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=np.float64)
-        faces = [[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1]]
-        faces += [[2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]]
-        return corners * np.asarray(shape.halfSide, dtype=np.float64), np.array(faces, dtype=np.int64)
+        return box_part(np.asarray(shape.halfSide, dtype=np.float64))
     mesh = object_mesh(geom)
     return np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int64)
+
+
+def box_part(half: np.ndarray) -> Part:
+    """(vertices, faces) of a box of half extents ``half`` (3,) about the origin: 8 corners, 12 outward triangles."""
+    corners = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=np.float64)
+    faces = [[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1]]
+    faces += [[2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]]
+    return corners * half, np.array(faces, dtype=np.int64)
 
 
 def object_mesh(geom: pin.GeometryObject) -> trimesh.Trimesh:

@@ -115,16 +115,7 @@ class Attached:
         """(vertices, faces) in the object frame: the mesh, or the primitive tessellated (vertices on its surface)."""
         if isinstance(self.shape, Path):
             return self.mesh_arrays
-        import trimesh
-
-        kind, size = self.shape.kind, self.shape.size
-        if kind == "box":
-            m = trimesh.creation.box(extents=size)
-        elif kind == "sphere":
-            m = trimesh.creation.icosphere(subdivisions=3, radius=size[0])
-        else:
-            m = trimesh.creation.cylinder(radius=size[1], height=size[0], sections=48)
-        return np.asarray(m.vertices, dtype=np.float64), np.asarray(m.faces, dtype=np.int64)
+        return tessellate(self.shape.kind, self.shape.size)
 
     def signed_distance(self, p_object: np.ndarray, grad: bool = True):
         """(m,) exact signed distance (m, negative inside) of object-frame points (m, 3) and, if ``grad``, its
@@ -192,6 +183,46 @@ class Attached:
             "T_link_object": self.T_link_object.tolist(),
             "allowed": list(self.allowed),
         }
+
+
+def tessellate(kind: str, size, sections: int = 48) -> tuple[np.ndarray, np.ndarray]:
+    """(vertices, faces) of a primitive (``Obstacle`` sizes), vertices on its surface, faces outward: a box's 12
+    triangles; a cylinder of ``sections`` sides; a sphere of ``sections`` longitudes and half as many latitudes.
+    Plain NumPy: planning does not import trimesh (0.3 s of a fresh process)."""
+    if kind == "box":
+        from ..robot.arm import box_part
+
+        return box_part(0.5 * np.asarray(size, float))
+    a = 2 * np.pi * np.arange(sections) / sections
+    ring = np.c_[np.cos(a), np.sin(a)]
+    i = np.arange(sections)
+    j = (i + 1) % sections
+    if kind == "cylinder":
+        h, r = 0.5 * size[0], size[1]
+        V = np.vstack(
+            [np.c_[r * ring, np.full(sections, -h)], np.c_[r * ring, np.full(sections, h)], [[0, 0, -h], [0, 0, h]]]
+        )
+        bottom, top = 2 * sections, 2 * sections + 1
+        F = np.vstack([np.c_[i, j, sections + j], np.c_[i, sections + j, sections + i]])  # the side
+        F = np.vstack(
+            [F, np.c_[np.full(sections, bottom), j, i], np.c_[np.full(sections, top), sections + i, sections + j]]
+        )
+        return V, F.astype(np.int64)
+    r, rows = size[0], sections // 2
+    polar = np.pi * np.arange(1, rows) / rows
+    V = (
+        [[0, 0, r]]
+        + [[r * np.sin(t) * c, r * np.sin(t) * s_, r * np.cos(t)] for t in polar for c, s_ in ring]
+        + [[0, 0, -r]]
+    )
+    V = np.asarray(V, float)
+    F = [np.c_[np.zeros(sections, int), 1 + i, 1 + j]]
+    for k in range(rows - 2):
+        a0, a1 = 1 + k * sections, 1 + (k + 1) * sections
+        F += [np.c_[a0 + i, a1 + i, a1 + j], np.c_[a0 + i, a1 + j, a0 + j]]
+    last, south = 1 + (rows - 2) * sections, len(V) - 1
+    F.append(np.c_[last + i, np.full(sections, south), last + j])
+    return V, np.vstack(F).astype(np.int64)
 
 
 def primitive_distance(kind: str, size, p: np.ndarray, grad: bool = True):
