@@ -220,6 +220,25 @@ def _joint_q(model, goal, start, pointcloud, scene):
     return validate.configuration(goal, model.robot.n, "goal")
 
 
+def judged_world(arm, attached: tuple, constraints: tuple, scene, pointcloud, start, goal, options):
+    """(the exact checker of the arm holding ``attached`` among the scene and the prepared cloud, the info dict
+    begun, the endpoints' (status, message) failure or None): what both straight-move entry points start from."""
+    from ..world.scene import as_scene
+    from .solver import _endpoint_failure, _prepare_cloud, holding
+
+    scene = as_scene(scene)
+    rob = holding(arm, attached)
+    info: dict = {"exact_checks": 0}
+    if attached:
+        info["attached"] = [a.describe(arm) for a in attached]
+    if constraints:
+        info["constraints"] = [c.describe() for c in constraints]
+    cloud, radius, _, tree = _prepare_cloud(rob, validate.cloud(pointcloud, "pointcloud"), start, options, info)
+    obstacles = scene.obstacles if scene is not None else None
+    checker = PathChecker(rob, obstacles, cloud, cloud_radius=radius, cloud_tree=tree)
+    return checker, info, _endpoint_failure(rob, checker, start, goal, radius, info, constraints)
+
+
 def solve_cartesian(
     start,
     poses,
@@ -240,9 +259,8 @@ def solve_cartesian(
     ``success`` when the whole path was tracked and certified; otherwise status ``partial`` with the part that was
     (``info["fraction"]`` of the total tool length), or ``invalid_start``. The trajectory rests at each pose."""
     from ..learned.model import CollisionModel, shared_model
-    from ..world.scene import as_scene
     from .ik import as_pose
-    from .solver import PlanOptions, _endpoint_failure, _prepare_cloud, as_attached, holding
+    from .solver import PlanOptions, as_attached
 
     t0 = time.perf_counter()
     settings = settings or CartesianSettings()
@@ -258,17 +276,9 @@ def solve_cartesian(
     if not targets:
         raise InputError("solve_cartesian needs at least one pose")
     constraints = as_constraints(constraints)
-    rob = holding(arm, as_attached(attached))
-    scene = as_scene(scene)
-    info: dict = {"exact_checks": 0}
-    if rob.held:
-        info["attached"] = [a.describe(arm) for a in rob.held]
-    cloud = validate.cloud(pointcloud, "pointcloud")
-    cloud, radius, _, tree = _prepare_cloud(rob, cloud, start, options, info)
-    checker = PathChecker(
-        rob, scene.obstacles if scene is not None else None, cloud, cloud_radius=radius, cloud_tree=tree
+    checker, info, failure = judged_world(
+        arm, as_attached(attached), constraints, scene, pointcloud, start, start, options
     )
-    failure = _endpoint_failure(rob, checker, start, start, radius, info, constraints)
     if failure:
         return PlanResult.failure(
             "invalid_start", failure[1], arm.joint_names, {"total": time.perf_counter() - t0}, info
@@ -377,7 +387,7 @@ def solve_with_lines(
     in ``solve_cartesian``) joined by an ordinary plan between their far ends."""
     from ..learned.model import CollisionModel, shared_model
     from ..world.scene import as_scene
-    from .solver import PlanOptions, _endpoint_failure, _prepare_cloud, as_attached, holding, solve
+    from .solver import PlanOptions, as_attached, solve
 
     t0 = time.perf_counter()
     settings = CartesianSettings()
@@ -394,18 +404,7 @@ def solve_with_lines(
     if q_goal is None:
         return PlanResult.failure("ik_failed", "no verified IK solution for the goal pose", arm.joint_names)
     attached, constraints = as_attached(attached), as_constraints(constraints)
-    rob = holding(arm, attached)
-    info: dict = {"exact_checks": 0}
-    if attached:
-        info["attached"] = [a.describe(arm) for a in attached]
-    if constraints:
-        info["constraints"] = [c.describe() for c in constraints]
-    cloud = validate.cloud(pointcloud, "pointcloud")
-    prepared, radius, _, tree = _prepare_cloud(rob, cloud, start, options, info)
-    checker = PathChecker(
-        rob, scene.obstacles if scene is not None else None, prepared, cloud_radius=radius, cloud_tree=tree
-    )
-    failure = _endpoint_failure(rob, checker, start, q_goal, radius, info, constraints)
+    checker, info, failure = judged_world(arm, attached, constraints, scene, pointcloud, start, q_goal, options)
     if failure:
         return PlanResult.failure(*failure, arm.joint_names, {"total": time.perf_counter() - t0}, info)
     parts: list = []

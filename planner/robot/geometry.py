@@ -35,10 +35,15 @@ def _obb_tree(shape):
     vertices = np.asarray(shape.vertices(), dtype=np.float64)
     triangles = [shape.tri_indices(i) for i in range(shape.num_tris)]
     triangles = np.array([[t[0], t[1], t[2]] for t in triangles], dtype=np.int64).reshape(-1, 3)
-    tree = coal.BVHModelOBB()
-    tree.beginModel(len(triangles), len(vertices))
-    tree.addVertices(vertices)
-    tree.addTriangles(triangles)
+    return bvh_of(vertices, triangles, coal.BVHModelOBB)
+
+
+def bvh_of(vertices: np.ndarray, faces: np.ndarray, kind=coal.BVHModelOBBRSS):
+    """A coal BVH of ``kind`` over the triangles (vertices (V, 3), faces (F, 3))."""
+    tree = kind()
+    tree.beginModel(len(faces), len(vertices))
+    tree.addVertices(np.asarray(vertices, dtype=np.float64))
+    tree.addTriangles(np.asarray(faces, dtype=np.int64))
     tree.endModel()
     return tree
 

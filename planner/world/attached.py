@@ -103,13 +103,9 @@ class Attached:
         """The exact geometry: coal's primitive, or the mesh as an OBBRSS tree."""
         if isinstance(self.shape, Obstacle):
             return self.shape.coal_shape()
-        V, F = self.mesh_arrays
-        bvh = coal.BVHModelOBBRSS()
-        bvh.beginModel(len(F), len(V))
-        bvh.addVertices(V)
-        bvh.addTriangles(F)
-        bvh.endModel()
-        return bvh
+        from ..robot.geometry import bvh_of
+
+        return bvh_of(*self.mesh_arrays)
 
     def part(self) -> tuple[np.ndarray, np.ndarray]:
         """(vertices, faces) in the object frame: the mesh, or the primitive tessellated (vertices on its surface)."""
