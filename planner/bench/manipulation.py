@@ -34,9 +34,9 @@ import numpy as np
 
 from .. import parallel
 from ..learned.model import shared_model
-from ..planning.cartesian import Approach, CartesianSettings, solve_cartesian, track
+from ..planning.cartesian import Approach, CartesianSettings, solve_cartesian, track_line
 from ..planning.constraints import Orientation
-from ..planning.ik import forget_solutions, ik
+from ..planning.ik import IKSettings, forget_solutions, ik
 from ..planning.solver import PlanOptions, holding, solve
 from ..planning.verify import PathChecker
 from ..world.attached import attach_from_scene
@@ -56,7 +56,7 @@ REACH = 0.8  # m from the shoulder (the Panda's second joint): place tool points
 PLACE_ROOM = 0.1  # m: candidates with at least this much room around the object rank equal (then in the order above)
 PLACE_ANGLES = np.radians([0, 90, 180, 270, 45, 135, 225, 315, 22.5, 112.5, 202.5, 292.5, 67.5, 157.5, 247.5, 337.5])
 PLACE_YAWS = np.radians([0.0, 30.0, -30.0, 60.0, -60.0, 90.0, -90.0])  # the object turned about its vertical axis
-LINE_CANDIDATES = 60  # place candidates tried with a straight tool line from where the carry starts
+LINE_CANDIDATES = 40  # place candidates tried with a straight tool line from where the carry starts
 IK_CANDIDATES = 4  # place candidates that may ask collision-aware IK when no straight tool line reaches one
 SOURCES = ("primitives", "rig")
 TUNED_ON = 4  # the rules above were chosen on MBM problems 0001-0004 of every family; the rest are held out
@@ -91,7 +91,7 @@ def _free_line(arm, checker, q, T, offset, settings) -> np.ndarray | None:
     """The configurations of a straight tool move by ``offset`` (3,) m from q (tool pose T), if trackable."""
     T_to = T.copy()
     T_to[:3, 3] += offset
-    Q, complete, _ = track(arm, q, T, T_to, checker.valid, settings)
+    Q, complete, _ = track_line(arm, q, T, T_to, checker.valid, settings)
     return Q if complete else None
 
 
@@ -128,7 +128,7 @@ def lift_height(arm, lifting, carrying, q_grasp, sink: float, back: np.ndarray) 
     # none: as high as the line up goes (a shelf above, a joint limit), less 1 mm, if that clears the support
     T_top = T.copy()
     T_top[2, 3] += sink + LIFTS[0]
-    Q, _, _ = track(arm, q_grasp, T, T_top, lifting.valid, settings)
+    Q, _, _ = track_line(arm, q_grasp, T, T_top, lifting.valid, settings)
     rise = arm.frame_pose(Q[-1])[2, 3] - T[2, 3] - 0.001
     if rise >= sink + LIFT_ENOUGH:
         up = _free_line(arm, lifting, q_grasp, T, np.array([0.0, 0.0, rise]), settings)
@@ -202,27 +202,36 @@ def place_pose(model, held, world: list, target, q_grasp, q_from, direction, dis
                 if room >= 0.005 and np.linalg.norm(tool - shoulder) <= REACH:  # beyond reach: no IK anyway
                     free.append((-min(room, PLACE_ROOM), abs(yaw), T_obj, Rz @ direction))
     free = [(T, d) for *_, T, d in sorted(free, key=lambda c: (c[0], c[1]))]  # roomiest, least turned first
+
+    def released(T_obj, q_place, into) -> bool:
+        """Whether the empty hand backs straight out of the placed object (the release's line) free."""
+        after = PathChecker(arm, [*world, held.as_obstacle(T_obj)])
+        return _free_line(arm, after, q_place, arm.frame_pose(q_place), -distance * into, settings) is not None
+
     for T_obj, into in free[:LINE_CANDIDATES]:  # from where the arm is: the tool's straight line, then in and down
         T_tool = T_obj @ np.linalg.inv(T_tool_object)
         T_above = T_tool.copy()
         T_above[:3, 3] += np.array([0.0, 0.0, lift]) - distance * into
-        middle = 0.5 * (arm.lower + arm.upper)  # the redundancy drifts to mid-range: MBM grasps sit near limits
-        Q, complete, why = track(arm, q_from, arm.frame_pose(q_from), T_above, checker.valid, line_settings, middle)
+        Q, complete, why = track_line(arm, q_from, arm.frame_pose(q_from), T_above, checker.valid, line_settings)
         if not complete:
             no(f"line from the carry's start: {why}")
         elif not checker.verify(Q).ok:  # certified as a polyline: the carry's tool-line seed will pass
             no("line from the carry's start: not certified")
         else:
             down = _lines_in(arm, checker, Q[-1], distance * into, lift, settings)
-            if down is not None:
+            if down is None:
+                no("lines in and down")
+            elif not released(T_obj, down, into):
+                no("the release line")
+            else:
                 return T_obj, down, Q[-1], into
-            no("lines in and down")
     for T_obj, into in free[:IK_CANDIDATES]:  # else collision-aware IK at the place, and the lines up and out of it
         T_tool = T_obj @ np.linalg.inv(T_tool_object)
-        found = ik(model, T_tool, scene=Scene(world), start=q_from)
+        found = ik(model, T_tool, scene=Scene(world), start=q_from, settings=IKSettings(solutions=4))
         if not found.success:
             no("IK")
-        for q in found.solutions if found.success else []:
+        nearest_first = sorted(found.solutions, key=lambda q: float(np.abs(q - q_from).sum()))
+        for q in nearest_first if found.success else []:
             if not checker.valid(q):
                 continue
             up = _free_line(arm, checker, q, T_tool, np.array([0, 0, lift]), settings)
@@ -231,7 +240,7 @@ def place_pose(model, held, world: list, target, q_grasp, q_from, direction, dis
                 if up is None
                 else _free_line(arm, checker, up[-1], arm.frame_pose(up[-1]), -distance * into, settings)
             )
-            if out is not None:
+            if out is not None and released(T_obj, q, into):
                 return T_obj, q, out[-1], into
     return None
 
@@ -255,19 +264,25 @@ def _chooser(robot, world: list, cloud):
     return PathChecker(robot, world) if cloud is None else _CloudMargin(robot, cloud)
 
 
-def judge(robot, obstacles, trajectory, line=None, upright=None) -> dict:
+def judge(robot, obstacles, trajectory, line=None, upright=None, cloud=None) -> dict:
     """The executed trajectory (its 100 Hz samples) checked by the exact geometry: contact of the robot and what it
-    holds with the obstacles or itself, the object's upright error, the deviation from a straight line."""
+    holds with the obstacles or itself, the object's upright error, the deviation from a straight line. With the
+    ``cloud`` the planner saw: whether a contact is on a surface it saw (a cloud point within 1 cm of the contact)."""
     scene = SceneCollision(robot, obstacles)
     Q = trajectory.q
     clearance = np.array([scene.clearance(q) for q in Q])
-    self_contact = any(robot.in_self_collision(q) for q in Q[:: max(1, len(Q) // 200)])
+    self_contact = any(robot.in_self_collision(q) for q in Q)
     out = {
         "contact": bool(clearance.min(initial=np.inf) <= 0 or self_contact),
         "depth_mm": float(max(0.0, -clearance.min(initial=np.inf)) * 1e3),
         "self_contact": bool(self_contact),
         "samples": len(Q),
     }
+    if clearance.min(initial=np.inf) <= 0 and obstacles:
+        point, index = scene.witness(Q[int(np.argmin(clearance))])
+        out["contact_with"] = obstacles[index].name
+        if cloud is not None and len(cloud):
+            out["contact_seen"] = bool(np.linalg.norm(cloud - point, axis=1).min() < 0.01)
     arm = robot.unheld
     if upright is not None:
         axis = upright
@@ -285,9 +300,12 @@ def judge(robot, obstacles, trajectory, line=None, upright=None) -> dict:
     return out
 
 
-def _line_of(arm, q_from, q_to):
-    """(origin, direction, rotation) of the straight tool move between two configurations."""
-    Ta, Tb = arm.frame_pose(q_from), arm.frame_pose(q_to)
+def _line_of(arm, q_from, result):
+    """(origin, direction, rotation) of the straight tool move from q_from to the end of ``result``'s path (None
+    when it has none)."""
+    if not len(result.q):
+        return None
+    Ta, Tb = arm.frame_pose(q_from), arm.frame_pose(result.q[-1])
     d = Tb[:3, 3] - Ta[:3, 3]
     return Ta[:3, 3], d / max(np.linalg.norm(d), 1e-12), Ta[:3, :3]
 
@@ -317,10 +335,10 @@ def pick_and_place(
     def plan_world(obstacles, pts):
         return {"scene": Scene(obstacles)} if pts is None else {"pointcloud": pts}
 
-    def record(stage, result, judged_robot, obstacles, **judge_kw) -> bool:
+    def record(stage, result, judged_robot, obstacles, seen=None, **judge_kw) -> bool:
         row = {"success": bool(result.success), "status": result.status, "time_s": float(result.timings["total"])}
         if result.trajectory is not None and len(result.q):
-            row.update(judge(judged_robot, obstacles, result.trajectory, **judge_kw))
+            row.update(judge(judged_robot, obstacles, result.trajectory, cloud=seen, **judge_kw))
             tilted = row.get("upright_error_deg", 0.0) > np.degrees(UPRIGHT) + 1e-9
             row["ok"] = bool(result.success and not row["contact"] and not tilted)
         else:
@@ -350,7 +368,7 @@ def pick_and_place(
         approach=move,
         **({"scene": Scene(world)} if cloud is None else {}),
     )
-    if not record("approach", r, arm, world):
+    if not record("approach", r, arm, world, cloud):
         return _done(out, t_all, "approach")
     q_grasp = problem.goal
     # 2. grasp + attach: the target leaves the world
@@ -377,7 +395,7 @@ def pick_and_place(
             r.success, r.status = True, "success"
             r.message = f"lifted {rise * 1e3:.1f} mm of {lift * 1e3:.1f} (a joint limit): clear of the support"
     judge_held = holding(arm, (held,))  # the lift's judge allows the support, as the plan does
-    if not record("lift", r, judge_held, world_rest, line=_line_of(arm, q_grasp, r.q[-1]) if len(r.q) else None):
+    if not record("lift", r, judge_held, world_rest, cloud_rest, line=_line_of(arm, q_grasp, r)):
         return _done(out, t_all, "lift")
     carried = () if ignore_object else (clean,)
     holding_robot = holding(arm, (clean,))
@@ -390,7 +408,7 @@ def pick_and_place(
     r = solve_cartesian(
         q, [T_out], robot=model, attached=carried, options=options, **plan_world(world_rest, cloud_rest)
     )
-    if not record("retreat", r, holding_robot, world_rest, line=_line_of(arm, q, r.q[-1]) if len(r.q) else None):
+    if not record("retreat", r, holding_robot, world_rest, cloud_rest, line=_line_of(arm, q, r)):
         return _done(out, t_all, "retreat")
     q_carry = r.q[-1]
     # 4. carry, upright, to above the place pose
@@ -427,7 +445,7 @@ def pick_and_place(
         constraints=upright,
         **({"scene": Scene(world_rest)} if cloud_rest is None else {}),
     )
-    ok = record("carry", r, holding_robot, world_rest, upright=axis_tool)
+    ok = record("carry", r, holding_robot, world_rest, cloud_rest, upright=axis_tool)
     if not ignore_object and source == "primitives":  # the same stage without the constraint: what it costs
         free = solve(q_carry, q_above, robot=model, options=options, attached=carried, scene=Scene(world_rest))
         stages["carry"]["unconstrained_time_s"] = float(free.timings["total"])
@@ -441,7 +459,7 @@ def pick_and_place(
     r = solve_cartesian(
         q_above, [T_in, T_place], robot=model, attached=carried, options=options, **plan_world(world_rest, cloud_rest)
     )
-    if not record("place", r, holding_robot, world_rest):
+    if not record("place", r, holding_robot, world_rest, cloud_rest):
         return _done(out, t_all, "place")
     q_placed = r.q[-1]
     # 6. detach: the object stands at its place pose; 7. retreat out of it
@@ -455,7 +473,7 @@ def pick_and_place(
     T_back = arm.frame_pose(q_placed)
     T_back[:3, 3] -= out["place_line_m"] * into
     r = solve_cartesian(q_placed, [T_back], robot=model, options=options, **plan_world(world_after, cloud_after))
-    record("release", r, arm, world_after, line=_line_of(arm, q_placed, r.q[-1]) if len(r.q) else None)
+    record("release", r, arm, world_after, cloud_after, line=_line_of(arm, q_placed, r))
     return _done(out, t_all, None if stages["release"]["ok"] else "release")
 
 
@@ -507,6 +525,9 @@ def summarise(rows: list[dict]) -> dict:
         out["claimed_success"] = len(claimed)  # every stage's planner said success
         out["claimed_but_wrong"] = int(sum(not r["success"] for r in claimed))  # ... and the judge disagrees
         out["contacts_among_successes"] = int(sum(any(s.get("contact") for s in r["stages"].values()) for r in ok))
+        touched = [s for r in sel for s in r["stages"].values() if s.get("success") and s.get("contact")]
+        out["claimed_stage_contacts"] = len(touched)  # stages the planner certified that touch the true world
+        out["claimed_stage_contacts_seen"] = int(sum(s.get("contact_seen", True) for s in touched))  # ... seen
         out["task_time_median_s"] = float(np.median([r["time_s"] for r in ok])) if ok else None
         for stage in STAGES:
             reached = [r["stages"][stage] for r in sel if stage in r["stages"]]

@@ -154,6 +154,18 @@ def track(robot, q0: np.ndarray, T_a: np.ndarray, T_b: np.ndarray, valid, settin
     return np.array(path), done, "" if done else why
 
 
+def track_line(robot, q0: np.ndarray, T_a: np.ndarray, T_b: np.ndarray, valid, settings: CartesianSettings):
+    """``track``, and when that stops short, again with the redundancy drifting to the middle of the joint ranges
+    (joint-limit avoidance: MBM's grasps sit at joint limits, where the plain least-norm steps stall)."""
+    Q, complete, why = track(robot, q0, T_a, T_b, valid, settings)
+    if not complete:
+        middle = 0.5 * (robot.lower + robot.upper)
+        Q2, complete2, why2 = track(robot, q0, T_a, T_b, valid, settings, middle)
+        if complete2 or len(Q2) > len(Q):
+            return Q2, complete2, why2
+    return Q, complete, why
+
+
 @dataclass
 class LinePart:
     """One certified straight move: its configurations, the executed trajectory and the checks' figures."""
@@ -288,7 +300,7 @@ def solve_cartesian(
     done, q = 0.0, start
     for T in targets:
         T_from = arm.frame_pose(q)
-        Q, complete, why = track(arm, q, T_from, T, checker.valid, settings)
+        Q, complete, why = track_line(arm, q, T_from, T, checker.valid, settings)
         if complete and len(Q) == 1:  # already there
             continue
         while len(Q) >= 2:
@@ -413,7 +425,7 @@ def solve_with_lines(
         T = arm.frame_pose(start)
         T_out = T.copy()
         T_out[:3, 3] += retreat.offset(T)
-        Q, complete, why = track(arm, start, T, T_out, checker.valid, settings)
+        Q, complete, why = track_line(arm, start, T, T_out, checker.valid, settings)
         part, reason = line_part(arm, checker, Q, T, T_out, constraints, settings, options.timing)
         if part is None or not complete:
             return PlanResult.failure(
@@ -430,7 +442,7 @@ def solve_with_lines(
         T = arm.frame_pose(q_goal)
         T_pre = T.copy()
         T_pre[:3, 3] -= approach.offset(T)
-        back, complete, why = track(arm, q_goal, T, T_pre, checker.valid, settings)
+        back, complete, why = track_line(arm, q_goal, T, T_pre, checker.valid, settings)
         if not complete:
             return PlanResult.failure(
                 "verification_failed",

@@ -443,7 +443,7 @@ class TrajectoryOptimiser:
         ubg.append(np.full(len(lb_rows), np.inf))
         g = rows_fn(x)
         if self.constraints:  # task constraints: rows at every location, their Jacobian by CasADi's AD
-            g_task, lb_task, ub_task = self._task_rows(cols, T, taus)
+            g_task, lb_task, ub_task = self._task_rows(cols, T, self._task_taus(taus, T))
             g = ca.vertcat(g, g_task)
             lbg.append(lb_task)
             ubg.append(ub_task)
@@ -516,12 +516,22 @@ class TrajectoryOptimiser:
         g = ca.vec(fn.map(len(taus))(configs))
         return g, np.tile(lower, len(taus)), np.tile(upper, len(taus))
 
+    @staticmethod
+    def _task_taus(taus: np.ndarray, T: int) -> np.ndarray:
+        """Where the task rows go: every location, and every quarter of every segment (a row costs little, and a
+        long carry's segments turned the tool past its tolerance between waypoint and midpoint rows)."""
+        quarters = np.arange(1, 4 * (T - 1)) / 4.0
+        return np.unique(np.round(np.concatenate([taus, quarters]), 6))
+
     def task_violation(self, Q: np.ndarray) -> float:
-        """The largest task-row violation (the rows' own units) at the locations of trajectory Q; 0 with none."""
+        """The largest task-row violation (the rows' own units) at the task locations of trajectory Q; 0 with none."""
         if not self.constraints:
             return 0.0
         fn, lower, upper = self._task_functions()
-        configs = self._locations(Q)[1]
+        taus = self._task_taus(self._locations(Q)[0], len(Q))
+        lo = np.floor(taus).astype(int)
+        w = (taus - lo)[:, None]
+        configs = (1 - w) * Q[lo] + w * Q[np.minimum(lo + 1, len(Q) - 1)]
         g = np.asarray(fn.map(len(configs))(configs.T))  # (m, L)
         return float(np.max(np.maximum(lower[:, None] - g, g - upper[:, None]), initial=0.0))
 
