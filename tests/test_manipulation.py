@@ -309,3 +309,28 @@ def test_attach_from_a_cloud_region(panda):
     assert np.allclose(sorted(held.shape.size), [0.06, 0.06, 0.12], atol=0.01)  # the box bounding the points
     with pytest.raises(planner.InputError, match="no cloud point"):
         planner.attach_from_scene(wall, region, READY, robot=panda)
+
+
+def test_solve_keeps_a_custom_constraint_and_a_position_box(model):
+    arm = model.robot
+    q = ca.SX.sym("q", arm.n)
+    height = ca.Function("height", [q], [arm.tool_fk_casadi(q)[2, 3]])
+    floor = arm.frame_pose(READY)[2, 3] - 0.02
+    keep_high = planner.constraints.Custom(height, floor, np.inf, lipschitz_bound=tool_levers(arm), name="high")
+    goal = READY.copy()
+    goal[0] += 1.0
+    pose = np.eye(4)
+    pose[:3, 3] = [0.3, 0.3, arm.frame_pose(READY)[2, 3]]
+    post = Obstacle("box", (0.06, 0.06, 0.08), pose, name="post")  # in the tool's way at its own height
+    r = planner.solve(READY, goal, scene=[post], robot=model, constraints=[keep_high])
+    assert r.success, r.message
+    assert r.info["task_check"]["certified"]
+    assert min(float(height(x)) for x in r.trajectory.q) >= floor  # the tool went over the post, not below it
+    unbounded = planner.constraints.Custom(height, floor, np.inf)
+    assert not check_path(arm, (unbounded,), r.q).certified  # estimated bound: sampled, and it says so
+    lo, hi = arm.frame_pose(READY)[:3, 3] - 0.4, arm.frame_pose(READY)[:3, 3] + 0.4
+    lo[2] = floor
+    boxed = planner.solve(READY, goal, robot=model, constraints=[PositionBox(lo, hi)])
+    assert boxed.success, boxed.message
+    tool = np.array([arm.frame_pose(x)[:3, 3] for x in boxed.trajectory.q])
+    assert np.all(tool >= lo) and np.all(tool <= hi)

@@ -280,7 +280,8 @@ def check_path(robot, constraints, path: np.ndarray, joint_bounds: np.ndarray | 
         lower, upper = c.bounds()
         W = c.lipschitz(robot)
         if W is None:  # a Custom without a bound: twice the largest Jacobian entries along the path
-            J = ca.Function("J", [q := ca.MX.sym("q", robot.n)], [ca.jacobian(c.fn(q), q)])
+            q = ca.MX.sym("q", robot.n)
+            J = ca.Function("J", [q], [ca.jacobian(c.fn(q), q)])
             W = 2.0 * np.max([np.abs(np.asarray(J(p))) for p in path], axis=0)
             out.certified = False
         worst = np.full(len(lower), -np.inf)
