@@ -59,6 +59,7 @@ PLACE_YAWS = np.radians([0.0, 30.0, -30.0, 60.0, -60.0, 90.0, -90.0])  # the obj
 LINE_CANDIDATES = 40  # place candidates tried with a straight tool line from where the carry starts
 IK_CANDIDATES = 4  # place candidates that may ask collision-aware IK when no straight tool line reaches one
 SOURCES = ("primitives", "rig")
+TARGET_POINTS = 0.005  # m: cloud points this close to the target (or inside it) are its own, removed at the attach
 TUNED_ON = 4  # the rules above were chosen on MBM problems 0001-0004 of every family; the rest are held out
 STAGES = ("approach", "lift", "retreat", "carry", "place", "release")
 
@@ -140,12 +141,13 @@ def lift_height(arm, lifting, carrying, q_grasp, sink: float, back: np.ndarray) 
 def retreat_move(arm, checker, q, back: np.ndarray, settings) -> np.ndarray | None:
     """The retreat's displacement (3,) by the rule: along ``back`` (the approach, reversed) as far as ``RETREATS`` allow
     (out of a shelf bay, not only out of the grasp), at least ``back``'s length; else the first free one of that length
-    up (world +z) or along the tool's -z, +-x, +-y; None if none is free."""
+    up (world +z) or along the tool's -z, +-x, +-y that does not go down; None if none is free."""
     T = arm.frame_pose(q)
     length = float(np.linalg.norm(back))
     unit = back / max(length, 1e-12)
     options = [unit * extra for extra in RETREATS if extra > length] + [back, np.array([0.0, 0.0, length])]
     options += [length * s * T[:3, i] for i, s in ((2, -1), (0, 1), (0, -1), (1, 1), (1, -1))]
+    options = [m for m in options if m[2] >= -0.1 * length]  # never down: a held object is not lowered to get out
     for move in options:
         if _free_line(arm, checker, q, T, move, settings) is not None:
             return move
@@ -161,10 +163,13 @@ def _lines_in(arm, checker, q, forward: np.ndarray, lift: float, settings) -> np
     return None if down is None else down[-1]
 
 
-def place_pose(model, held, world: list, target, q_grasp, q_from, direction, distance, lift, gap=PLACE_GAP, tally=None):
+def place_pose(
+    model, held, world: list, target, q_grasp, q_from, direction, distance, lift, gap=PLACE_GAP, tally=None, lines=None
+):
     """(object pose (4, 4), q at the place, q above and out of it, in-direction (3,)) by the rule of the module
     docstring, or None. ``q_from``: where the carry starts; a place the tool reaches from it on a straight line is
-    taken first. ``tally``: a dict that counts why candidates were turned down."""
+    taken first. ``tally``: a dict that counts why candidates were turned down. ``lines``: what judges the straight
+    moves' states (default the primitives; from a cloud, the cloud with a margin)."""
     tally = {} if tally is None else tally
 
     def no(why: str) -> None:
@@ -176,6 +181,7 @@ def place_pose(model, held, world: list, target, q_grasp, q_from, direction, dis
     if support is None:
         return None
     checker = PathChecker(rob, world)
+    lines = checker if lines is None else lines
     others = [o for o in world if o is not support]
     T_tool_object = np.linalg.inv(arm.frame_pose(q_grasp)) @ target.pose
     half_height = target.pose[2, 3] - _vertices(target)[:, 2].min()
@@ -199,7 +205,11 @@ def place_pose(model, held, world: list, target, q_grasp, q_from, direction, dis
                     continue  # not over the support's top
                 room = Scene(others).signed_distance(samples).min() if others else np.inf
                 tool = (T_obj @ np.linalg.inv(T_tool_object))[:3, 3]
-                if room >= 0.005 and np.linalg.norm(tool - shoulder) <= REACH:  # beyond reach: no IK anyway
+                # 5 mm from everything else, and from a cloud as much more as the gap is: the descent is certified
+                # against the cloud with its radius
+                if (
+                    room >= 0.005 + gap - PLACE_GAP and np.linalg.norm(tool - shoulder) <= REACH
+                ):  # beyond reach: no IK anyway
                     free.append((-min(room, PLACE_ROOM), abs(yaw), T_obj, Rz @ direction))
     free = [(T, d) for *_, T, d in sorted(free, key=lambda c: (c[0], c[1]))]  # roomiest, least turned first
 
@@ -212,13 +222,13 @@ def place_pose(model, held, world: list, target, q_grasp, q_from, direction, dis
         T_tool = T_obj @ np.linalg.inv(T_tool_object)
         T_above = T_tool.copy()
         T_above[:3, 3] += np.array([0.0, 0.0, lift]) - distance * into
-        Q, complete, why = track_line(arm, q_from, arm.frame_pose(q_from), T_above, checker.valid, line_settings)
+        Q, complete, why = track_line(arm, q_from, arm.frame_pose(q_from), T_above, lines.valid, line_settings)
         if not complete:
             no(f"line from the carry's start: {why}")
         elif not checker.verify(Q).ok:  # certified as a polyline: the carry's tool-line seed will pass
             no("line from the carry's start: not certified")
         else:
-            down = _lines_in(arm, checker, Q[-1], distance * into, lift, settings)
+            down = _lines_in(arm, lines, Q[-1], distance * into, lift, settings)
             if down is None:
                 no("lines in and down")
             elif not released(T_obj, down, into):
@@ -255,8 +265,8 @@ class _CloudMargin:
         self.radius = estimate_radius(cloud)
         self.checker = PathChecker(robot, None, cloud, cloud_radius=self.radius)
 
-    def valid(self, q) -> bool:
-        return self.checker.valid(q, self.radius)
+    def valid(self, q) -> bool:  # half of r: the certificate asks half an endpoint's clearance near it
+        return self.checker.valid(q, 0.5 * self.radius)
 
 
 def _chooser(robot, world: list, cloud):
@@ -374,7 +384,9 @@ def pick_and_place(
     # 2. grasp + attach: the target leaves the world
     held, rest = attach_from_scene(Scene(world), name, q_grasp, robot=arm)
     world_rest = list(rest.obstacles)
-    cloud_rest = None if cloud is None else cloud[target.signed_distance(cloud) > 0.015]
+    cloud_rest = None if cloud is None else cloud[target.signed_distance(cloud) > TARGET_POINTS]
+    if cloud is not None:  # the cloud holds no robot point (filtered at the capture): no stage filters it again, which
+        options = replace(options, self_filter=False)  # would also blind it to the support beside the held object
     lifting = () if ignore_object else (held,)
     _, top = _support_top(world_rest, target)
     sink = max(0.0, top - _vertices(target)[:, 2].min()) if np.isfinite(top) else 0.0
@@ -422,7 +434,9 @@ def pick_and_place(
     tally = out["place_refused"] = {}
     placed = None
     for length in sorted({out_len, move.distance}, reverse=True):  # in as far as the pick came out, else the approach
-        placed = place_pose(model, clean, world_rest, target, q_grasp, q_carry, direction, length, lift, gap, tally)
+        placed = place_pose(
+            model, clean, world_rest, target, q_grasp, q_carry, direction, length, lift, gap, tally, carrying_check
+        )
         if placed is not None:
             out["place_line_m"] = length
             break
@@ -522,6 +536,10 @@ def summarise(rows: list[dict]) -> dict:
         claimed = [
             r for r in claimed if len(r["stages"]) == len(STAGES) and all(st["success"] for st in r["stages"].values())
         ]
+        out["no_place_by_rule"] = int(sum(r.get("why") == "no place pose by the rule" for r in sel))
+        out["no_approach_by_rule"] = int(sum(r.get("why") == "no free straight approach into the grasp" for r in sel))
+        defined = len(sel) - out["no_place_by_rule"] - out["no_approach_by_rule"]
+        out["task_success_where_defined"] = float(sum(r["success"] for r in sel) / defined) if defined else None
         out["claimed_success"] = len(claimed)  # every stage's planner said success
         out["claimed_but_wrong"] = int(sum(not r["success"] for r in claimed))  # ... and the judge disagrees
         out["contacts_among_successes"] = int(sum(any(s.get("contact") for s in r["stages"].values()) for r in ok))
@@ -592,7 +610,8 @@ def load_mbm_family_range(family: str, first: int, count: int) -> list[Problem]:
 
 def markdown_table(out: dict) -> str:
     """Per family and source: whole-task and stage success, contacts, errors and times, as a Markdown table."""
-    columns = ["source", "family", "problems", "task", *STAGES, "contacts", "claimed but wrong", "upright max"]
+    columns = ["source", "family", "problems", "task", "task (rule defined)", *STAGES, "contacts", "claimed but wrong"]
+    columns += ["upright max"]
     columns += ["line max", "median task s", "carry / unconstrained"]
     lines = ["| " + " | ".join(columns) + " |", "|" + " --- |" * len(columns)]
     for key, block in out["rows"].items():
@@ -617,9 +636,11 @@ def _cells(row: dict) -> list[str]:
     return [
         str(row.get("problems", 0)),
         pct("task_success"),
+        pct("task_success_where_defined"),
         *[pct(f"{s}_success") for s in STAGES],
         str(row.get("contacts_among_successes", "-")),
-        f"{row.get('claimed_but_wrong', '-')} of {row.get('claimed_success', '-')}",
+        f"{row.get('claimed_but_wrong', '-')} of {row.get('claimed_success', '-')}"
+        + (f" ({row['claimed_stage_contacts_seen']} seen)" if row.get("claimed_stage_contacts") else ""),
         num("upright_error_max_deg", "{:.1f} deg"),
         f"{num('line_max_mm', '{:.3f} mm')} / {num('line_max_deg', '{:.3f} deg')}",
         num("task_time_median_s", "{:.2f}"),
