@@ -9,7 +9,7 @@ relative to each other by at most the motion of the joints between them. Joint l
 
 Against a point cloud the certificate has a radius r (DESIGN §7, ``planner.world.cloud``): every robot point
 stays at least rho from every cloud point, where rho = r along the path and, near an endpoint that sits
-closer than r, rho ramps up from half that endpoint's own exact clearance at ``ramp`` metres per radian of
+closer than r (plus the margin a curve check adds, and 1 mm), rho ramps up from half that endpoint's own exact clearance at ``ramp`` metres per radian of
 joint-space arc length away from it. rho changes at most ``ramp`` |dq| per unit of a segment's parameter,
 so a step of (c - rho) / (L + ramp |dq|) keeps the cloud at least rho away (L the segment's motion bound).
 """
@@ -25,6 +25,8 @@ from ..robot.geometry import lever_arms
 from ..world.cloud import CloudCollision
 from ..world.collision import SceneCollision
 from ..world.obstacle import Obstacle
+
+CLOSE_ENDPOINT = 0.001  # m beyond r and the curve margin: an endpoint this close is relaxed (``_cloud_ramp``)
 
 
 @dataclass
@@ -128,7 +130,7 @@ class PathChecker:
             if np.any(q < robot.limit_lower - 1e-9) or np.any(q > robot.limit_upper + 1e-9):
                 return _fail(out, f"waypoint {i} leaves the joint limits", max(i - 1, 0))
         arc = np.linalg.norm(np.diff(path, axis=0), axis=1)
-        ramp = self._cloud_ramp(path, arc, out, certify_below)
+        ramp = self._cloud_ramp(path, arc, out, certify_below, margin)
         if ramp is None:
             return _fail(out, "the path starts with a cloud point inside the robot", 0, 0.0)
         carry: dict = {}  # the last point certified: the next segment starts there (a polyline of many vertices)
@@ -181,7 +183,9 @@ class PathChecker:
                 return f"self clearance too close to certify segment {seg} (at s={s:.3f})", seg, seg + s
             s = min(1.0, s + d / L)
 
-    def _cloud_ramp(self, path: np.ndarray, arc: np.ndarray, out: Verification, certify_below: float):
+    def _cloud_ramp(
+        self, path: np.ndarray, arc: np.ndarray, out: Verification, certify_below: float, margin: float = 0.0
+    ):
         """rho(seg, s): the clearance the cloud must keep at s on segment seg; None when the path starts with
         a cloud point inside the robot (advancement needs a start free of them, it tracks surfaces only)."""
         r = self.cloud_radius
@@ -191,7 +195,11 @@ class PathChecker:
         out.checks += 2
         if ends[0] <= 0:
             return None
-        rho0 = [min(r, 0.5 * c) if c < r + certify_below else r for c in ends]
+        # an endpoint that cannot keep r plus the curve's margin, and the grouped tree's up-to-a-cell caution
+        # (``CloudCollision``), starts at half its own clearance: the lift of a held can beside its board began at
+        # 6.2 mm from the cloud with r = 5.8 mm and could never certify its first step
+        close = r + margin + CLOSE_ENDPOINT
+        rho0 = [min(r, 0.5 * c) if c < close + certify_below else r for c in ends]
         before = np.concatenate([[0.0], np.cumsum(arc)])  # joint-space arc length from the start, rad
         total = before[-1]
 
