@@ -254,9 +254,13 @@ class PathChecker:
                     margin *= 0.5
                     out.checks += 1
                 if margin < certify_below:
-                    d, witness = cloud.nearest_point(q, need + 2.0 * margin)  # that margin's query found a point
+                    found = cloud.nearest_point(q, need + 2.0 * margin)  # that margin's query found a point
+                    if found is None:  # not again (an empty query band): no certificate, a failure all the same
+                        found = cloud.nearest_point(q, need + self.cloud_step) or (need, q[:0])
+                    d, witness = found
                     out.cloud_clearance = min(out.cloud_clearance, d)
-                    out.cloud_witnesses.append(witness)
+                    if len(witness):
+                        out.cloud_witnesses.append(witness)
                     return (
                         f"cloud {d * 1e3:.2f} mm from the robot, certificate needs {need * 1e3:.2f} mm, "
                         f"on segment {seg} at s={s:.3f}",
