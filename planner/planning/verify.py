@@ -10,8 +10,9 @@ relative to each other by at most the motion of the joints between them. Joint l
 Against a point cloud the certificate has a radius r (DESIGN §7, ``planner.world.cloud``): every robot point
 stays at least rho from every cloud point, where rho = r along the path and, near an endpoint that sits
 closer than r (plus the margin a curve check adds, and 1 mm), rho ramps up from half that endpoint's own exact
-clearance at ``ramp`` metres per radian of joint-space arc length away from it. rho changes at most ``ramp`` |dq| per unit of a segment's parameter,
-so a step of (c - rho) / (L + ramp |dq|) keeps the cloud at least rho away (L the segment's motion bound).
+clearance at ``ramp`` metres per radian of joint-space arc length away from it. rho changes at most
+``ramp`` |dq| per unit of a segment's parameter, so a step of (c - rho) / (L + ramp |dq|) keeps the cloud at
+least rho away (L the segment's motion bound).
 """
 
 from __future__ import annotations
