@@ -334,3 +334,19 @@ def test_solve_keeps_a_custom_constraint_and_a_position_box(model):
     assert boxed.success, boxed.message
     tool = np.array([arm.frame_pose(x)[:3, 3] for x in boxed.trajectory.q])
     assert np.all(tool >= lo) and np.all(tool <= hi)
+
+
+def test_retreat_starts_on_a_straight_line_out_of_the_start(model):
+    arm = model.robot
+    goal = READY.copy()
+    goal[0] += 0.6
+    r = planner.solve(READY, goal, robot=model, retreat=planner.Retreat(0.05))
+    assert r.success, r.message
+    assert r.info["stages"] == ["retreat", "plan"]
+    T0 = arm.frame_pose(READY)
+    back = -T0[:3, 2]  # the tool's -z at the start
+    head = [q for q in r.trajectory.q if np.dot(arm.frame_pose(q)[:3, 3] - T0[:3, 3], back) <= 0.05 - 1e-4]
+    off = [np.linalg.norm(np.cross(arm.frame_pose(q)[:3, 3] - T0[:3, 3], back)) for q in head[:20]]
+    assert max(off) < 1e-3
+    with pytest.raises(planner.InputError, match="Retreat"):
+        planner.solve(READY, goal, robot=model, retreat=planner.Approach(0.05))

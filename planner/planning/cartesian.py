@@ -419,6 +419,12 @@ def solve_with_lines(
     checker, info, failure = judged_world(arm, attached, constraints, scene, pointcloud, start, q_goal, options)
     if failure:
         return PlanResult.failure(*failure, arm.joint_names, {"total": time.perf_counter() - t0}, info)
+
+    def failed(message: str) -> PlanResult:
+        return PlanResult.failure(
+            "verification_failed", message, arm.joint_names, {"total": time.perf_counter() - t0}, info
+        )
+
     parts: list = []
     a, b = start, q_goal
     if retreat is not None:
@@ -428,13 +434,7 @@ def solve_with_lines(
         Q, complete, why = track_line(arm, start, T, T_out, checker.valid, settings)
         part, reason = line_part(arm, checker, Q, T, T_out, constraints, settings, options.timing)
         if part is None or not complete:
-            return PlanResult.failure(
-                "verification_failed",
-                f"retreat: {reason or why}",
-                arm.joint_names,
-                {"total": time.perf_counter() - t0},
-                info,
-            )
+            return failed(f"retreat: {reason or why}")
         parts.append(("retreat", part))
         a = part.q[-1]
     tail = None
@@ -444,18 +444,10 @@ def solve_with_lines(
         T_pre[:3, 3] -= approach.offset(T)
         back, complete, why = track_line(arm, q_goal, T, T_pre, checker.valid, settings)
         if not complete:
-            return PlanResult.failure(
-                "verification_failed",
-                f"approach: the line into the goal could not be tracked: {why}",
-                arm.joint_names,
-                {"total": time.perf_counter() - t0},
-                info,
-            )
+            return failed(f"approach: the line into the goal could not be tracked: {why}")
         part, reason = line_part(arm, checker, back[::-1], T_pre, T, constraints, settings, options.timing)
         if part is None:
-            return PlanResult.failure(
-                "verification_failed", f"approach: {reason}", arm.joint_names, {"total": time.perf_counter() - t0}, info
-            )
+            return failed(f"approach: {reason}")
         tail = ("approach", part)
         b = part.q[0]
     middle = solve(
