@@ -224,6 +224,14 @@ def test_solve_cartesian_reports_the_fraction_it_certified(model):
     assert np.linalg.norm(arm.frame_pose(free.q[-1])[:3, 3] - T_down[:3, 3]) < 1e-5
 
 
+def _off_the_line(arm, Q, end, axis, length) -> list[float]:
+    """Distances (m) of the tool point from the line through ``end`` along ``axis``, at the samples of Q whose tool
+    point lies less than ``length`` along it from ``end``, in order."""
+    points = [arm.frame_pose(q)[:3, 3] for q in Q]
+    near = [p for p in points if np.dot(p - end, axis) <= length - 1e-4]
+    return [float(np.linalg.norm(np.cross(p - end, axis))) for p in near]
+
+
 def test_approach_ends_on_a_straight_line_into_the_goal(model):
     arm = model.robot
     goal = READY.copy()
@@ -232,10 +240,7 @@ def test_approach_ends_on_a_straight_line_into_the_goal(model):
     assert r.success, r.message
     assert r.info["stages"] == ["plan", "approach"]
     T_goal = arm.frame_pose(goal)
-    z = T_goal[:3, 2]
-    tail = [q for q in r.trajectory.q if np.dot(T_goal[:3, 3] - arm.frame_pose(q)[:3, 3], z) <= 0.06 - 1e-4]
-    off = [np.linalg.norm(np.cross(arm.frame_pose(q)[:3, 3] - T_goal[:3, 3], z)) for q in tail[-20:]]
-    assert max(off) < 1e-3
+    assert max(_off_the_line(arm, r.trajectory.q, T_goal[:3, 3], -T_goal[:3, 2], 0.06)[-20:]) < 1e-3
 
 
 def test_attach_from_scene_takes_the_object_out_and_names_its_support(panda):
@@ -344,9 +349,6 @@ def test_retreat_starts_on_a_straight_line_out_of_the_start(model):
     assert r.success, r.message
     assert r.info["stages"] == ["retreat", "plan"]
     T0 = arm.frame_pose(READY)
-    back = -T0[:3, 2]  # the tool's -z at the start
-    head = [q for q in r.trajectory.q if np.dot(arm.frame_pose(q)[:3, 3] - T0[:3, 3], back) <= 0.05 - 1e-4]
-    off = [np.linalg.norm(np.cross(arm.frame_pose(q)[:3, 3] - T0[:3, 3], back)) for q in head[:20]]
-    assert max(off) < 1e-3
+    assert max(_off_the_line(arm, r.trajectory.q, T0[:3, 3], -T0[:3, 2], 0.05)[:20]) < 1e-3  # along the tool's -z
     with pytest.raises(planner.InputError, match="Retreat"):
         planner.solve(READY, goal, robot=model, retreat=planner.Approach(0.05))

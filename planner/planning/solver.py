@@ -462,10 +462,14 @@ class _Attempts:
         margin), else the polyline Q stopping at every waypoint. A failure is a failed verification at the
         place in Q's waypoint units (for the repair)."""
         constraints = self.task.constraints
+
+        def held(found, on: str) -> None:  # the constraints held: say how it was certified
+            self.info["task_check"] = {"certified": found.certified, "worst": found.worst, "on": on}
+
         if curve is not None:
             found = check_path(self.robot, constraints, curve.polyline, chord_bounds(curve))
             if found.ok:
-                self.info["task_check"] = {"certified": found.certified, "worst": found.worst, "on": "curve"}
+                held(found, "curve")
                 return check, curve
             where = np.interp(found.position, np.arange(len(curve.s)), curve.s)
             position = float(np.interp(where, curve.knots, np.linspace(0, len(Q) - 1, len(curve.knots))))
@@ -473,12 +477,12 @@ class _Attempts:
             if polyline.ok:
                 found = check_path(self.robot, constraints, Q)
                 if found.ok:
-                    self.info["task_check"] = {"certified": found.certified, "worst": found.worst, "on": "polyline"}
+                    held(found, "polyline")
                     return polyline, None
         else:
             found = check_path(self.robot, constraints, Q)
             if found.ok:
-                self.info["task_check"] = {"certified": found.certified, "worst": found.worst, "on": "polyline"}
+                held(found, "polyline")
                 return check, curve
             position = found.position
         seg = int(min(np.floor(position), len(Q) - 2))

@@ -130,10 +130,14 @@ def _location_configs(Q: np.ndarray, midpoints: bool, extra=()) -> tuple[np.ndar
         taus += [t + 0.5 for t in range(T - 1)]
     taus += [float(t) for t in extra if 0.0 < t < T - 1]
     taus = np.unique(np.round(taus, 6))
+    return taus, _configs_at(Q, taus)
+
+
+def _configs_at(Q: np.ndarray, taus: np.ndarray) -> np.ndarray:
+    """(L, n) configurations of trajectory Q (T, n) at taus (L,) in waypoint units, linear between waypoints."""
     lo = np.floor(taus).astype(int)
     w = (taus - lo)[:, None]
-    hi = np.minimum(lo + 1, T - 1)
-    return taus, (1 - w) * Q[lo] + w * Q[hi]
+    return (1 - w) * Q[lo] + w * Q[np.minimum(lo + 1, len(Q) - 1)]
 
 
 _LOG = logging.getLogger(__name__)  # rounds at DEBUG: `planner --log-level debug ...` or logging.basicConfig
@@ -267,6 +271,14 @@ def _smooth_terms_of(robot, T: int) -> tuple[ca.Function, ca.Function, ca.Functi
     )
 
 
+def _task_functions(robot, constraints: tuple) -> tuple[ca.Function, np.ndarray, np.ndarray]:
+    """All task constraints' rows as one Function q -> g with its bounds (``planner.constraints``)."""
+    q = ca.MX.sym("q", robot.n)
+    parts = [c.rows(robot) for c in constraints]
+    fn = ca.Function("task", [q], [ca.vertcat(*[f(q) for f, _, _ in parts])])
+    return fn, np.concatenate([lo for _, lo, _ in parts]), np.concatenate([up for _, _, up in parts])
+
+
 def _runs(keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Start and stop indices of the runs of equal consecutive values in ``keys``."""
     if len(keys) == 0:
@@ -311,6 +323,7 @@ class TrajectoryOptimiser:
         if held is not None and settings.rows != "numpy":
             raise InputError("held objects need TrajOptSettings.rows='numpy' (the twin has no rows for them)")
         self.constraints = tuple(constraints)
+        self._task = _task_functions(self.robot, self.constraints) if self.constraints else None
         self.sym = symbolic_model(model)
         self.start, self.goal = np.asarray(start, float), np.asarray(goal, float)
         self.bounds = self.robot.planning_bounds(self.start, self.goal)  # (lower, upper) (n,) of every waypoint
@@ -497,18 +510,9 @@ class TrajectoryOptimiser:
             rows_fn,
         )
 
-    def _task_functions(self) -> tuple[ca.Function, np.ndarray, np.ndarray]:
-        """All task constraints' rows as one Function q -> g with its bounds (built once per optimiser)."""
-        if not hasattr(self, "_task"):
-            q = ca.MX.sym("q", self.robot.n)
-            parts = [c.rows(self.robot) for c in self.constraints]
-            fn = ca.Function("task", [q], [ca.vertcat(*[f(q) for f, _, _ in parts])])
-            self._task = fn, np.concatenate([lo for _, lo, _ in parts]), np.concatenate([up for _, _, up in parts])
-        return self._task
-
     def _task_rows(self, cols, T: int, taus: np.ndarray):
         """(g, lower, upper) of the task constraints at every location tau (configurations interpolated)."""
-        fn, lower, upper = self._task_functions()
+        fn, lower, upper = self._task
         lo = np.floor(taus).astype(int)
         w = taus - lo
         hi = np.minimum(lo + 1, T - 1)
@@ -527,11 +531,8 @@ class TrajectoryOptimiser:
         """The largest task-row violation (the rows' own units) at the task locations of trajectory Q; 0 with none."""
         if not self.constraints:
             return 0.0
-        fn, lower, upper = self._task_functions()
-        taus = self._task_taus(self._locations(Q)[0], len(Q))
-        lo = np.floor(taus).astype(int)
-        w = (taus - lo)[:, None]
-        configs = (1 - w) * Q[lo] + w * Q[np.minimum(lo + 1, len(Q) - 1)]
+        fn, lower, upper = self._task
+        configs = _configs_at(Q, self._task_taus(self._locations(Q)[0], len(Q)))
         g = np.asarray(fn.map(len(configs))(configs.T))  # (m, L)
         return float(np.max(np.maximum(lower[:, None] - g, g - upper[:, None]), initial=0.0))
 
