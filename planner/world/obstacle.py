@@ -77,15 +77,40 @@ class Obstacle:
     def signed_distance(self, points: np.ndarray) -> np.ndarray:
         """(N,) exact signed distance from world points to this primitive (negative inside)."""
         R, t = self.pose[:3, :3], self.pose[:3, 3]
-        p = (points - t) @ R
-        if self.kind == "sphere":
-            return np.linalg.norm(p, axis=1) - self.size[0]
-        if self.kind == "box":
-            q = np.abs(p) - 0.5 * np.asarray(self.size)
-            return np.linalg.norm(np.maximum(q, 0), axis=1) + np.minimum(q.max(1), 0)
-        h, r = 0.5 * self.size[0], self.size[1]
-        q = np.stack([np.linalg.norm(p[:, :2], axis=1) - r, np.abs(p[:, 2]) - h], axis=1)
-        return np.linalg.norm(np.maximum(q, 0), axis=1) + np.minimum(q.max(1), 0)
+        return primitive_distance(self.kind, self.size, (points - t) @ R, grad=False)[0]
+
+
+def primitive_distance(kind: str, size, p: np.ndarray, grad: bool = True):
+    """Signed distance (m,) of points p (m, 3) in a primitive's frame (``Obstacle`` sizes) and its gradient (m, 3)."""
+    if kind == "sphere":
+        norm = np.linalg.norm(p, axis=1)
+        g = p / np.maximum(norm, 1e-12)[:, None] if grad else None
+        return norm - size[0], g
+    if kind == "box":
+        half = 0.5 * np.asarray(size, float)
+        q = np.abs(p) - half
+    else:
+        h, r = 0.5 * size[0], size[1]
+        rho = np.linalg.norm(p[:, :2], axis=1)
+        q = np.stack([rho - r, np.abs(p[:, 2]) - h], axis=1)
+    outside = np.maximum(q, 0.0)
+    out_norm = np.linalg.norm(outside, axis=1)
+    inside = np.minimum(q.max(1), 0.0)
+    d = out_norm + inside
+    if not grad:
+        return d, None
+    # gradient in q-coordinates: outward normal of the rounded box in q-space, then through q(p)
+    gq = np.where((out_norm > 0)[:, None], outside / np.maximum(out_norm, 1e-12)[:, None], 0.0)
+    deep = out_norm == 0
+    if deep.any():
+        arg = np.argmax(q[deep], axis=1)
+        gq[deep] = 0.0
+        gq[np.flatnonzero(deep), arg] = 1.0
+    if kind == "box":
+        return d, gq * np.sign(p + (p == 0) * 1e-30)
+    radial = p[:, :2] / np.maximum(rho, 1e-12)[:, None]
+    g = np.column_stack([gq[:, 0:1] * radial, gq[:, 1] * np.sign(p[:, 2] + (p[:, 2] == 0) * 1e-30)])
+    return d, g
 
 
 def apportion(total: int, weights: np.ndarray) -> np.ndarray:
