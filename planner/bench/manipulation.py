@@ -18,9 +18,10 @@ Fixed rules: the approach axis is the first of tool +z, world -z, tool +-x, tool
 ``APPROACH`` m (else ``APPROACH_SHORT``) out of the grasp is free and trackable; the place pose is the object's
 start pose moved 0.20, 0.15 or 0.25 m (in that order) along world +-x, +-y or a diagonal, standing on the top of the
 obstacle under it 1 mm above it, at least 5 mm from every other obstacle, with a verified IK solution at which the
-held object is clear, and free lines in and down. Sources: the primitives, and the workspace depth rig's cloud of
-the scene (``bench.cloud.rig_cloud``; the target's points within 1.5 cm of it removed at the attach, samples of it
-added at the place). Every stage's executed trajectory is judged at every 100 Hz sample by the exact geometry with
+held object is clear, and free lines in and down (every straight move chosen certified as the stage will be).
+Sources: the primitives, and the workspace depth rig's cloud of the scene (``bench.cloud.rig_cloud``; the target's
+points within 5 mm of it, or within the certificate radius r + 2 mm, removed at the attach, samples of it added at
+the place). Every stage's executed trajectory is judged at every 100 Hz sample by the exact geometry with
 the object attached, against the true primitives. Side by side: the same sequence with the object ignored while
 carried (no ``attached``, no constraint), judged the same way, and the carry without the constraint (its time).
 """
@@ -40,6 +41,7 @@ from ..planning.ik import IKSettings, forget_solutions, ik
 from ..planning.solver import PlanOptions, holding, solve
 from ..planning.verify import PathChecker
 from ..world.attached import attach_from_scene
+from ..world.cloud import estimate_radius
 from ..world.collision import SceneCollision
 from ..world.scene import Problem, Scene, load_mbm_family, mbm_families
 from .common import machine
@@ -57,9 +59,11 @@ PLACE_ROOM = 0.1  # m: candidates with at least this much room around the object
 PLACE_ANGLES = np.radians([0, 90, 180, 270, 45, 135, 225, 315, 22.5, 112.5, 202.5, 292.5, 67.5, 157.5, 247.5, 337.5])
 PLACE_YAWS = np.radians([0.0, 30.0, -30.0, 60.0, -60.0, 90.0, -90.0])  # the object turned about its vertical axis
 LINE_CANDIDATES = 40  # place candidates tried with a straight tool line from where the carry starts
-IK_CANDIDATES = 4  # place candidates that may ask collision-aware IK when no straight tool line reaches one
+IK_CANDIDATES = 12  # place candidates that may ask collision-aware IK when no straight tool line reaches one
 SOURCES = ("primitives", "rig")
-TARGET_POINTS = 0.005  # m: cloud points this close to the target (or inside it) are its own, removed at the attach
+TARGET_POINTS = 0.005  # m: cloud points this close to the target (or inside it) are its own, removed at the attach,
+TARGET_BEYOND_RADIUS = 0.002  # and those within the cloud's certificate radius r + this: the lift out of a board starts
+# certifiable (a held can sunk in its board kept 5.0 mm to the board's points with r = 5.0 mm and could not lift)
 TUNED_ON = 4  # the rules above were chosen on MBM problems 0001-0004 of every family; the rest are held out
 STAGES = ("approach", "lift", "retreat", "carry", "place", "release")
 
@@ -89,11 +93,13 @@ def _support_top(obstacles, target) -> tuple[object | None, float]:
 
 
 def _free_line(arm, checker, q, T, offset, settings) -> np.ndarray | None:
-    """The configurations of a straight tool move by ``offset`` (3,) m from q (tool pose T), if trackable."""
+    """The configurations of a straight tool move by ``offset`` (3,) m from q (tool pose T), if trackable and
+    certified by ``checker`` as a polyline (what ``solve_cartesian`` will ask of it: a line that only passes the
+    state checks failed the cloud's certificate by hundredths of a millimetre beside box walls)."""
     T_to = T.copy()
     T_to[:3, 3] += offset
     Q, complete, _ = track_line(arm, q, T, T_to, checker.valid, settings)
-    return Q if complete else None
+    return Q if complete and checker.verify(Q).ok else None
 
 
 def approach_axis(arm, checker, q_grasp) -> tuple[Approach, np.ndarray] | None:
@@ -164,12 +170,25 @@ def _lines_in(arm, checker, q, forward: np.ndarray, lift: float, settings) -> np
 
 
 def place_pose(
-    model, held, world: list, target, q_grasp, q_from, direction, distance, lift, gap=PLACE_GAP, tally=None, lines=None
+    model,
+    held,
+    world: list,
+    target,
+    q_grasp,
+    q_from,
+    direction,
+    distance,
+    lift,
+    gap=PLACE_GAP,
+    tally=None,
+    lines=None,
+    cloud=None,
 ):
     """(object pose (4, 4), q at the place, q above and out of it, in-direction (3,)) by the rule of the module
     docstring, or None. ``q_from``: where the carry starts; a place the tool reaches from it on a straight line is
     taken first. ``tally``: a dict that counts why candidates were turned down. ``lines``: what judges the straight
-    moves' states (default the primitives; from a cloud, the cloud with a margin)."""
+    moves' states (default the primitives; from a cloud, the cloud with a margin); ``cloud``: the cloud the release
+    will see, less the placed object's samples (None: the primitives)."""
     tally = {} if tally is None else tally
 
     def no(why: str) -> None:
@@ -214,8 +233,10 @@ def place_pose(
     free = [(T, d) for *_, T, d in sorted(free, key=lambda c: (c[0], c[1]))]  # roomiest, least turned first
 
     def released(T_obj, q_place, into) -> bool:
-        """Whether the empty hand backs straight out of the placed object (the release's line) free."""
-        after = PathChecker(arm, [*world, held.as_obstacle(T_obj)])
+        """Whether the empty hand backs straight out of the placed object (the release's line) free and certified,
+        against what the release stage will see (the primitives, or the cloud with the placed object's samples)."""
+        placed = held.as_obstacle(T_obj)
+        after = PathChecker(arm, [*world, placed]) if cloud is None else _CloudMargin(arm, with_samples(cloud, placed))
         return _free_line(arm, after, q_place, arm.frame_pose(q_place), -distance * into, settings) is not None
 
     for T_obj, into in free[:LINE_CANDIDATES]:  # from where the arm is: the tool's straight line, then in and down
@@ -260,13 +281,15 @@ class _CloudMargin:
     the margin (a straight move chosen on it can be certified from it)."""
 
     def __init__(self, robot, cloud):
-        from ..world.cloud import estimate_radius
-
         self.radius = estimate_radius(cloud)
         self.checker = PathChecker(robot, None, cloud, cloud_radius=self.radius)
 
     def valid(self, q) -> bool:  # half of r: the certificate asks half an endpoint's clearance near it
         return self.checker.valid(q, 0.5 * self.radius)
+
+    def verify(self, Q):
+        """The cloud's certificate of the polyline Q (``PathChecker.verify``)."""
+        return self.checker.verify(Q)
 
 
 def _chooser(robot, world: list, cloud):
@@ -384,9 +407,12 @@ def pick_and_place(
     # 2. grasp + attach: the target leaves the world
     held, rest = attach_from_scene(Scene(world), name, q_grasp, robot=arm)
     world_rest = list(rest.obstacles)
-    cloud_rest = None if cloud is None else cloud[target.signed_distance(cloud) > TARGET_POINTS]
-    if cloud is not None:  # the cloud holds no robot point (filtered at the capture): no stage filters it again, which
-        options = replace(options, self_filter=False)  # would also blind it to the support beside the held object
+    cloud_rest = None
+    if cloud is not None:
+        own = max(TARGET_POINTS, estimate_radius(cloud) + TARGET_BEYOND_RADIUS)
+        cloud_rest = cloud[target.signed_distance(cloud) > own]
+        # the cloud holds no robot point (filtered at the capture): no stage filters it again, which would also
+        options = replace(options, self_filter=False)  # blind it to the support beside the held object
     lifting = () if ignore_object else (held,)
     _, top = _support_top(world_rest, target)
     sink = max(0.0, top - _vertices(target)[:, 2].min()) if np.isfinite(top) else 0.0
@@ -427,15 +453,25 @@ def pick_and_place(
     t0 = time.perf_counter()
     gap = PLACE_GAP
     if cloud_rest is not None:  # released where the cloud's certificate holds: r above the seen support, and 2 mm
-        from ..world.cloud import estimate_radius
-
         gap = estimate_radius(cloud_rest) + 0.002
     out["place_gap_mm"] = gap * 1e3
     tally = out["place_refused"] = {}
     placed = None
     for length in sorted({out_len, move.distance}, reverse=True):  # in as far as the pick came out, else the approach
         placed = place_pose(
-            model, clean, world_rest, target, q_grasp, q_carry, direction, length, lift, gap, tally, carrying_check
+            model,
+            clean,
+            world_rest,
+            target,
+            q_grasp,
+            q_carry,
+            direction,
+            length,
+            lift,
+            gap,
+            tally,
+            carrying_check,
+            cloud_rest,
         )
         if placed is not None:
             out["place_line_m"] = length
@@ -481,9 +517,7 @@ def pick_and_place(
     world_after = world_rest + [obj]
     cloud_after = None
     if cloud_rest is not None:
-        cloud_after = np.vstack(
-            [cloud_rest, obj.sample_surface(int(20000 * _area(obj)), np.random.default_rng(seed), "grid")]
-        )
+        cloud_after = with_samples(cloud_rest, obj, seed)
     T_back = arm.frame_pose(q_placed)
     T_back[:3, 3] -= out["place_line_m"] * into
     r = solve_cartesian(q_placed, [T_back], robot=model, options=options, **plan_world(world_after, cloud_after))
@@ -491,10 +525,12 @@ def pick_and_place(
     return _done(out, t_all, None if stages["release"]["ok"] else "release")
 
 
-def _area(obstacle) -> float:
+def with_samples(cloud: np.ndarray, obstacle, seed: int = 0) -> np.ndarray:
+    """The cloud and a placed object's surface on a grid of 20,000 points/m^2 (what a rig would see of it)."""
     from ..world.scene import surface_area
 
-    return surface_area(obstacle)
+    grid = obstacle.sample_surface(int(20000 * surface_area(obstacle)), np.random.default_rng(seed), "grid")
+    return np.vstack([cloud, grid])
 
 
 def _done(out: dict, t_all: float, failed: str | None = None) -> dict:
