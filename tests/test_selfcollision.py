@@ -107,6 +107,19 @@ def test_score_matches_sklearn(panda, model, data, rng):
     assert np.array_equal(svc.predict(x_test) == COLLIDING, model.score(q) < 0)
 
 
+def test_screen_is_score_in_single_precision(panda, rng):
+    """The optimiser's screen of where S rows go stays within 0.01 of the score (its band is 1.0 wide), on the
+    shipped SVM (16,880 support vectors, where single-precision sums lose most)."""
+    from planner.learned.model import shared_model
+
+    svm = shared_model("panda").selfcollision
+    q = panda.random_configurations(300, rng)
+    exact, screened = svm.score(q), svm.screen(q)
+    assert screened.shape == exact.shape and screened.dtype == np.float64
+    assert np.abs(screened - exact).max() < 0.01
+    assert np.abs(exact).mean() > 1.0  # the comparison is not between near-zero numbers
+
+
 def test_save_load_round_trip(panda, model, tmp_path, rng):
     model.save(tmp_path)
     with np.load(tmp_path / SC_ARRAYS, allow_pickle=False) as z:

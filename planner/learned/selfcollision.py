@@ -323,6 +323,7 @@ class SelfCollisionModel:
     _sv_scaled_t: np.ndarray = field(init=False, repr=False)
     _sv_bias: np.ndarray = field(init=False, repr=False)
     _coef_sv: np.ndarray = field(init=False, repr=False)
+    _screen: tuple = field(init=False, repr=False)
 
     def __post_init__(self):
         self.support_vectors = np.ascontiguousarray(self.support_vectors, dtype=np.float64)
@@ -348,6 +349,7 @@ class SelfCollisionModel:
         self._sv_bias = -self.gamma * np.einsum("ij,ij->i", self.support_vectors, self.support_vectors)
         # [c_i, c_i x_i] (M, 1 + n): one pass over the kernel row gives the score and its gradient sum
         self._coef_sv = np.column_stack([self.dual_coef, self.dual_coef[:, None] * self.support_vectors])
+        self._screen = tuple(a.astype(np.float32) for a in (self._sv_scaled_t, self._sv_bias, self.dual_coef))
 
     @property
     def n(self) -> int:
@@ -404,6 +406,18 @@ class SelfCollisionModel:
     def score(self, q) -> np.ndarray:
         """(B,) SVM score S of configurations q (B, n) or (n,) (then B = 1); positive = free."""
         return self._scores(q, gradient=False)[0]
+
+    def screen(self, q) -> np.ndarray:
+        """(B,) S of configurations q (B, n) in single precision: within 0.01 of ``score`` (|S| ~ 10; measured
+        0.005 on uniform configurations) at a quarter of its time. For choosing where the optimiser needs S rows
+        (a band of 1.0 score units), never for a verdict that is reported."""
+        A, bias, coef = self._screen
+        x = self.features(validate.configurations(q, self.n)).astype(np.float32)
+        K = x @ A
+        K += bias
+        K -= np.float32(self.gamma) * np.einsum("ij,ij->i", x, x)[:, None]
+        np.exp(np.minimum(K, 0.0, out=K), out=K)
+        return (K @ coef).astype(np.float64) + self.intercept
 
     def score_and_gradient(self, q) -> tuple[np.ndarray, np.ndarray]:
         """S (B,) and its analytic gradient dS/dq (B, n) (1/rad) for q (B, n) or (n,)."""

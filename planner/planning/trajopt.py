@@ -387,7 +387,7 @@ class TrajectoryOptimiser:
         active = {} if active is None else {key: val.copy() for key, val in active.items()}
         worst, verdict = 0.0, False
         if self.s_min is not None:  # S rows: key (location, -1)
-            scores = self.model.selfcollision.score(configs)
+            scores = self.model.selfcollision.screen(configs)  # single precision: the band is 1.0 wide
             for i in np.flatnonzero(scores < self.s_min + s.self_band):
                 if (i, -1) not in active and scores[i] < self.s_min:
                     verdict = True  # a violated verdict outside the rows forces another round
