@@ -112,15 +112,25 @@ def bench_cloud(
     families: tuple[str, ...] | None = None,
     scaling: bool = True,
     progress: bool = True,
+    generated: str | None = None,
 ) -> dict:
-    """Rows per (problem, source) and summaries per source and per (source, family)."""
+    """Rows per (problem, source) and summaries per source and per (source, family). ``generated``: also the
+    generated problems of that spec (``F:N:SEED[,...]``, ``bench.generate``), as families ``generated/<family>``,
+    pooled apart as the held-out figure."""
     rows = []
     fams = families or tuple(mbm_families())
     jobs = [(f, i, p) for f in fams for i, p in enumerate(load_mbm_family(f)) if first <= i < first + per_family]
+    if generated:
+        from .generate import generated_problems, parse_spec
+
+        for family, count, seed in parse_spec(generated):
+            items = generated_problems(f"{family}:{count}:{seed}")
+            jobs += [(f"generated/{family}", i, p) for i, p in enumerate(items)]
     tasks = [(family, index, problem, sources) for family, index, problem in jobs]
     for per_problem in parallel.current().map(_cloud_problem, tasks, desc="bench cloud", progress=progress):
         rows += per_problem
     out = {"machine": machine(), "threads": 1, "rows": rows, "summary": _summaries(rows, sources)}
+    out["generated"] = generated  # the spec: families, counts and the seed (used for nothing else)
     if scaling:
         out["scaling"] = bench_scaling()
     return out
@@ -140,6 +150,12 @@ def _summary(rows: list[dict]) -> dict:
         "contacts_unseen": sum(bool(r.get("contact")) and not r.get("contact_seen", True) for r in ok),
         "time_median_s": float(np.median(times)) if times else None,
         "time_p95_s": float(np.percentile(times, 95)) if times else None,
+        "time_max_s": float(np.max(times)) if times else None,
+        "split_median_s": {
+            k: float(np.median([r["timings"].get(k, 0.0) for r in valid])) for k in ("seed", "optimise", "verify")
+        }
+        if valid
+        else None,
         "radius_median_m": float(np.median(radii)) if radii else None,
     }
 
@@ -149,6 +165,11 @@ def _summaries(rows: list[dict], sources: tuple[str, ...]) -> dict:
     for source in sources:
         mine = [r for r in rows if r["source"] == source]
         out[source] = {"all": _summary(mine)}
+        held_out = [r for r in mine if r["family"].startswith("generated/")]
+        if held_out:
+            shipped = [r for r in mine if not r["family"].startswith("generated/")]
+            out[source]["mbm (shipped, all)"] = _summary(shipped)
+            out[source]["generated (held out, all)"] = _summary(held_out)
         for family in sorted({r["family"] for r in mine}):
             out[source][family] = _summary([r for r in mine if r["family"] == family])
     return out

@@ -605,34 +605,54 @@ def summarise(rows: list[dict]) -> dict:
 
     by_family = {}
     for r in rows:
-        by_family.setdefault(r["problem"].split("/")[0], []).append(r)
-    tuned = [r for r in rows if int(r["problem"].split("/")[-1]) <= TUNED_ON]
-    held_out = [r for r in rows if int(r["problem"].split("/")[-1]) > TUNED_ON]
-    return {
-        "families": {f: stats(v) for f, v in sorted(by_family.items())},
-        "all": stats(rows),
-        f"tuned_on (0001-{TUNED_ON:04d})": stats(tuned),
-        f"held_out (from {TUNED_ON + 1:04d})": stats(held_out),
-    }
+        by_family.setdefault(r.get("family", r["problem"].split("/")[0]), []).append(r)
+    shipped = [r for r in rows if not r.get("generated")]
+    tuned = [r for r in shipped if int(r["problem"].split("/")[-1]) <= TUNED_ON]
+    held_out = [r for r in shipped if int(r["problem"].split("/")[-1]) > TUNED_ON]
+    out = {"families": {f: stats(v) for f, v in sorted(by_family.items())}, "all": stats(rows)}
+    if shipped:
+        out[f"tuned_on (0001-{TUNED_ON:04d})"] = stats(tuned)
+        out[f"held_out (from {TUNED_ON + 1:04d})"] = stats(held_out)
+    if len(shipped) < len(rows):
+        out["held_out (generated)"] = stats([r for r in rows if r.get("generated")])
+    return out
 
 
 def bench_manipulation(
-    per_family: int = 10, first: int = 0, sources: tuple[str, ...] = SOURCES, ignored: bool = True, families=None
+    per_family: int = 10,
+    first: int = 0,
+    sources: tuple[str, ...] = SOURCES,
+    ignored: bool = True,
+    families=None,
+    generated: str | None = None,
 ) -> dict:
-    """The sequence on problems ``first`` .. ``first + per_family - 1`` of every MBM family with a valid grasp goal,
-    from every source, and (``ignored``) with the object ignored; one task per problem and variant."""
-    problems = []
+    """The sequence on problems ``first`` .. ``first + per_family - 1`` of every MBM family with a valid grasp goal
+    (``per_family`` 0: none), and on the generated problems of ``generated`` (``F:N:SEED[,...]``,
+    ``bench.generate``: held out), from every source, and (``ignored``) with the object ignored; one task per
+    problem and variant."""
+    problems, family_of = [], {}
     for family in families or mbm_families():
         for p in load_mbm_family_range(family, first, per_family):
             if _valid_goal(p):
                 problems.append(p)
+    if generated:
+        from .generate import generated_problems, parse_spec
+
+        for family, count, seed in parse_spec(generated):
+            for p in generated_problems(f"{family}:{count}:{seed}"):
+                family_of[p.name] = f"generated/{family}"
+                problems.append(p)  # valid by construction (the generator's exact check)
     out = {"machine": machine(), "threads": 1, "first": first, "per_family": per_family, "rows": {}}
+    out["generated"] = generated  # the spec: families, counts and the seed (used for nothing else)
     for source in sources:
         variants = [False, True] if ignored else [False]
         for ignore in variants:
             key = source + ("_object_ignored" if ignore else "")
             tasks = [(p, source, ignore) for p in problems]
             rows = parallel.current().map(_task, tasks, desc=f"bench manipulation {key}")
+            for row in rows:
+                if row["problem"] in family_of:
+                    row["generated"], row["family"] = True, family_of[row["problem"]]
             out["rows"][key] = {"summary": summarise(rows), "problems": rows}
     return out
 

@@ -28,11 +28,54 @@ from .common import machine
 PLANNERS = ("ours", "paper_route", "rrtconnect", "rrtstar")
 
 
-def _scenes(problems: int, families: int) -> dict[str, list]:
+GENERATED = "generated/"  # the prefix of a scene key of generated problems (``--generated``): held out
+
+
+def _scenes(problems: int, families: int, generated: str | None = None) -> dict[str, list]:
+    """Scene name -> problems: the paper's two (``problems`` each), the shipped MBM families (``families`` each),
+    and the generated problems of ``generated`` (``bench.generate.parse_spec``) under ``generated/<family>``."""
     scenes = {name: load_problems(problems_dir() / f"{name}.yaml")[:problems] for name in ("simple", "complex")}
     for family in mbm_families():
         scenes[family] = load_mbm_family(family)[:families]
-    return scenes
+    if generated:
+        from .generate import generated_problems, parse_spec
+
+        for family, count, seed in parse_spec(generated):
+            scenes.setdefault(f"{GENERATED}{family}", []).extend(generated_problems(f"{family}:{count}:{seed}"))
+    return {name: items for name, items in scenes.items() if items}
+
+
+def _pooled(per_scene: dict[str, list]) -> dict[str, list]:
+    """The rows pooled: all shipped MBM families, and all generated ones (the held-out figure)."""
+    pools = {"mbm (shipped, all)": [], "generated (held out, all)": []}
+    for scene, rows in per_scene.items():
+        if scene.startswith(GENERATED):
+            pools["generated (held out, all)"] += rows
+        elif scene not in ("simple", "complex"):
+            pools["mbm (shipped, all)"] += rows
+    return {name: rows for name, rows in pools.items() if rows}
+
+
+SPLIT = ("seed", "optimise", "verify", "timing")
+
+
+def _tail(rows: list[dict]) -> dict | None:
+    """The slowest 10 % of our rows (at least one): how many, their times, where the time went (summed shares of
+    seed, optimise, verify, timing) and how many needed a second seed or a repair round."""
+    timed = sorted((r for r in rows if "seed_s" in r), key=lambda r: r["time_s"])
+    if not timed:
+        return None
+    slow = timed[-max(1, len(timed) // 10) :]
+    total = sum(r["time_s"] for r in slow)
+    return {
+        "problems": [r["name"] for r in slow],
+        "time_min_s": slow[0]["time_s"],
+        "time_median_s": float(np.median([r["time_s"] for r in slow])),
+        "share": {k: sum(r[f"{k}_s"] for r in slow) / total for k in SPLIT},
+        "second_seed": sum(r.get("seeds", 1) > 1 for r in slow),
+        "repaired": sum(r.get("solves", 1) > 1 for r in slow),
+        "failed": sum(not r["success"] for r in slow),
+    }
 
 
 def _summary(rows: list[dict]) -> dict:
@@ -51,7 +94,14 @@ def _summary(rows: list[dict]) -> dict:
         "min_clearance_m": min((r["min_clearance_m"] for r in ok), default=None),
         "time_median_s": float(np.median(times)) if times else None,
         "time_p95_s": float(np.percentile(times, 95)) if times else None,
+        "time_max_s": float(np.max(times)) if times else None,
     }
+    if rows and "seed_s" in rows[0]:  # ours: the time split, medians over all problems
+        out["split_median_s"] = {k: float(np.median([r[f"{k}_s"] for r in rows])) for k in SPLIT}
+        out["false_successes"] = sum(
+            r["success"] and (not r.get("executed_certified", True) or r.get("samples_touch", False)) for r in rows
+        )
+        out["slowest_tenth"] = _tail(rows)
     timed = [r for r in ok if "duration_s" in r]
     if timed:  # ours: the executed trajectories
         ratio = [r["duration_s"] / r["stops_duration_s"] for r in timed if r["stops_duration_s"] > 0]
@@ -104,6 +154,7 @@ def _trajopt_problem(p, planners: tuple[str, ...], options: PlanOptions, rrtstar
                 "min_clearance_m": ours.min_clearance if ours.success else None,
                 "source": ours.info.get("source"),
                 "status": ours.status,
+                **{k: ours.info.get(k, 0) for k in ("seeds", "solves", "iterations")},
                 **(_timing_row(robot, ours, checker) if ours.success else {}),
             }
         elif planner == "paper_route":
@@ -127,9 +178,11 @@ def bench_trajopt(
     progress: bool = True,
     seed_validity: str = "exact",
     smooth: bool = True,
+    generated: str | None = None,
 ) -> dict:
     """Our planner (and the baselines) on the paper's scenes and MBM; ``smooth=False``: executed trajectories
-    rest at every waypoint (no spline to certify: the time a smooth trajectory adds, measured)."""
+    rest at every waypoint (no spline to certify: the time a smooth trajectory adds, measured). ``generated``:
+    also generated problems (``F:N:SEED[,...]``, ``bench.generate``), reported apart as held out."""
     unknown = sorted(set(planners) - set(PLANNERS))
     if unknown:
         raise PlannerError(f"unknown planner(s) {', '.join(unknown)}; valid: {', '.join(PLANNERS)}")
@@ -138,7 +191,7 @@ def bench_trajopt(
     torch.set_num_threads(1)
     results: dict[str, dict[str, list]] = {p: {} for p in planners}
     invalid: dict[str, list[str]] = {}
-    scenes = _scenes(problems, families)
+    scenes = _scenes(problems, families, generated)
     runner = parallel.current()
     tasks = [(p, planners, options, rrtstar_budget) for items in scenes.values() for p in items]
     outcomes = iter(runner.map(_trajopt_problem, tasks, desc="bench trajopt", progress=progress))
@@ -149,7 +202,10 @@ def bench_trajopt(
                 continue
             for planner, row in outcome.items():
                 results[planner].setdefault(scene_name, []).append(row)
-    summary = {planner: {scene: _summary(rows) for scene, rows in per.items()} for planner, per in results.items()}
+    summary = {
+        planner: {scene: _summary(rows) for scene, rows in {**per, **_pooled(per)}.items()}
+        for planner, per in results.items()
+    }
     return {
         "rows": summary,
         "invalid": invalid,
@@ -165,6 +221,7 @@ def bench_trajopt(
             "cloud_density_per_m2": 1500.0,
             "seed_validity": seed_validity,
             "smooth": smooth,
+            "generated": generated,  # the spec: families, counts and the seed (used for nothing else)
         },
         "per_problem": results,
     }
@@ -189,9 +246,16 @@ def _timing_row(robot, result, checker: PathChecker) -> dict:
         "peak_acceleration_ratio": peaks["acceleration"],
         "peak_jerk_ratio": peaks["jerk"],
         "executed_certified": bool(checker.verify(traj.q).ok),
+        "samples_touch": _samples_touch(robot, checker, traj.q),
         "timing_s": result.timings.get("timing", 0.0),
         **({"added_s": _added_time(robot, waypoints, checker)} if traj.kind == "spline" else {}),
     }
+
+
+def _samples_touch(robot, checker: PathChecker, Q: np.ndarray) -> bool:
+    """A second, simpler judge of the executed 100 Hz samples: the exact distance to the obstacles at each sample
+    (coal, no advancement) and the exact self-collision check: whether any sample touches."""
+    return bool(any(checker.scene.clearance(q) <= 0.0 or robot.in_self_collision(q) for q in Q))
 
 
 def _added_time(robot, Q: np.ndarray, checker: PathChecker, repeats: int = 3) -> float:

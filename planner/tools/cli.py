@@ -421,6 +421,19 @@ def cmd_reconstruct(args) -> int:
     return 0
 
 
+def cmd_problems(args) -> int:
+    """``planner problems generate``: new MotionBenchMaker-style problems; ``ranges``: the measured ranges."""
+    from ..bench.generate import generate_problems, ranges_markdown
+
+    if args.action == "ranges":
+        print(ranges_markdown())
+        return 0
+    out = _check_output(args.out, "--out", folder=True)
+    problems = generate_problems(args.family, args.count, args.seed, out)
+    print(f"wrote {len(problems)} problem(s) of {args.family} (seed {args.seed}) to {out}")
+    return 0
+
+
 def cmd_bench(args) -> int:
     _check_output(args.json, "--json", (".json",))  # before a run that may take hours
     if args.what == "distance":
@@ -438,6 +451,7 @@ def cmd_bench(args) -> int:
             planners=planners,
             seed_validity=args.seed_validity,
             smooth=not args.stop_at_waypoints,
+            generated=args.generated,
         )
         if not args.no_injection:
             out["selfcollision_injection"] = bench_injected_selfcollision()
@@ -473,7 +487,11 @@ def cmd_bench(args) -> int:
         if unknown:
             raise InputError(f"--sources: unknown {unknown}; valid for manipulation: {list(HELD_SOURCES)}")
         out = bench_manipulation(
-            per_family=args.families, first=args.first, sources=sources, ignored=not args.no_ignored
+            per_family=args.families,
+            first=args.first,
+            sources=sources,
+            ignored=not args.no_ignored,
+            generated=args.generated,
         )
         print(markdown_table(out))
     elif args.what == "scaleout":  # starts its own local clusters: in-process, then 1 and 2 workers
@@ -488,7 +506,13 @@ def cmd_bench(args) -> int:
         unknown = sorted(set(sources) - set(SOURCES))
         if unknown:
             raise InputError(f"--sources: unknown {unknown}; valid: {list(SOURCES)}")
-        out = bench_cloud(per_family=args.families, first=args.first, sources=sources, scaling=not args.no_scaling)
+        out = bench_cloud(
+            per_family=args.families,
+            first=args.first,
+            sources=sources,
+            scaling=not args.no_scaling,
+            generated=args.generated,
+        )
     _write_json(out, args.json)
     return 0
 
@@ -694,6 +718,16 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", default="out/reconstruction")
     r.set_defaults(func=cmd_reconstruct)
 
+    pr = sub.add_parser("problems", help="MotionBenchMaker-style problem generator: generate, ranges")
+    pr_sub = pr.add_subparsers(dest="action", required=True)
+    pg = pr_sub.add_parser("generate", parents=[common], help="new problems of one family: sceneNNNN + requestNNNN")
+    pg.add_argument("--family", required=True, help="an MBM family, e.g. box_panda (`planner problems ranges`)")
+    pg.add_argument("--count", type=int, required=True, help="how many problems (>= 1)")
+    pg.add_argument("--seed", type=int, default=0, help="the seed (>= 0): the same seed gives the same files")
+    pg.add_argument("--out", required=True, help="folder to write into (created if missing)")
+    pr_sub.add_parser("ranges", parents=[common], help="print the ranges measured from the shipped problems")
+    pr.set_defaults(func=cmd_problems)
+
     b = sub.add_parser("bench", help="benchmarks, JSON out")
     b.add_argument(
         "what", choices=["distance", "trajopt", "reactive", "ik", "posegoal", "cloud", "scaleout", "manipulation"]
@@ -735,6 +769,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--no-ignored", action="store_true", help="manipulation: skip the run with the object ignored while carried"
     )
     b.add_argument("--no-scaling", action="store_true", help="cloud: skip the 10k / 100k / 1M point timings")
+    b.add_argument(
+        "--generated",
+        metavar="F:N:SEED[,...]",
+        help="trajopt, cloud, manipulation: also N generated problems of family F (or all) from SEED "
+        "(`planner problems generate`), reported apart as held out",
+    )
     _add_where(b)
     b.set_defaults(func=cmd_bench)
 
