@@ -173,3 +173,23 @@ def test_scene_collision_matches_the_python_reference(panda, rng):
         assert fast.collides(q) == truth or abs(exact) < 1e-6
     assert near > 5 and 10 < hits < 290  # both regimes and both verdicts were exercised
     assert SceneCollision(panda, []).clearance(READY) == np.inf
+
+
+def test_scene_collision_pair_bounds_are_below_every_pair_distance(panda, rng):
+    """``clearance`` skips the pairs whose bound (bounding sphere vs bounding box) is above the best distance found:
+    each bound must lie below that pair's hull distance, at every configuration, on a turned shelf (boxes at a yaw)."""
+    import pinocchio as pin
+
+    from planner.world.collision import SceneCollision
+    from planner.world.scene import load_mbm_family, mbm_root
+
+    scene = load_mbm_family(mbm_root() / "bookshelf_thin_panda")[0].scene
+    sc = SceneCollision(panda, scene.obstacles)
+    tight = 0
+    for q in panda.random_configurations(200, rng):
+        pin.computeDistances(panda.model, panda.data, sc._hull, sc._hull_data, panda.pin_q(q))
+        hull = np.array([r.min_distance for r in sc._hull_data.distanceResults])
+        bounds = sc._pair_bounds(panda.data.oMi)
+        assert np.all(bounds <= np.maximum(hull, 0.0) + 1e-9)  # a penetrating pair: a bound <= 0, not its depth
+        tight += int(np.sum(bounds > hull - 0.05))  # bounds within 5 cm of the truth: the culling can stop early
+    assert tight > 200
