@@ -290,3 +290,15 @@ def test_a_repair_that_fails_again_in_the_same_place_is_abandoned():
     assert not _stuck(before, failed(47.25, 3e-4))  # clearer by more than 0.1 mm
     assert not _stuck(before, failed(47.25, 7.9e-5, self_collision=True))
     assert _stuck(Verification(False, 7e-5, 1, 1, position=29.5, positions=[29.5, 32.17]), failed(32.21, 6e-5))
+
+
+def test_seed_range_settings_reject_non_positive_values():
+    """RRTConnect's range (``SeedSettings.range``, ``PlanOptions.restart_range``): a length in rad or None."""
+    from planner.planning.seed import SeedSettings
+
+    assert SeedSettings(range=None).range is None and planner.PlanOptions(restart_range=None).restart_range is None
+    for bad in (0.0, -1.0, float("nan")):
+        with pytest.raises(planner.InputError, match="range"):
+            SeedSettings(range=bad)
+        with pytest.raises(planner.InputError, match="restart_range"):
+            planner.PlanOptions(restart_range=bad)

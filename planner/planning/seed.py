@@ -36,12 +36,16 @@ class SeedSettings:
     # 1.79 / 1.97, the seed's median 0.023-0.033 s against 0.043-0.049 s; tuned on 0001-0004 with seed 0
     simplify_time: float = 0.1  # s: "full" runs at least once, then until this budget is spent
     seed: int = 0
+    range: float | None = None  # rad: RRTConnect's longest extension (joint-space norm); None: OMPL's default, a
+    # fifth of the space's extent (3.1 rad for the Panda), which crosses a shelf bay in one step and then fails
 
     def __post_init__(self):
         validate.choice(self.planner, get_args(SeedPlanner), "SeedSettings.planner")
         validate.choice(self.simplifier, get_args(Simplifier), "SeedSettings.simplifier")
         for name in ("time_limit", "resolution"):
             validate.positive(getattr(self, name), f"SeedSettings.{name}", "(s or rad)")
+        if self.range is not None:
+            validate.positive(self.range, "SeedSettings.range", "rad")
 
 
 def plan_joint_path(
@@ -90,6 +94,8 @@ def _plan(
         planner = og.RRTstar(si)
     else:
         planner = og.RRTConnect(si)
+        if settings.range is not None:
+            planner.setRange(float(settings.range))
     planner.setProblemDefinition(pdef)
     planner.setup()
     status = planner.solve(float(settings.time_limit))

@@ -43,6 +43,12 @@ class PlanOptions:
     # 5-9 mm inside a bay: RRTConnect spent its whole quick budget, 0.5 s, before the retreat)
     seed_quick: float = 0.5  # s: OMPL between the endpoints themselves first; if that finds nothing, between the
     # endpoints backed out of their tight spots (``seed.retreat``), with the rest of the seed's budget
+    restart_range: float | None = 1.0  # rad: RRTConnect's extension in the restarts after the quick run failed (the
+    # quick run keeps OMPL's 3.1 rad, which crosses a shelf bay in one step). Tuned on the generated problems of
+    # seed 0 and the shipped ones (133 valid, one thread, interleaved in one process): max 10.1 -> 2.3 s, mean
+    # 0.49 -> 0.41 s, one more solved (an OMPL seed that found nothing in 10 s), median 0.28 s and p95 1.1-1.2 s
+    # alike. 1 rad in every run, the quick one too, cut the seed's p95 0.40 -> 0.18 s but raised the plans' p95
+    # 0.86 -> 1.08 s (other seed paths, harder to optimise)
     refine_attempts: int = 4  # repairs after a failed verification: re-solves constrained where it failed
     cloud_density: float = 1500.0  # points per m^2 sampled from a scene when no cloud is given
     fallback_to_seed: bool = True  # return the exact-verified seed path if optimisation cannot verify
@@ -90,6 +96,8 @@ class PlanOptions:
                 f"{self.cloud_max_iter!r}"
             )
         validate.positive(self.cloud_seed_resolution, "cloud_seed_resolution", "rad")
+        if self.restart_range is not None:
+            validate.positive(self.restart_range, "restart_range", "rad")
         validate.choice(self.cloud_seed_simplifier, get_args(Simplifier), "PlanOptions.cloud_seed_simplifier")
         for name in ("cloud_cell", "cloud_clearance", "cloud_ramp", "cloud_floor", "self_filter_padding"):
             value = getattr(self, name)
@@ -411,6 +419,7 @@ class _Attempts:
         bookshelf goal: 0.05, 3.5 and 8.9 s with three seeds), so short restarts beat one long run. ``tried``: the
         first run (``seed_quick`` with this seed) was made already and failed; it is not repeated."""
         budget, left, run = self.options.seed_quick, settings.time_limit, 0
+        settings = replace(settings, range=self.options.restart_range)
         if tried:
             budget, left, run = 2.0 * budget, left - budget, 1
         while left > 1e-3 and not self.out_of_time():
