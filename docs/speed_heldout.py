@@ -1,7 +1,9 @@
-"""Before / after on the same problems: ``planner.solve`` on MBM-format problem folders, primitives given, one
-thread, warm in one process, each success judged again on its executed 100 Hz samples (exact distance to the
-obstacles at every sample, exact self-collision). Runs against whichever ``planner`` is on the path, so an older
-commit can be measured with the same script:
+"""Before / after on the same problems: ``planner.solve`` on MBM-format problem folders, primitives given (or, with
+``--cloud rig`` / ``surface2k``, the cloud alone, as ``planner bench cloud`` makes it), one thread, warm in one
+process, each success judged again on its executed 100 Hz samples against the true primitives (exact distance at
+every sample, exact self-collision). Rig goals nearer the true surfaces than 5 mm are counted apart, as in
+``planner bench cloud``. Runs against whichever ``planner`` is on the path, so an older commit can be measured with
+the same script:
 
     git worktree add /tmp/old e11f5fd
     PYTHONPATH=/tmp/old .venv/bin/python docs/speed_heldout.py --json before.json FOLDER ...
@@ -39,7 +41,7 @@ def judge(robot, obstacles, result) -> bool:
 
 
 def summary(rows: list[dict]) -> dict:
-    valid = [r for r in rows if r["status"] not in ("invalid_start", "invalid_goal")]
+    valid = [r for r in rows if r["status"] not in ("invalid_start", "invalid_goal") and not r.get("apart")]
     times = np.array([r["time_s"] for r in valid])
     slow = sorted(valid, key=lambda r: r["time_s"])[-max(1, len(valid) // 10) :] if valid else []
     total = sum(r["time_s"] for r in slow) or 1.0
@@ -64,14 +66,24 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("folders", nargs="+")
     parser.add_argument("--json", required=True)
+    parser.add_argument("--cloud", choices=["rig", "surface2k"], help="plan from this cloud of the scene alone")
     args = parser.parse_args()
     torch.set_num_threads(1)
     model = shared_model("panda")
     rows = []
     for folder in args.folders:
-        for p in load_mbm_family(Path(folder)):
-            r = planner.solve(p.start, p.goal, robot=model, scene=p.scene)
+        for index, p in enumerate(load_mbm_family(Path(folder))):
+            apart = False
+            if args.cloud:
+                from planner.bench.cloud import RIG_CLOSE_GOAL, make_cloud
+
+                cloud = make_cloud(p, args.cloud, seed=1000 + index)
+                r = planner.solve(p.start, p.goal, cloud, robot=model)
+                apart = args.cloud == "rig" and p.scene.clearance(model.robot, p.goal) < RIG_CLOSE_GOAL
+            else:
+                r = planner.solve(p.start, p.goal, robot=model, scene=p.scene)
             row = {"folder": Path(folder).name, "problem": p.name, "status": r.status, "success": bool(r.success)}
+            row["apart"] = bool(apart)
             row["time_s"] = float(r.timings["total"])
             row.update({k: float(r.timings.get(k, 0.0)) for k in SPLIT})
             row["touches"] = bool(r.success and judge(model.robot, p.scene.obstacles, r))

@@ -434,6 +434,15 @@ def cmd_problems(args) -> int:
     return 0
 
 
+def _sources(given: str, valid: tuple[str, ...], where: str = "") -> tuple[str, ...]:
+    """The comma-separated ``--sources``, each one of ``valid``; an ``InputError`` naming the unknown ones."""
+    sources = tuple(s for s in given.split(",") if s)
+    unknown = sorted(set(sources) - set(valid))
+    if unknown:
+        raise InputError(f"--sources: unknown {unknown}; valid{where}: {list(valid)}")
+    return sources
+
+
 def cmd_bench(args) -> int:
     _check_output(args.json, "--json", (".json",))  # before a run that may take hours
     if args.what == "distance":
@@ -482,10 +491,7 @@ def cmd_bench(args) -> int:
         from ..bench.manipulation import bench_manipulation, markdown_table
 
         given = args.sources if args.sources != CLOUD_SOURCES else ",".join(HELD_SOURCES)
-        sources = tuple(s for s in given.split(",") if s)
-        unknown = sorted(set(sources) - set(HELD_SOURCES))
-        if unknown:
-            raise InputError(f"--sources: unknown {unknown}; valid for manipulation: {list(HELD_SOURCES)}")
+        sources = _sources(given, HELD_SOURCES, " for manipulation")
         out = bench_manipulation(
             per_family=args.families,
             first=args.first,
@@ -502,10 +508,7 @@ def cmd_bench(args) -> int:
     else:
         from ..bench.cloud import SOURCES, bench_cloud
 
-        sources = tuple(s for s in args.sources.split(",") if s)
-        unknown = sorted(set(sources) - set(SOURCES))
-        if unknown:
-            raise InputError(f"--sources: unknown {unknown}; valid: {list(SOURCES)}")
+        sources = _sources(args.sources, SOURCES)
         out = bench_cloud(
             per_family=args.families,
             first=args.first,
