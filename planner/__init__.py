@@ -23,6 +23,7 @@ from .world.attached import Attached, attach_from_scene
 from .world.camera import DepthCamera, camera_rig, capture_cloud
 from .world.cloud import CloudCollision, estimate_radius, filter_robot, voxel_downsample
 from .world.cloudio import load_cloud, save_cloud
+from .world.depth import cloud_from_depth, fuse_clouds
 from .world.obstacle import Obstacle
 from .world.scene import Problem, Scene, load_mbm_problem, load_problems, load_scene
 
@@ -94,9 +95,11 @@ __all__ = [
     "camera_rig",
     "capture_cloud",
     "clear_caches",
+    "cloud_from_depth",
     "constraints",
     "estimate_radius",
     "filter_robot",
+    "fuse_clouds",
     "generate_sdf_data",
     "ik",
     "load_cloud",

@@ -109,6 +109,19 @@ class DepthCamera:
         """Focal length in pixels (same for x and y)."""
         return 0.5 * self.width / np.tan(np.radians(0.5 * self.fov))
 
+    @property
+    def intrinsics(self) -> np.ndarray:
+        """(3, 3) pinhole K in OpenCV's convention (pixel centres at integer coordinates), for ``cloud_from_depth``."""
+        f = self.focal
+        return np.array([[f, 0.0, 0.5 * (self.width - 1)], [0.0, f, 0.5 * (self.height - 1)], [0.0, 0.0, 1.0]])
+
+    @property
+    def pose(self) -> np.ndarray:
+        """(4, 4) world-from-camera transform (x right, y down, z forward), for ``cloud_from_depth``."""
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = self.rotation, self.position
+        return T
+
     def _camera_directions(self) -> np.ndarray:
         """(P, 3) unnormalised camera-frame ray directions with z = 1, row-major over (height, width) pixel centres."""
         f = self.focal
