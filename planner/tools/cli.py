@@ -225,7 +225,19 @@ def cmd_plan(args) -> int:
     _check_output(args.plot, "--plot", (".png",))
     if args.json and Path(args.json).resolve() == out.resolve():
         raise InputError(f"--json '{args.json}' is the --out file too; give the summary its own file")
+    bag_out = _check_output(args.bag_out, "--bag-out", folder=True)
+    if bag_out is not None and bag_out.exists():
+        raise InputError(f"--bag-out '{bag_out}' exists: a bag is never overwritten; give a new folder")
+    if args.bag and args.cloud:
+        raise InputError("give --cloud FILE or --bag BAG --cloud-topic T, not both")
+    if args.bag and not (args.cloud_topic and args.base_frame):
+        raise InputError("--bag needs --cloud-topic (a sensor_msgs/PointCloud2 topic) and --base-frame (the robot's)")
     cloud = None
+    if args.bag:
+        from ..world.bags import read_bag_cloud
+
+        cloud = read_bag_cloud(args.bag, args.cloud_topic, base_frame=args.base_frame, index=args.bag_message)
+        print(f"cloud {args.bag} {args.cloud_topic} [{args.bag_message}]: {len(cloud)} points in {args.base_frame}")
     if args.cloud:
         from ..validate import WORKSPACE_BOUND_M
         from ..world.cloudio import load_cloud_with_stats
@@ -248,8 +260,8 @@ def cmd_plan(args) -> int:
         elif args.start and args.goal:
             start, goal = np.array(args.start), np.array(args.goal)
         else:
-            raise PlannerError("with --cloud give --request REQUEST.yaml, or both --start and --goal")
-        problems = [Problem(Path(args.cloud).stem, Scene([]), start, goal, robot)]
+            raise PlannerError("with --cloud or --bag give --request REQUEST.yaml, or both --start and --goal")
+        problems = [Problem(Path(args.cloud or args.bag).stem, Scene([]), start, goal, robot)]
     elif args.scene or args.request:
         if not (args.scene and args.request):
             raise PlannerError("--scene and --request go together (a MotionBenchMaker pair)")
@@ -288,6 +300,12 @@ def cmd_plan(args) -> int:
         path = out if len(problems) == 1 else out.with_name(f"{out.stem}_{p.name.replace('/', '_')}{out.suffix}")
         if r.success or args.save_failures:
             r.save(path)
+        if r.success and bag_out is not None:
+            from ..world.bags import write_bag_trajectory
+
+            target = bag_out if len(problems) == 1 else bag_out.with_name(f"{bag_out.name}_{p.name.replace('/', '_')}")
+            write_bag_trajectory(target, r.trajectory, r.joint_names)
+            print(f"{target}: the plan as trajectory_msgs/JointTrajectory on /planned_trajectory (ROS 2 bag, MCAP)")
         else:  # a failed plan never replaces a file (a good plan from an earlier run, say)
             print(
                 f"{path} not written: the plan failed ({r.status}: {_one_line(r.message)}); "
@@ -639,6 +657,11 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--scene", help="MotionBenchMaker sceneNNNN.yaml")
     pl.add_argument("--request", help="MotionBenchMaker requestNNNN.yaml")
     pl.add_argument("--cloud", help="point cloud (.ply, .pcd, .npy, .npz) in the robot base frame, m")
+    pl.add_argument("--bag", help="a ROS 1 .bag or ROS 2 bag folder (.db3 / .mcap): the cloud from --cloud-topic")
+    pl.add_argument("--cloud-topic", help="with --bag: the sensor_msgs/PointCloud2 topic")
+    pl.add_argument("--base-frame", help="with --bag: the robot's base frame; the bag's tf brings the cloud there")
+    pl.add_argument("--bag-message", type=int, default=0, help="with --bag: which message of the topic (default 0)")
+    pl.add_argument("--bag-out", help="also write the plan as a JointTrajectory into this new ROS 2 bag folder")
     pl.add_argument("--start", type=float, nargs="+", help="start configuration, rad (with --cloud)")
     pl.add_argument("--goal", type=float, nargs="+", help="goal configuration, rad (with --cloud)")
     pl.add_argument("--cloud-radius", type=float, help="m, the cloud certificate's r (default: from the spacing)")

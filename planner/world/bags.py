@@ -1,0 +1,202 @@
+"""ROS bags without ROS (``rosbags``, pure Python): a ``sensor_msgs/PointCloud2`` read into the robot's base frame
+through the bag's ``tf`` / ``tf_static``, and a plan written as ``trajectory_msgs/JointTrajectory``.
+
+Reading takes ROS 2 bags (a folder with ``metadata.yaml``, SQLite ``.db3`` or ``.mcap`` storage) and ROS 1 ``.bag``
+files (``rosbags.highlevel.AnyReader``). A cloud's x / y / z fields may sit at any offset with any numeric type, in
+either byte order; organized or not; NaN points (no return) are dropped. Its ``header.frame_id`` is brought into
+``base_frame`` by the chain of transforms the bag holds: every ``tf_static`` transform, and of ``tf`` the latest at or
+before the cloud's stamp. Writing makes a ROS 2 bag folder (MCAP storage by default, or SQLite).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError
+
+# sensor_msgs/PointField datatypes -> NumPy
+_FIELD_TYPES = {1: "i1", 2: "u1", 3: "i2", 4: "u2", 5: "i4", 6: "u4", 7: "f4", 8: "f8"}
+TF_TOPICS = ("/tf_static", "/tf")
+
+
+def _typestore():
+    from rosbags.typesys import Stores, get_typestore
+
+    return get_typestore(Stores.ROS2_HUMBLE)
+
+
+def _reader(path: str | Path):
+    from rosbags.highlevel import AnyReader
+
+    path = Path(path)
+    if not path.exists():
+        raise InputError(f"bag not found: {path}")
+    return AnyReader([path], default_typestore=_typestore())
+
+
+def _points(msg) -> np.ndarray:
+    """(N, 3) float64 of a PointCloud2's x, y, z (any offsets and numeric types), NaN points dropped."""
+    fields = {f.name: f for f in msg.fields}
+    missing = [name for name in "xyz" if name not in fields]
+    if missing:
+        raise InputError(f"PointCloud2 without field(s) {missing}; it has {sorted(fields)}")
+    order = ">" if msg.is_bigendian else "<"
+    for name in "xyz":
+        if fields[name].datatype not in _FIELD_TYPES:
+            raise InputError(f"PointCloud2 field {name} has datatype {fields[name].datatype}; valid: 1-8")
+    dtype = np.dtype(
+        {
+            "names": list("xyz"),
+            "formats": [order + _FIELD_TYPES[fields[n].datatype] for n in "xyz"],
+            "offsets": [fields[n].offset for n in "xyz"],
+            "itemsize": msg.point_step,
+        }
+    )
+    count = msg.width * msg.height
+    rows = np.frombuffer(bytes(msg.data), dtype=np.uint8).reshape(msg.height, msg.row_step)[
+        :, : msg.width * msg.point_step
+    ]
+    structured = np.ascontiguousarray(rows).view(dtype).reshape(count)
+    P = np.stack([structured[n].astype(np.float64) for n in "xyz"], axis=1)
+    return P[np.all(np.isfinite(P), axis=1)]
+
+
+def _matrix(transform) -> np.ndarray:
+    """(4, 4) of a geometry_msgs/Transform."""
+    from scipy.spatial.transform import Rotation
+
+    r, t = transform.rotation, transform.translation
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_quat([r.x, r.y, r.z, r.w]).as_matrix()
+    T[:3, 3] = [t.x, t.y, t.z]
+    return T
+
+
+def _chain(edges: dict[tuple[str, str], np.ndarray], base: str, frame: str) -> np.ndarray:
+    """T_base_frame through the parent -> child transforms ``edges`` (either direction), or an ``InputError``."""
+    if base == frame:
+        return np.eye(4)
+    graph: dict[str, list[tuple[str, np.ndarray]]] = {}
+    for (parent, child), T in edges.items():
+        graph.setdefault(parent, []).append((child, T))
+        graph.setdefault(child, []).append((parent, np.linalg.inv(T)))
+    found, queue = {base: np.eye(4)}, deque([base])
+    while queue:
+        node = queue.popleft()
+        for nxt, T in graph.get(node, ()):
+            if nxt not in found:
+                found[nxt] = found[node] @ T
+                queue.append(nxt)
+    if frame not in found:
+        known = sorted(graph)
+        raise InputError(
+            f"no tf chain from '{base}' to '{frame}' in the bag: from '{base}' it reaches {sorted(found)}; "
+            f"frames in tf: {known}"
+        )
+    return found[frame]
+
+
+def read_bag_cloud(path: str | Path, topic: str, *, base_frame: str, index: int = 0) -> np.ndarray:
+    """(N, 3) m: the ``index``-th PointCloud2 on ``topic`` of the bag at ``path``, in ``base_frame``."""
+    with _reader(path) as reader:
+        topics = sorted({c.topic for c in reader.connections})
+        clouds = [c for c in reader.connections if c.topic == topic]
+        if not clouds:
+            raise InputError(f"{path}: no topic '{topic}'; its topics: {topics}")
+        if clouds[0].msgtype != "sensor_msgs/msg/PointCloud2":
+            raise InputError(f"{path}: '{topic}' carries {clouds[0].msgtype}, not sensor_msgs/msg/PointCloud2")
+        msg = None
+        for k, (conn, _, raw) in enumerate(reader.messages(connections=clouds)):
+            if k == index:
+                msg = reader.deserialize(raw, conn.msgtype)
+                break
+        if msg is None:
+            raise InputError(f"{path}: '{topic}' has no message {index}")
+        stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        edges: dict[tuple[str, str], np.ndarray] = {}
+        tf = [c for c in reader.connections if c.topic in TF_TOPICS]
+        for conn, _, raw in reader.messages(connections=tf):
+            for ts in reader.deserialize(raw, conn.msgtype).transforms:
+                when = ts.header.stamp.sec * 1_000_000_000 + ts.header.stamp.nanosec
+                if conn.topic == "/tf_static" or when <= stamp:  # the latest at or before the cloud (bag order)
+                    edges[(ts.header.frame_id, ts.child_frame_id)] = _matrix(ts.transform)
+    points = _points(msg)
+    T = _chain(edges, base_frame, msg.header.frame_id)
+    return points @ T[:3, :3].T + T[:3, 3]
+
+
+def write_bag_trajectory(
+    path: str | Path,
+    trajectory,
+    joint_names: list[str],
+    *,
+    topic: str = "/planned_trajectory",
+    frame_id: str = "",
+    storage: str = "mcap",
+) -> Path:
+    """Write a ``Trajectory`` (t, q, qd, qdd) as one JointTrajectory message into a new ROS 2 bag folder at ``path``
+    (``storage`` "mcap" or "sqlite3"). The bag is written beside ``path`` and renamed into place, so a failure leaves
+    nothing."""
+    import shutil
+    import tempfile
+
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    path = Path(path)
+    if path.exists():
+        raise InputError(f"{path} exists: a bag is never overwritten")
+    store = _typestore()
+    types = store.types
+    Time, Duration = types["builtin_interfaces/msg/Time"], types["builtin_interfaces/msg/Duration"]
+    Header = types["std_msgs/msg/Header"]
+    Point, JointTrajectory = (
+        types["trajectory_msgs/msg/JointTrajectoryPoint"],
+        types["trajectory_msgs/msg/JointTrajectory"],
+    )
+    points = []
+    for t, q, qd, qdd in zip(trajectory.t, trajectory.q, trajectory.qd, trajectory.qdd):
+        sec = int(np.floor(t))
+        stamp = Duration(sec=sec, nanosec=int(round((t - sec) * 1e9)) % 1_000_000_000)
+        f8 = np.float64
+        points.append(
+            Point(
+                positions=q.astype(f8),
+                velocities=qd.astype(f8),
+                accelerations=qdd.astype(f8),
+                effort=np.zeros(0),
+                time_from_start=stamp,
+            )
+        )
+    msg = JointTrajectory(
+        header=Header(stamp=Time(sec=0, nanosec=0), frame_id=frame_id), joint_names=list(joint_names), points=points
+    )
+    if storage not in ("mcap", "sqlite3"):
+        raise InputError(f"storage must be 'mcap' or 'sqlite3'; got {storage!r}")
+    plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
+    scratch = Path(tempfile.mkdtemp(prefix=".bag-", dir=path.parent))
+    try:
+        with Writer(scratch / "bag", version=9, storage_plugin=plugin) as writer:
+            conn = writer.add_connection(topic, JointTrajectory.__msgtype__, typestore=store)
+            writer.write(conn, 0, store.serialize_cdr(msg, JointTrajectory.__msgtype__))
+        (scratch / "bag").rename(path)
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
+    return path
+
+
+def read_bag_trajectory(
+    path: str | Path, topic: str = "/planned_trajectory"
+) -> tuple[list[str], np.ndarray, np.ndarray]:
+    """(joint names, times (S,) s, positions (S, n)) of the first JointTrajectory on ``topic``."""
+    with _reader(path) as reader:
+        conns = [c for c in reader.connections if c.topic == topic]
+        if not conns:
+            raise InputError(f"{path}: no topic '{topic}'; its topics: {sorted({c.topic for c in reader.connections})}")
+        for conn, _, raw in reader.messages(connections=conns):
+            msg = reader.deserialize(raw, conn.msgtype)
+            t = np.array([p.time_from_start.sec + 1e-9 * p.time_from_start.nanosec for p in msg.points])
+            return list(msg.joint_names), t, np.array([p.positions for p in msg.points])
+    raise InputError(f"{path}: '{topic}' has no message")

@@ -1,0 +1,139 @@
+"""ROS bags (``planner.world.bags``): a PointCloud2 in a camera frame, written with its tf into a bag by rosbags,
+reads back in the base frame as the cloud the simulated camera captured; a plan's JointTrajectory round-trips."""
+
+import numpy as np
+import pytest
+
+import planner
+from planner.world import bags
+from planner.world.obstacle import Obstacle
+
+BOX = Obstacle("box", (0.4, 0.4, 0.4), np.r_[np.c_[np.eye(3), [1.0, 0.1, 0.3]], [[0, 0, 0, 1]]], name="a")
+
+
+def _quaternion(R):
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_matrix(R).as_quat()  # x, y, z, w
+
+
+def _write_cloud_bag(path, points_camera, T_world_camera, storage, dtype="<f4", padding=4):
+    """A bag with /points (x y z at offsets 0, 4 + padding, ... of ``dtype``) in frame camera, and /tf_static
+    world -> mount -> camera (two links)."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    store = bags._typestore()
+    T = store.types
+    size = np.dtype(dtype).itemsize
+    offsets = [0, size + padding, 2 * (size + padding)]
+    step = offsets[2] + size + padding
+    raw = np.zeros((len(points_camera), step), np.uint8)
+    for k, off in enumerate(offsets):
+        raw[:, off : off + size] = points_camera[:, k].astype(dtype).view(np.uint8).reshape(-1, size)
+    code = {"<f4": 7, "<f8": 8, ">f4": 7}[dtype]
+    fields = [T["sensor_msgs/msg/PointField"](name=n, offset=o, datatype=code, count=1) for n, o in zip("xyz", offsets)]
+    header = T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=5, nanosec=0), frame_id="camera")
+    cloud = T["sensor_msgs/msg/PointCloud2"](
+        header=header,
+        height=1,
+        width=len(points_camera),
+        fields=fields,
+        is_bigendian=dtype.startswith(">"),
+        point_step=step,
+        row_step=step * len(points_camera),
+        data=raw.ravel(),
+        is_dense=True,
+    )
+    mount = np.eye(4)
+    mount[:3, 3] = [0.1, -0.2, 0.05]
+    links = [("world", "mount", mount), ("mount", "camera", np.linalg.inv(mount) @ T_world_camera)]
+    stamped = []
+    for parent, child, M in links:
+        q = _quaternion(M[:3, :3])
+        tr = T["geometry_msgs/msg/Transform"](
+            translation=T["geometry_msgs/msg/Vector3"](x=M[0, 3], y=M[1, 3], z=M[2, 3]),
+            rotation=T["geometry_msgs/msg/Quaternion"](x=q[0], y=q[1], z=q[2], w=q[3]),
+        )
+        h = T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=0, nanosec=0), frame_id=parent)
+        stamped.append(T["geometry_msgs/msg/TransformStamped"](header=h, child_frame_id=child, transform=tr))
+    tf = T["tf2_msgs/msg/TFMessage"](transforms=stamped)
+    plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
+    with Writer(path, version=9, storage_plugin=plugin) as writer:
+        c_tf = writer.add_connection("/tf_static", "tf2_msgs/msg/TFMessage", typestore=store)
+        c_pc = writer.add_connection("/points", "sensor_msgs/msg/PointCloud2", typestore=store)
+        writer.write(c_tf, 1, store.serialize_cdr(tf, "tf2_msgs/msg/TFMessage"))
+        writer.write(c_pc, 5_000_000_000, store.serialize_cdr(cloud, "sensor_msgs/msg/PointCloud2"))
+
+
+@pytest.mark.parametrize("storage, dtype", [("sqlite3", "<f4"), ("mcap", "<f8"), ("mcap", ">f4")])
+def test_cloud_read_back_in_the_base_frame(tmp_path, storage, dtype):
+    camera = planner.DepthCamera(position=[0.0, 0.0, 1.0], target=[1.0, 0.0, 0.3], width=32, height=24, noise=0.0)
+    world = camera.capture([BOX])
+    assert len(world) > 100
+    T = camera.pose
+    in_camera = (world - T[:3, 3]) @ T[:3, :3]
+    _write_cloud_bag(tmp_path / "bag", in_camera, T, storage, dtype)
+    back = bags.read_bag_cloud(tmp_path / "bag", "/points", base_frame="world")
+    np.testing.assert_allclose(back, world, atol=1e-5 if "4" in dtype else 1e-9)
+
+
+def test_bad_bags_name_what_is_wrong(tmp_path):
+    camera = planner.DepthCamera(position=[0.0, 0.0, 1.0], target=[1.0, 0.0, 0.3], width=16, height=12, noise=0.0)
+    _write_cloud_bag(tmp_path / "bag", camera.capture([BOX]) - 0.0, camera.pose, "sqlite3")
+    with pytest.raises(planner.InputError, match=r"no topic '/depth'; its topics: \['/points', '/tf_static'\]"):
+        bags.read_bag_cloud(tmp_path / "bag", "/depth", base_frame="world")
+    with pytest.raises(planner.InputError, match="no tf chain from 'panda_link0' to 'camera'"):
+        bags.read_bag_cloud(tmp_path / "bag", "/points", base_frame="panda_link0")
+    with pytest.raises(planner.InputError, match="bag not found"):
+        bags.read_bag_cloud(tmp_path / "missing", "/points", base_frame="world")
+
+
+@pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
+def test_trajectory_round_trip(tmp_path, storage):
+    problem = planner.load_problems(planner.resources.problems_dir() / "simple.yaml")[0]
+    result = planner.solve(problem.start, problem.goal, scene=problem.scene)
+    assert result.success
+    out = bags.write_bag_trajectory(tmp_path / "plan", result.trajectory, result.joint_names, storage=storage)
+    names, t, q = bags.read_bag_trajectory(out)
+    assert names == list(result.joint_names)
+    np.testing.assert_allclose(t, result.trajectory.t, atol=1e-9)
+    np.testing.assert_allclose(q, result.trajectory.q, atol=1e-12)
+    with pytest.raises(planner.InputError, match="never overwritten"):
+        bags.write_bag_trajectory(out, result.trajectory, result.joint_names)
+
+
+def test_plan_from_a_bag_writes_a_trajectory_bag(tmp_path):
+    """``planner plan --bag B --cloud-topic /points --base-frame world ... --bag-out DIR``: the rig's cloud of an MBM
+    scene, stored in its camera's frame with the tf to the base, is planned around and the plan comes back as a
+    JointTrajectory bag equal to the JSON plan; the path is clear of the true primitives."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from planner.world.scene import load_mbm_family, mbm_root
+
+    problem = load_mbm_family("box_panda")[1]
+    cloud = planner.capture_cloud(
+        planner.camera_rig((0.6, 0.0, 0.3), 1.4, 1.2, count=4, width=120, height=90),
+        problem.scene.obstacles,
+        planner.Robot.load("panda"),
+        problem.start,
+    )
+    camera = planner.DepthCamera(position=[0.0, 0.0, 1.0], target=[1.0, 0.0, 0.3])  # any frame: the tf holds it
+    T = camera.pose
+    _write_cloud_bag(tmp_path / "scan", (cloud - T[:3, 3]) @ T[:3, :3], T, "mcap")
+    request = mbm_root() / "box_panda" / "request0002.yaml"
+    args = ["plan", "--bag", str(tmp_path / "scan"), "--cloud-topic", "/points", "--base-frame", "world"]
+    args += ["--request", str(request), "--out", str(tmp_path / "p.json"), "--bag-out", str(tmp_path / "plan")]
+    root = Path(__file__).resolve().parents[1]
+    out = subprocess.run([sys.executable, "-m", "planner.tools.cli", *args], capture_output=True, text=True, cwd=root)
+    assert out.returncode == 0, out.stdout + out.stderr
+    plan = json.loads((tmp_path / "p.json").read_text())
+    names, t, q = bags.read_bag_trajectory(tmp_path / "plan")
+    np.testing.assert_allclose(q, [p["positions"] for p in plan["points"]], atol=1e-9)
+    assert names == plan["joint_names"] and len(t) == len(q)
+    judge = planner.PathChecker(planner.Robot.load("panda"), problem.scene.obstacles)
+    assert judge.verify(q).ok
+    again = subprocess.run([sys.executable, "-m", "planner.tools.cli", *args], capture_output=True, text=True, cwd=root)
+    assert again.returncode != 0 and "never overwritten" in again.stderr
