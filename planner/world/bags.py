@@ -2,10 +2,11 @@
 through the bag's ``tf`` / ``tf_static``, and a plan written as ``trajectory_msgs/JointTrajectory``.
 
 Reading takes ROS 2 bags (a folder with ``metadata.yaml``, SQLite ``.db3`` or ``.mcap`` storage) and ROS 1 ``.bag``
-files (``rosbags.highlevel.AnyReader``). A cloud's x / y / z fields may sit at any offset with any numeric type, in
-either byte order; organized or not; NaN points (no return) are dropped. Its ``header.frame_id`` is brought into
-``base_frame`` by the chain of transforms the bag holds: every ``tf_static`` transform, and of ``tf`` the latest at or
-before the cloud's stamp. Writing makes a ROS 2 bag folder (MCAP storage by default, or SQLite).
+files (``rosbags.highlevel.AnyReader``; the tests write ROS 2 bags, ROS 1 reading is not tested here). A cloud's
+x / y / z fields may sit at any offset with any numeric type, in either byte order; organized or not; NaN points (no
+return) are dropped. Its ``header.frame_id`` is brought into ``base_frame`` by the chain of transforms the bag holds:
+every ``tf_static`` transform, and of ``tf`` the latest at or before the cloud's stamp. Writing makes a ROS 2 bag
+folder (MCAP storage by default, or SQLite).
 """
 
 from __future__ import annotations
