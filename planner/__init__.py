@@ -20,7 +20,7 @@ from .planning.trajopt import TrajectoryOptimiser, TrajOptSettings
 from .planning.verify import PathChecker
 from .robot.arm import Robot
 from .world.attached import Attached, attach_from_scene
-from .world.bags import read_bag_cloud, read_bag_trajectory, write_bag_trajectory
+from .world.bags import read_bag_cloud, read_bag_depth, read_bag_trajectory, write_bag_trajectory
 from .world.camera import DepthCamera, camera_rig, capture_cloud
 from .world.cloud import CloudCollision, estimate_radius, filter_robot, voxel_downsample
 from .world.cloudio import load_cloud, save_cloud
@@ -110,6 +110,7 @@ __all__ = [
     "load_scene",
     "parallel",
     "read_bag_cloud",
+    "read_bag_depth",
     "read_bag_trajectory",
     "reconstruct",
     "render_png",

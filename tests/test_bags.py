@@ -137,3 +137,84 @@ def test_plan_from_a_bag_writes_a_trajectory_bag(tmp_path):
     assert judge.verify(q).ok
     again = subprocess.run([sys.executable, "-m", "planner.tools.cli", *args], capture_output=True, text=True, cwd=root)
     assert again.returncode != 0 and "never overwritten" in again.stderr
+
+
+def _write_depth_bag(path, depth, camera, encoding):
+    """A bag with /depth (one Image), /camera_info and /tf_static world -> camera_optical (the camera's pose)."""
+    from rosbags.rosbag2 import Writer
+
+    store = bags._typestore()
+    T = store.types
+    if encoding == "16UC1":
+        pixels = np.where(np.isfinite(depth), np.round(depth * 1000.0), 0).astype("<u2")
+    else:
+        pixels = depth.astype("<f4")
+    stamp = T["builtin_interfaces/msg/Time"](sec=2, nanosec=0)
+    header = T["std_msgs/msg/Header"](stamp=stamp, frame_id="camera_optical")
+    h, w = depth.shape
+    image = T["sensor_msgs/msg/Image"](
+        header=header,
+        height=h,
+        width=w,
+        encoding=encoding,
+        is_bigendian=0,
+        step=w * pixels.itemsize,
+        data=pixels.view(np.uint8).ravel(),
+    )
+    roi = T["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0, do_rectify=False)
+    info = T["sensor_msgs/msg/CameraInfo"](
+        header=header,
+        height=h,
+        width=w,
+        distortion_model="plumb_bob",
+        d=np.zeros(5),
+        k=camera.intrinsics.ravel(),
+        r=np.eye(3).ravel(),
+        p=np.c_[camera.intrinsics, np.zeros(3)].ravel(),
+        binning_x=0,
+        binning_y=0,
+        roi=roi,
+    )
+    M = camera.pose
+    q = _quaternion(M[:3, :3])
+    tr = T["geometry_msgs/msg/Transform"](
+        translation=T["geometry_msgs/msg/Vector3"](x=M[0, 3], y=M[1, 3], z=M[2, 3]),
+        rotation=T["geometry_msgs/msg/Quaternion"](x=q[0], y=q[1], z=q[2], w=q[3]),
+    )
+    th = T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=0, nanosec=0), frame_id="world")
+    tf = T["tf2_msgs/msg/TFMessage"](
+        transforms=[T["geometry_msgs/msg/TransformStamped"](header=th, child_frame_id="camera_optical", transform=tr)]
+    )
+    with Writer(path, version=9) as writer:
+        for topic, msg in (("/tf_static", tf), ("/camera_info", info), ("/depth", image)):
+            conn = writer.add_connection(topic, msg.__msgtype__, typestore=store)
+            writer.write(conn, 2_000_000_000, store.serialize_cdr(msg, msg.__msgtype__))
+
+
+@pytest.mark.parametrize("encoding", ["16UC1", "32FC1"])
+def test_depth_image_and_camera_info_from_a_bag(tmp_path, encoding):
+    camera = planner.DepthCamera(position=[0.0, 0.0, 1.0], target=[1.0, 0.0, 0.3], width=40, height=30, noise=0.0)
+    depth = camera.depth_image([BOX])
+    _write_depth_bag(tmp_path / "bag", depth, camera, encoding)
+    cloud = bags.read_bag_depth(tmp_path / "bag", "/depth", "/camera_info", base_frame="world")
+    stored = np.where(np.isfinite(depth), np.round(depth * 1000.0) / 1000.0, np.nan) if encoding == "16UC1" else depth
+    expected = planner.cloud_from_depth(stored.astype(np.float32), camera.intrinsics, camera.pose)
+    assert cloud.shape == (30, 40, 3)
+    np.testing.assert_array_equal(np.isnan(cloud), np.isnan(expected))
+    np.testing.assert_allclose(cloud[np.isfinite(cloud)], expected[np.isfinite(expected)], atol=2e-6)
+    hit = np.isfinite(depth)
+    np.testing.assert_allclose(cloud[hit], camera.capture([BOX]), atol=2e-3)  # the true hits, within mm rounding
+    with pytest.raises(planner.InputError, match="carries sensor_msgs/msg/CameraInfo, not sensor_msgs/msg/Image"):
+        bags.read_bag_depth(tmp_path / "bag", "/camera_info", "/camera_info", base_frame="world")
+
+
+def test_plan_from_a_bag_needs_its_topics(tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    args = ["plan", "--bag", str(tmp_path / "b"), "--depth-topic", "/depth", "--base-frame", "world"]
+    args += ["--start", *["0"] * 7, "--goal", *["0.1"] * 7, "--out", str(tmp_path / "p.json")]
+    root = Path(__file__).resolve().parents[1]
+    out = subprocess.run([sys.executable, "-m", "planner.tools.cli", *args], capture_output=True, text=True, cwd=root)
+    assert out.returncode == 2 and "--info-topic" in out.stderr and "Traceback" not in out.stderr

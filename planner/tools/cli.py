@@ -230,14 +230,25 @@ def cmd_plan(args) -> int:
         raise InputError(f"--bag-out '{bag_out}' exists: a bag is never overwritten; give a new folder")
     if args.bag and args.cloud:
         raise InputError("give --cloud FILE or --bag BAG --cloud-topic T, not both")
-    if args.bag and not (args.cloud_topic and args.base_frame):
-        raise InputError("--bag needs --cloud-topic (a sensor_msgs/PointCloud2 topic) and --base-frame (the robot's)")
+    depth = bool(args.depth_topic or args.info_topic)
+    from_cloud, from_depth = bool(args.cloud_topic) and not depth, bool(args.depth_topic and args.info_topic)
+    if args.bag and not (args.base_frame and (from_cloud or (from_depth and not args.cloud_topic))):
+        raise InputError(
+            "--bag needs --base-frame (the robot's) and either --cloud-topic (sensor_msgs/PointCloud2) or "
+            "--depth-topic (sensor_msgs/Image) with --info-topic (sensor_msgs/CameraInfo)"
+        )
     cloud = None
     if args.bag:
-        from ..world.bags import read_bag_cloud
+        from ..world.bags import read_bag_cloud, read_bag_depth
 
-        cloud = read_bag_cloud(args.bag, args.cloud_topic, base_frame=args.base_frame, index=args.bag_message)
-        print(f"cloud {args.bag} {args.cloud_topic} [{args.bag_message}]: {len(cloud)} points in {args.base_frame}")
+        frame = dict(base_frame=args.base_frame, index=args.bag_message)
+        if depth:
+            organized = read_bag_depth(args.bag, args.depth_topic, args.info_topic, **frame)
+            cloud = organized.reshape(-1, 3)[np.isfinite(organized.reshape(-1, 3)).all(axis=1)].astype(float)
+        else:
+            cloud = read_bag_cloud(args.bag, args.cloud_topic, **frame)
+        topic = args.depth_topic or args.cloud_topic
+        print(f"cloud {args.bag} {topic} [{args.bag_message}]: {len(cloud)} points in {args.base_frame}")
     if args.cloud:
         from ..validate import WORKSPACE_BOUND_M
         from ..world.cloudio import load_cloud_with_stats
@@ -659,6 +670,8 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--cloud", help="point cloud (.ply, .pcd, .npy, .npz) in the robot base frame, m")
     pl.add_argument("--bag", help="a ROS 1 .bag or ROS 2 bag folder (.db3 / .mcap): the cloud from --cloud-topic")
     pl.add_argument("--cloud-topic", help="with --bag: the sensor_msgs/PointCloud2 topic")
+    pl.add_argument("--depth-topic", help="with --bag: a depth sensor_msgs/Image topic (16UC1 mm or 32FC1 m)")
+    pl.add_argument("--info-topic", help="with --depth-topic: its sensor_msgs/CameraInfo topic (the intrinsics)")
     pl.add_argument("--base-frame", help="with --bag: the robot's base frame; the bag's tf brings the cloud there")
     pl.add_argument("--bag-message", type=int, default=0, help="with --bag: which message of the topic (default 0)")
     pl.add_argument("--bag-out", help="also write the plan as a JointTrajectory into this new ROS 2 bag folder")

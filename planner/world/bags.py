@@ -100,33 +100,67 @@ def _chain(edges: dict[tuple[str, str], np.ndarray], base: str, frame: str) -> n
     return found[frame]
 
 
+def _message(reader, path, topic: str, msgtype: str, index: int):
+    """The ``index``-th message on ``topic`` (of ``msgtype``), or an ``InputError`` naming what the bag has."""
+    conns = [c for c in reader.connections if c.topic == topic]
+    if not conns:
+        raise InputError(f"{path}: no topic '{topic}'; its topics: {sorted({c.topic for c in reader.connections})}")
+    if conns[0].msgtype != msgtype:
+        raise InputError(f"{path}: '{topic}' carries {conns[0].msgtype}, not {msgtype}")
+    for k, (conn, _, raw) in enumerate(reader.messages(connections=conns)):
+        if k == index:
+            return reader.deserialize(raw, conn.msgtype)
+    raise InputError(f"{path}: '{topic}' has no message {index}")
+
+
+def _base_from(reader, base_frame: str, header) -> np.ndarray:
+    """T_base_frame of a message's ``header.frame_id`` at its stamp, through the bag's tf_static and tf."""
+    stamp = header.stamp.sec * 1_000_000_000 + header.stamp.nanosec
+    edges: dict[tuple[str, str], np.ndarray] = {}
+    tf = [c for c in reader.connections if c.topic in TF_TOPICS]
+    for conn, _, raw in reader.messages(connections=tf):
+        for ts in reader.deserialize(raw, conn.msgtype).transforms:
+            when = ts.header.stamp.sec * 1_000_000_000 + ts.header.stamp.nanosec
+            if conn.topic == "/tf_static" or when <= stamp:  # the latest at or before the message (bag order)
+                edges[(ts.header.frame_id, ts.child_frame_id)] = _matrix(ts.transform)
+    return _chain(edges, base_frame, header.frame_id)
+
+
 def read_bag_cloud(path: str | Path, topic: str, *, base_frame: str, index: int = 0) -> np.ndarray:
     """(N, 3) m: the ``index``-th PointCloud2 on ``topic`` of the bag at ``path``, in ``base_frame``."""
     with _reader(path) as reader:
-        topics = sorted({c.topic for c in reader.connections})
-        clouds = [c for c in reader.connections if c.topic == topic]
-        if not clouds:
-            raise InputError(f"{path}: no topic '{topic}'; its topics: {topics}")
-        if clouds[0].msgtype != "sensor_msgs/msg/PointCloud2":
-            raise InputError(f"{path}: '{topic}' carries {clouds[0].msgtype}, not sensor_msgs/msg/PointCloud2")
-        msg = None
-        for k, (conn, _, raw) in enumerate(reader.messages(connections=clouds)):
-            if k == index:
-                msg = reader.deserialize(raw, conn.msgtype)
-                break
-        if msg is None:
-            raise InputError(f"{path}: '{topic}' has no message {index}")
-        stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-        edges: dict[tuple[str, str], np.ndarray] = {}
-        tf = [c for c in reader.connections if c.topic in TF_TOPICS]
-        for conn, _, raw in reader.messages(connections=tf):
-            for ts in reader.deserialize(raw, conn.msgtype).transforms:
-                when = ts.header.stamp.sec * 1_000_000_000 + ts.header.stamp.nanosec
-                if conn.topic == "/tf_static" or when <= stamp:  # the latest at or before the cloud (bag order)
-                    edges[(ts.header.frame_id, ts.child_frame_id)] = _matrix(ts.transform)
+        msg = _message(reader, path, topic, "sensor_msgs/msg/PointCloud2", index)
+        T = _base_from(reader, base_frame, msg.header)
     points = _points(msg)
-    T = _chain(edges, base_frame, msg.header.frame_id)
     return points @ T[:3, :3].T + T[:3, 3]
+
+
+DEPTH_ENCODINGS = {"16UC1": "u2", "mono16": "u2", "32FC1": "f4"}  # uint16 mm, float32 m (REP 118)
+
+
+def read_bag_depth(
+    path: str | Path, depth_topic: str, info_topic: str, *, base_frame: str, index: int = 0
+) -> np.ndarray:
+    """The organized cloud (H, W, 3) m in ``base_frame`` (NaN: no return) of the ``index``-th depth ``Image`` on
+    ``depth_topic`` (16UC1 / mono16 millimetres or 32FC1 metres, REP 118) with the intrinsics of the first
+    ``CameraInfo`` on ``info_topic``, its optical frame brought to the base by the bag's tf (``cloud_from_depth``)."""
+    from .depth import cloud_from_depth
+
+    with _reader(path) as reader:
+        image = _message(reader, path, depth_topic, "sensor_msgs/msg/Image", index)
+        info = _message(reader, path, info_topic, "sensor_msgs/msg/CameraInfo", 0)
+        T = _base_from(reader, base_frame, image.header)
+    if image.encoding not in DEPTH_ENCODINGS:
+        raise InputError(f"depth image encoding '{image.encoding}' is not read; valid: {sorted(DEPTH_ENCODINGS)}")
+    dtype = np.dtype(DEPTH_ENCODINGS[image.encoding]).newbyteorder(">" if image.is_bigendian else "<")
+    rows = np.frombuffer(bytes(image.data), dtype=np.uint8).reshape(image.height, image.step)
+    depth = np.ascontiguousarray(rows[:, : image.width * dtype.itemsize]).view(dtype).astype(dtype.newbyteorder("="))
+    K = np.asarray(info.k, dtype=float).reshape(3, 3)
+    if (info.width, info.height) != (image.width, image.height):
+        raise InputError(
+            f"CameraInfo is {info.width}x{info.height}, the depth image {image.width}x{image.height}: they do not match"
+        )
+    return cloud_from_depth(depth, K, T)
 
 
 def write_bag_trajectory(
