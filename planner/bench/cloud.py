@@ -25,6 +25,7 @@ from ..world.camera import DepthCamera, capture_cloud
 from ..world.cloud import CloudCollision
 from ..world.scene import Problem, load_mbm_family, mbm_families
 from .common import machine
+from .generate import GENERATED_PREFIX, generated_by_family
 
 SOURCES = ("primitives", "surface2k", "surface20k", "rig")
 RIG_CLOSE_GOAL = 0.005  # m: rig goals nearer the true surfaces than this are counted apart
@@ -120,12 +121,8 @@ def bench_cloud(
     rows = []
     fams = families or tuple(mbm_families())
     jobs = [(f, i, p) for f in fams for i, p in enumerate(load_mbm_family(f)) if first <= i < first + per_family]
-    if generated:
-        from .generate import generated_problems, parse_spec
-
-        for family, count, seed in parse_spec(generated):
-            items = generated_problems(f"{family}:{count}:{seed}")
-            jobs += [(f"generated/{family}", i, p) for i, p in enumerate(items)]
+    for family, items in generated_by_family(generated) if generated else ():
+        jobs += [(f"{GENERATED_PREFIX}{family}", i, p) for i, p in enumerate(items)]
     tasks = [(family, index, problem, sources) for family, index, problem in jobs]
     for per_problem in parallel.current().map(_cloud_problem, tasks, desc="bench cloud", progress=progress):
         rows += per_problem
@@ -165,9 +162,9 @@ def _summaries(rows: list[dict], sources: tuple[str, ...]) -> dict:
     for source in sources:
         mine = [r for r in rows if r["source"] == source]
         out[source] = {"all": _summary(mine)}
-        held_out = [r for r in mine if r["family"].startswith("generated/")]
+        held_out = [r for r in mine if r["family"].startswith(GENERATED_PREFIX)]
         if held_out:
-            shipped = [r for r in mine if not r["family"].startswith("generated/")]
+            shipped = [r for r in mine if not r["family"].startswith(GENERATED_PREFIX)]
             out[source]["mbm (shipped, all)"] = _summary(shipped)
             out[source]["generated (held out, all)"] = _summary(held_out)
         for family in sorted({r["family"] for r in mine}):

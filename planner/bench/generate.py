@@ -830,13 +830,16 @@ def generated_folder(family: str, count: int, seed: int) -> Path:
     return cache_dir() / "generated" / f"v{GENERATOR_VERSION}" / f"{family}-n{count}-seed{seed}"
 
 
-def generated_problems(spec: str) -> list[Problem]:
-    """The problems of ``spec`` (``parse_spec``: ``F:N:SEED``, comma-separated, F a family or ``all``), generated
-    once into the cache (``generated_folder``) and read from there after: held-out input for the benchmarks.
+GENERATED_PREFIX = "generated/"  # the family key of generated problems in the benchmarks' tables (held out)
+
+
+def generated_by_family(spec: str) -> list[tuple[str, list[Problem]]]:
+    """(family, its problems) for each (family, count, seed) of ``spec`` (``parse_spec``), generated once into the
+    cache (``generated_folder``) and read from there after: held-out input for the benchmarks.
 
     A folder appears whole or not at all (generated into a temporary sibling, then renamed); problem names are
     ``<family>-n<N>-seed<S>/NNNN``."""
-    problems = []
+    out = []
     for family, count, seed in parse_spec(spec):
         folder = generated_folder(family, count, seed)
         if not folder.is_dir():
@@ -850,5 +853,10 @@ def generated_problems(spec: str) -> list[Problem]:
                     raise
             finally:
                 shutil.rmtree(tmp, ignore_errors=True)
-        problems += load_mbm_family(folder)
-    return problems
+        out.append((family, load_mbm_family(folder)))
+    return out
+
+
+def generated_problems(spec: str) -> list[Problem]:
+    """The problems of ``spec`` (``generated_by_family``), all families in one list."""
+    return [p for _, problems in generated_by_family(spec) for p in problems]

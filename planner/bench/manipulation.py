@@ -45,6 +45,7 @@ from ..world.cloud import estimate_radius
 from ..world.collision import SceneCollision
 from ..world.scene import Problem, Scene, load_mbm_family, mbm_families
 from .common import machine
+from .generate import GENERATED_PREFIX, generated_by_family
 
 RETREATS = (0.2, 0.15, 0.1)  # m: the retreat out of the grasp and the line into the place, longest free first
 APPROACHES = (0.08, 0.05, 0.03)  # m: the straight approach into the grasp (and out of the place), longest first
@@ -635,13 +636,10 @@ def bench_manipulation(
         for p in load_mbm_family_range(family, first, per_family):
             if _valid_goal(p):
                 problems.append(p)
-    if generated:
-        from .generate import generated_problems, parse_spec
-
-        for family, count, seed in parse_spec(generated):
-            for p in generated_problems(f"{family}:{count}:{seed}"):
-                family_of[p.name] = f"generated/{family}"
-                problems.append(p)  # valid by construction (the generator's exact check)
+    for family, items in generated_by_family(generated) if generated else ():
+        for p in items:
+            family_of[p.name] = f"{GENERATED_PREFIX}{family}"
+            problems.append(p)  # valid by construction (the generator's exact check)
     out = {"machine": machine(), "threads": 1, "first": first, "per_family": per_family, "rows": {}}
     out["generated"] = generated  # the spec: families, counts and the seed (used for nothing else)
     for source in sources:

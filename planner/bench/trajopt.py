@@ -24,11 +24,9 @@ from ..resources import problems_dir
 from ..world.scene import load_mbm_family, load_problems, mbm_families
 from .baselines import comparable_cost, paper_route, path_metrics, sampling_planner
 from .common import machine
+from .generate import GENERATED_PREFIX, generated_by_family
 
 PLANNERS = ("ours", "paper_route", "rrtconnect", "rrtstar")
-
-
-GENERATED = "generated/"  # the prefix of a scene key of generated problems (``--generated``): held out
 
 
 def _scenes(problems: int, families: int, generated: str | None = None) -> dict[str, list]:
@@ -37,11 +35,8 @@ def _scenes(problems: int, families: int, generated: str | None = None) -> dict[
     scenes = {name: load_problems(problems_dir() / f"{name}.yaml")[:problems] for name in ("simple", "complex")}
     for family in mbm_families():
         scenes[family] = load_mbm_family(family)[:families]
-    if generated:
-        from .generate import generated_problems, parse_spec
-
-        for family, count, seed in parse_spec(generated):
-            scenes.setdefault(f"{GENERATED}{family}", []).extend(generated_problems(f"{family}:{count}:{seed}"))
+    for family, items in generated_by_family(generated) if generated else ():
+        scenes.setdefault(f"{GENERATED_PREFIX}{family}", []).extend(items)
     return {name: items for name, items in scenes.items() if items}
 
 
@@ -49,7 +44,7 @@ def _pooled(per_scene: dict[str, list]) -> dict[str, list]:
     """The rows pooled: all shipped MBM families, and all generated ones (the held-out figure)."""
     pools = {"mbm (shipped, all)": [], "generated (held out, all)": []}
     for scene, rows in per_scene.items():
-        if scene.startswith(GENERATED):
+        if scene.startswith(GENERATED_PREFIX):
             pools["generated (held out, all)"] += rows
         elif scene not in ("simple", "complex"):
             pools["mbm (shipped, all)"] += rows

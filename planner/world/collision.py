@@ -172,7 +172,8 @@ class SceneCollision:
         return gaps[self._first, self._second]
 
     def _mesh_distance(self, g: int, o: int) -> tuple[float, coal.DistanceResult]:
-        """Distance of robot mesh g to obstacle o at the placements of the last ``computeDistances``."""
+        """Distance of robot mesh g to obstacle o at the hull model's placements of the last query (``clearance``
+        or ``witness``)."""
         M_g, M_o = self._hull_data.oMg[g], self._hull_data.oMg[o]
         res = coal.DistanceResult()
         d = coal.distance(
