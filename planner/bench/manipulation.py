@@ -281,8 +281,8 @@ class _CloudMargin:
     """A state check against what the planner sees: the primitives, or a cloud with its certificate's radius r as
     the margin (a straight move chosen on it can be certified from it)."""
 
-    def __init__(self, robot, cloud):
-        self.radius = estimate_radius(cloud)
+    def __init__(self, robot, cloud, radius: float | None = None):
+        self.radius = estimate_radius(cloud) if radius is None else radius
         self.checker = PathChecker(robot, None, cloud, cloud_radius=self.radius)
 
     def valid(self, q) -> bool:  # half of r: the certificate asks half an endpoint's clearance near it
@@ -293,9 +293,10 @@ class _CloudMargin:
         return self.checker.verify(Q)
 
 
-def _chooser(robot, world: list, cloud):
-    """How the lift and retreat are chosen: on the primitives, or on the cloud (``_CloudMargin``)."""
-    return PathChecker(robot, world) if cloud is None else _CloudMargin(robot, cloud)
+def _chooser(robot, world: list, cloud, radius: float | None = None):
+    """How the lift and retreat are chosen: on the primitives, or on the cloud (``_CloudMargin``; ``radius``: its r,
+    when the caller has it)."""
+    return PathChecker(robot, world) if cloud is None else _CloudMargin(robot, cloud, radius)
 
 
 def judge(robot, obstacles, trajectory, line=None, upright=None, cloud=None) -> dict:
@@ -418,7 +419,10 @@ def pick_and_place(
     _, top = _support_top(world_rest, target)
     sink = max(0.0, top - _vertices(target)[:, 2].min()) if np.isfinite(top) else 0.0
     clean = replace(held, allowed_obstacles=())
-    lifting_check, carrying_check = (_chooser(holding(arm, (h,)), world_rest, cloud_rest) for h in (held, clean))
+    radius_rest = None if cloud_rest is None else estimate_radius(cloud_rest)  # r of what every later stage sees
+    lifting_check, carrying_check = (
+        _chooser(holding(arm, (h,)), world_rest, cloud_rest, radius_rest) for h in (held, clean)
+    )
     lift = lift_height(arm, lifting_check, carrying_check, q_grasp, sink, -move.distance * direction)
     out["sink_mm"], out["lift_mm"] = sink * 1e3, lift * 1e3
     # 3. lift (support contact allowed), then retreat out along the approach axis
@@ -454,7 +458,7 @@ def pick_and_place(
     t0 = time.perf_counter()
     gap = PLACE_GAP
     if cloud_rest is not None:  # released where the cloud's certificate holds: r above the seen support, and 2 mm
-        gap = estimate_radius(cloud_rest) + 0.002
+        gap = radius_rest + 0.002
     out["place_gap_mm"] = gap * 1e3
     tally = out["place_refused"] = {}
     placed = None
