@@ -240,11 +240,12 @@ def cmd_plan(args) -> int:
     cloud = None
     if args.bag:
         from ..world.bags import read_bag_cloud, read_bag_depth
+        from ..world.depth import fuse_clouds
 
         frame = dict(base_frame=args.base_frame, index=args.bag_message)
         if depth:
             organized = read_bag_depth(args.bag, args.depth_topic, args.info_topic, **frame)
-            cloud = organized.reshape(-1, 3)[np.isfinite(organized.reshape(-1, 3)).all(axis=1)].astype(float)
+            cloud = fuse_clouds([organized])[0].astype(float)  # the pixels with a return
         else:
             cloud = read_bag_cloud(args.bag, args.cloud_topic, **frame)
         topic = args.depth_topic or args.cloud_topic
