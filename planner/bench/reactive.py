@@ -34,7 +34,16 @@ from ..learned.model import CollisionModel, load_model
 from ..reactive.controller import ControllerSettings, ReactiveController, build_servo
 from ..reactive.neo import build_neo
 from ..reactive.neoss import build_neoss
-from ..reactive.sim import RunResult, Scenario, ScenarioSettings, Sensing, make_scenario, reach_exists, simulate
+from ..reactive.sim import (
+    ObservationStream,
+    RunResult,
+    Scenario,
+    ScenarioSettings,
+    Sensing,
+    make_scenario,
+    reach_exists,
+    simulate,
+)
 from ..robot.arm import Robot
 from .common import machine
 
@@ -61,9 +70,53 @@ def _controller(
     raise InputError(f"controller '{name}' is not one of {CONTROLLERS}")
 
 
+Z95 = 1.959963984540054  # two-sided 95 % normal quantile
+
+
+def wilson(successes: int, n: int, z: float = Z95) -> tuple[float, float]:
+    """The Wilson score interval (lower, upper) of a proportion ``successes`` / ``n`` (95 % by default): honest
+    near 0 and 1, where the normal interval leaves [0, 1] or shrinks to a point."""
+    if n < 1 or not 0 <= successes <= n:
+        raise InputError(f"wilson needs 0 <= successes <= n and n >= 1; got {successes} of {n}")
+    p, z2 = successes / n, z * z
+    centre, half = (p + z2 / (2 * n)) / (1 + z2 / n), z * np.sqrt(p * (1 - p) / n + z2 / (4 * n * n)) / (1 + z2 / n)
+    return float(max(0.0, centre - half)), float(min(1.0, centre + half))
+
+
+def _rate(flags: list[bool]) -> dict | None:
+    """A proportion with its count and 95 % Wilson interval; None over no runs."""
+    if not flags:
+        return None
+    k = int(sum(flags))
+    return {"rate": k / len(flags), "count": k, "of": len(flags), "ci95": list(wilson(k, len(flags)))}
+
+
+def failure_cause(run: RunResult) -> str | None:
+    """Why a run failed as a user counts it: "self contact" or "obstacle contact" (the exact judge, the run
+    stops there), else "joint limit" (a configuration outside the limits); None for a collision-free run
+    within the limits (not reaching the target is reported apart)."""
+    if run.collided:
+        return "self contact" if run.self_collided else "obstacle contact"
+    return None if run.within_limits else "joint limit"
+
+
+def _run_record(run: RunResult, exists: bool) -> dict:
+    """One run in a line: what the tables count and why it failed."""
+    return {
+        "seed": run.seed,
+        "free": run.success,
+        "reached": run.reached,
+        "reach_exists": exists,
+        "cause": failure_cause(run),
+        "time": run.collision_time,
+        "min_distance_m": round(float(run.clearance.min()), 5),
+    }
+
+
 def _summary(runs: list[RunResult], exists: list[bool]) -> dict:
     """One controller's row: success = no collision (obstacle or self) over the whole run, over all scenarios;
-    reached and reached_and_free over the scenarios where a reach exists (``exists``), the others apart."""
+    reached and reached_and_free over the scenarios where a reach exists (``exists``), the others apart; each
+    rate also with its count and 95 % Wilson interval (``intervals``); every failed run with its cause."""
     wall = np.concatenate([r.step_ms for r in runs])
     cpu = np.concatenate([r.step_cpu_ms for r in runs])
     minima = np.array([r.clearance.min() for r in runs])
@@ -95,6 +148,13 @@ def _summary(runs: list[RunResult], exists: list[bool]) -> dict:
         "runs_relaxed": int(sum(r.relaxed_steps > 0 for r in runs)),
         "collided_seeds": [r.seed for r in runs if r.collided],
         "unreached_seeds": [r.seed for r, e in zip(runs, exists) if e and not r.reached],
+        "intervals": {
+            "collision_free": _rate([r.success for r in runs]),
+            "reached": _rate([r.reached for r in able]),
+            "reached_and_free": _rate([r.reached and r.success for r in able]),
+        },
+        "failures": {str(r.seed): cause for r in runs if (cause := failure_cause(r)) is not None},
+        "runs": [_run_record(r, e) for r, e in zip(runs, exists)],
     }
 
 
@@ -186,22 +246,27 @@ def _scenario_task(
     settings: ScenarioSettings,
     controller_settings: ControllerSettings,
     sensing: tuple[Sensing, ...],
+    free_space: bool = True,
 ) -> tuple[Scenario, bool, dict, dict]:
     """One scenario (a task, here or on a Dask worker): (scenario, whether a reach exists, {sensing: {controller:
-    run}}, {controller: free-space run})."""
+    run}}, {controller: free-space run}, empty without ``free_space``). Both controllers see one observation
+    stream per sensing (the same clouds, drawn once)."""
     torch.set_num_threads(1)
     model = model_ref if isinstance(model_ref, CollisionModel) else _worker_model(model_ref)
     robot = model.robot
     controllers, free_controllers, servo, _ = _controllers(model, controller_settings, sensing)
     scenario = make_scenario(robot, seed, servo, settings, parked=park)
     exists = reach_exists(robot, scenario, settings, controller_settings.obstacles.stop)
-    runs = {
-        m: {name: simulate(robot, controllers[m][name], scenario, name, settings, m) for name in CONTROLLERS}
-        for m in sensing
-    }
+    runs = {}
+    for m in sensing:
+        stream = ObservationStream(scenario, m, settings)
+        runs[m] = {
+            name: simulate(robot, controllers[m][name], scenario, name, settings, m, stream) for name in CONTROLLERS
+        }
+        del stream  # a camera run's clouds: tens of MB
     free = {
         name: simulate(robot, free_controllers[name], scenario.without_obstacles(), name, settings)
-        for name in CONTROLLERS
+        for name in (CONTROLLERS if free_space else ())
     }
     return scenario, exists, runs, free
 
@@ -217,9 +282,14 @@ def bench_reactive(
     parked: int = 5,
     sensing: tuple[Sensing, ...] = tuple(Sensing),
     progress: bool = True,
+    first: int = 0,
+    free_space: bool = True,
 ) -> dict:
-    """NEO and NEO-SS on scenarios 0..trials-1 and ``parked`` parked ones, under each ``sensing``, and in free
-    space; returns the benchmark JSON, written to ``json_path`` when given.
+    """NEO and NEO-SS on scenarios first..first+trials-1 and ``parked`` parked ones, under each ``sensing``, and
+    in free space (unless ``free_space`` is False); returns the benchmark JSON, written to ``json_path`` when given.
+
+    ``first`` > 0 holds scenarios out: the controllers' settings were tuned on seeds 0..49, so a report on
+    seeds 50.. is on scenarios they never saw.
 
     ``model``: a CollisionModel, a model folder, or None for the shipped Panda model. ``plot_path``: where the
     distance / pose-error figure goes; None: beside ``json_path`` (same name, .png), or nowhere without one.
@@ -229,6 +299,8 @@ def bench_reactive(
         raise InputError(f"trials must be >= 1; got {trials}")
     if parked < 0:
         raise InputError(f"parked must be >= 0; got {parked}")
+    if first < 0 or first + trials > PARKED_SEEDS:
+        raise InputError(f"first must be >= 0 with first + trials <= {PARKED_SEEDS} (parked seeds); got {first}")
     if not sensing:
         raise InputError(f"sensing must name at least one of {[m.value for m in Sensing]}")
     torch.set_num_threads(1)
@@ -240,20 +312,20 @@ def bench_reactive(
     source = "given" if given else str(model or "shipped (models/panda)")
     model = model if given else _worker_model(None if folder is None else str(folder))
     load_start = os.getloadavg()
-    draws = [(seed, False) for seed in range(trials)] + [(PARKED_SEEDS + i, True) for i in range(parked)]
+    draws = [(seed, False) for seed in range(first, first + trials)] + [(PARKED_SEEDS + i, True) for i in range(parked)]
     # one scenario per task: in-process by default, on Dask workers inside ``planner.parallel.where``; a given
     # CollisionModel travels with its tasks, a model folder is loaded once per worker
     model_ref = model if given else (None if folder is None else str(folder))
-    tasks = [(seed, park, model_ref, settings, controller_settings, sensing) for seed, park in draws]
+    tasks = [(seed, park, model_ref, settings, controller_settings, sensing, free_space) for seed, park in draws]
     results = parallel.current().map(_scenario_task, tasks, desc="reactive scenarios", progress=progress)
     scenarios = [scenario for scenario, _, _, _ in results]
     exists = [exist for _, exist, _, _ in results]
     runs = {m: {name: [r[2][m][name] for r in results] for name in CONTROLLERS} for m in sensing}
-    free = {name: [r[3][name] for r in results] for name in CONTROLLERS}
+    free = {name: [r[3][name] for r in results if name in r[3]] for name in CONTROLLERS}
     controllers = _controllers(model, controller_settings, sensing)[0]
     rows = {m: {name: _summary(r, exists) for name, r in runs[m].items()} for m in sensing}
-    first = sensing[0]
-    outcome = [{(runs[first][n][i].collided, runs[first][n][i].reached) for n in CONTROLLERS} for i in range(trials)]
+    main = sensing[0]
+    outcome = [{(runs[main][n][i].collided, runs[main][n][i].reached) for n in CONTROLLERS} for i in range(trials)]
     differs = [i for i in range(trials) if len(outcome[i]) > 1]
     columns = list(dict.fromkeys([0] + differs[:1] + ([trials] if parked else [])))
     titles = {
@@ -262,22 +334,22 @@ def bench_reactive(
     if plot_path is not None:
         lines = {
             i: {
-                **{f"{n} ({first.value})": runs[first][n][i] for n in CONTROLLERS},
+                **{f"{n} ({main.value})": runs[main][n][i] for n in CONTROLLERS},
                 **(
                     {"NEO-SS (camera)": runs[Sensing.CAMERA]["NEO-SS"][i]}
-                    if Sensing.CAMERA in sensing and first is not Sensing.CAMERA
+                    if Sensing.CAMERA in sensing and main is not Sensing.CAMERA
                     else {}
                 ),
             }
             for i in columns
         }
         plot_runs(lines, plot_path, controller_settings, titles)
-    learned = controllers[first]["NEO-SS"].limits[1]
+    learned = controllers[main]["NEO-SS"].limits[1]
     result = {
-        "rows": rows[first],
-        "sensing": first.value,
-        "sensed": {m.value: rows[m] for m in sensing if m is not first},
-        "free_space": {name: _free_summary(r, controller_settings) for name, r in free.items()},
+        "rows": rows[main],
+        "sensing": main.value,
+        "sensed": {m.value: rows[m] for m in sensing if m is not main},
+        "free_space": {name: _free_summary(r, controller_settings) for name, r in free.items() if r},
         "scenarios": {
             "random": trials,
             "parked": parked,
@@ -291,8 +363,12 @@ def bench_reactive(
             "reached": float(np.mean([sc.naive_reach_time is not None for sc in scenarios])),
             "note": "the same QP without obstacle rows, in free space; spheres are aimed at its motion",
         },
+        "failing": {m.value: {name: rows[m][name]["failures"] for name in CONTROLLERS} for m in sensing},
         "settings": {
             "trials": trials,
+            "first": first,
+            "seeds": f"{first}..{first + trials - 1}"
+            + (f" and parked {PARKED_SEEDS}..{PARKED_SEEDS + parked - 1}" if parked else ""),
             "parked": parked,
             "sensing": [m.value for m in sensing],
             "scenario": _settings_dict(settings),

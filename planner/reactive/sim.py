@@ -383,6 +383,25 @@ def make_scenario(
     )
 
 
+class ObservationStream:
+    """What the controllers see at each step of one scenario under one sensing, drawn in step order from the
+    scenario's own stream (seeded by its seed) and kept: every controller run on it sees the same clouds, and
+    the second run reuses the first's (the camera rig's ray casting is most of a camera run's time)."""
+
+    def __init__(self, scenario: Scenario, sensing: Sensing, settings: ScenarioSettings):
+        self.scenario, self.sensing, self.settings = scenario, sensing, settings
+        self._rng = np.random.default_rng([scenario.seed, 1])
+        self._cameras = settings.camera_rig() if sensing is Sensing.CAMERA else None
+        self._seen: list[Observation] = []
+
+    def at(self, step: int) -> Observation:
+        """The observation at step ``step`` (t = step dt)."""
+        while len(self._seen) <= step:
+            t = len(self._seen) * self.settings.dt
+            self._seen.append(self.scenario.observation(t, self.sensing, self.settings, self._rng, self._cameras))
+        return self._seen[step]
+
+
 def simulate(
     robot: Robot,
     controller: ReactiveController,
@@ -390,16 +409,23 @@ def simulate(
     name: str,
     settings: ScenarioSettings | None = None,
     sensing: Sensing = Sensing.SPHERES,
+    stream: ObservationStream | None = None,
 ) -> RunResult:
     """Run ``controller`` on ``scenario``: q += qdot dt, the exact judge at every step, stop at the first collision.
 
-    The controller sees the spheres as ``sensing`` says (``Scenario.observation``); the judge always uses the
-    exact spheres. The step time is the controller's ``step`` alone (kinematics, obstacle rows, QP), not the
-    judge nor the sensing.
+    The controller sees the spheres as ``sensing`` says (``Scenario.observation``, through ``stream``: pass one
+    to share its observations between runs; it must be of this scenario and sensing); the judge always uses
+    the exact spheres. The step time is the controller's ``step`` alone (kinematics, obstacle rows, QP), not
+    the judge nor the sensing.
     """
     settings = settings or ScenarioSettings()
-    rng = np.random.default_rng([scenario.seed, 1])  # the point-cloud stream: the same for every controller
-    cameras = settings.camera_rig() if sensing is Sensing.CAMERA else None
+    if stream is None:
+        stream = ObservationStream(scenario, sensing, settings)
+    elif stream.scenario is not scenario or stream.sensing is not sensing or stream.settings != settings:
+        raise InputError(
+            f"the observation stream is of scenario {stream.scenario.seed} ({stream.sensing.value}), "
+            f"not of scenario {scenario.seed} ({sensing.value})"
+        )
     controller.reset()
     controller.set_target(scenario.target)
     failures0 = controller.failures
@@ -421,7 +447,7 @@ def simulate(
             controller.conf.update(q)
             errors.append(float(np.abs(controller.pose_task.compute_error(controller.conf)).sum()))
             break
-        world = scenario.observation(t, sensing, settings, rng, cameras)
+        world = stream.at(i)
         w0, c0 = time.perf_counter(), time.thread_time()
         result = controller.step(q, world)
         cpu.append(time.thread_time() - c0)

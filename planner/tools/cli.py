@@ -514,7 +514,12 @@ def cmd_bench(args) -> int:
         plot = args.plot or (str(Path(args.json).with_suffix(".png")) if args.json else None)
         _check_output(plot, "--plot", (".png",))
         out = bench_reactive(
-            trials=args.trials, parked=args.parked, sensing=tuple(Sensing(m) for m in modes), plot_path=plot
+            trials=args.trials,
+            parked=args.parked,
+            sensing=tuple(Sensing(m) for m in modes),
+            plot_path=plot,
+            first=args.first,
+            free_space=not args.no_free_space,
         )
     elif args.what == "manipulation":
         from ..bench.manipulation import SOURCES as HELD_SOURCES
@@ -530,6 +535,10 @@ def cmd_bench(args) -> int:
             generated=args.generated,
         )
         print(markdown_table(out))
+    elif args.what == "soak":  # writes --json itself at every sample: a run stopped early keeps its figures
+        from ..bench.soak import soak_cli
+
+        out = soak_cli(args.solves, args.every, args.json)
     elif args.what == "scaleout":  # starts its own local clusters: in-process, then 1 and 2 workers
         from ..bench.scaleout import bench_scaleout, markdown
 
@@ -770,9 +779,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     b = sub.add_parser("bench", help="benchmarks, JSON out")
     b.add_argument(
-        "what", choices=["distance", "trajopt", "reactive", "ik", "posegoal", "cloud", "scaleout", "manipulation"]
+        "what",
+        choices=["distance", "trajopt", "reactive", "ik", "posegoal", "cloud", "scaleout", "manipulation", "soak"],
     )
-    b.add_argument("--json", help="write the results here")
+    b.add_argument("--json", "--out", help="write the results here")
+    b.add_argument("--solves", type=int, default=2000, help="soak: solves in one process")
+    b.add_argument("--every", type=int, default=100, help="soak: solves between samples of memory, files, threads")
     b.add_argument("--repeats", type=int, default=50, help="distance: timed repetitions")
     b.add_argument("--problems", type=int, default=50, help="trajopt, posegoal, scaleout: problems per scene")
     b.add_argument("--poses", type=int, default=1000, help="ik: reachable poses per scene")
@@ -798,7 +810,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     b.add_argument("--plot", help="reactive: the distance / pose-error figure (.png; default beside --json)")
     b.add_argument(
-        "--first", type=int, default=0, help="cloud, manipulation: index of the first MBM problem per family"
+        "--first",
+        type=int,
+        default=0,
+        help="cloud, manipulation: index of the first MBM problem per family; reactive: the first scenario seed",
     )
     b.add_argument(
         "--sources",
@@ -809,6 +824,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--no-ignored", action="store_true", help="manipulation: skip the run with the object ignored while carried"
     )
     b.add_argument("--no-scaling", action="store_true", help="cloud: skip the 10k / 100k / 1M point timings")
+    b.add_argument("--no-free-space", action="store_true", help="reactive: skip the free-space runs")
     b.add_argument(
         "--generated",
         metavar="F:N:SEED[,...]",
