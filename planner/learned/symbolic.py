@@ -156,7 +156,7 @@ def _normalise(sc, q):
     return ca.vertcat(*parts)
 
 
-_symbolic: Cache[object, SymbolicModel] = Cache(SymbolicModel, "CasADi twins by model")
+_symbolic: Cache[object, SymbolicModel] = Cache(SymbolicModel, "CasADi twins by model", maxsize=8)
 
 
 def distance_function(model, n_points: int | None = None) -> ca.Function:

@@ -685,8 +685,10 @@ def _load_model_or_none(robot: Robot) -> CollisionModel | None:
     return load_model(robot)
 
 
-_model_for: Cache[Robot, CollisionModel | None] = Cache(_load_model_or_none, "IK models by robot")
-_solvers: Cache[tuple, IKSolver] = Cache(lambda key: IKSolver(*key), "IK solvers by (robot or model, settings)")
+_model_for: Cache[Robot, CollisionModel | None] = Cache(_load_model_or_none, "IK models by robot", maxsize=8)
+_solvers: Cache[tuple, IKSolver] = Cache(
+    lambda key: IKSolver(*key), "IK solvers by (robot or model, settings)", maxsize=8
+)
 
 
 def forget_solutions() -> None:

@@ -249,7 +249,7 @@ class TrajectoryRows:
         return low - t * np.log(total), np.add.reduceat(weight[:, None] * J, starts, axis=0)
 
 
-body_networks: Cache[object, BodyNetworks] = Cache(BodyNetworks, "NumPy networks by model")
+body_networks: Cache[object, BodyNetworks] = Cache(BodyNetworks, "NumPy networks by model", maxsize=8)
 """``body_networks(model)``: the model's networks in NumPy, converted once per model."""
 
 

@@ -716,7 +716,7 @@ def _holding(key: tuple) -> object:
     return with_held(robot, attached)
 
 
-_HOLDING: Cache[tuple, object] = Cache(_holding, "robots holding objects")
+_HOLDING: Cache[tuple, object] = Cache(_holding, "robots holding objects", maxsize=8)
 
 
 def holding(robot, attached: tuple):

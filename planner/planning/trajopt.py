@@ -180,11 +180,11 @@ def _segment_terms_of(robot) -> tuple[ca.Function, ca.Function, ca.Function, ca.
 
 
 _SEGMENT: Cache[object, tuple[ca.Function, ca.Function, ca.Function, ca.Function]] = Cache(
-    _segment_terms_of, "trajopt step terms by robot"
-)
+    _segment_terms_of, "trajopt step terms by robot", maxsize=8
+)  # bounded: each held object makes a new robot
 _SMOOTH: Cache[tuple, tuple[ca.Function, ca.Function, ca.Function]] = Cache(
-    lambda key: _smooth_terms_of(*key), "trajopt smooth terms by (robot, T)"
-)
+    lambda key: _smooth_terms_of(*key), "trajopt smooth terms by (robot, T)", maxsize=32
+)  # bounded: 0.6 MB each, T from 24 to 80 per robot
 
 
 def _smooth_terms(robot, T: int) -> tuple[ca.Function, ca.Function, ca.Function]:
