@@ -16,8 +16,6 @@ theme:
 exclude_docs: |
   *.py
   *.json
-not_in_nav: |
-  site_home.png
 validation:
   omitted_files: warn
   absolute_links: warn
