@@ -78,3 +78,38 @@ def test_getting_started_examples_run(index, tmp_path):
     run = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
     assert run.returncode == 0, run.stderr[-3000:]
     assert run.stdout.startswith("True"), run.stdout
+
+
+def _attributes(cls) -> set[str]:
+    """What ``cls.name`` may name: class attributes, dataclass fields, and for the two classes whose attributes
+    are set at load time, those of a loaded instance."""
+    import dataclasses
+
+    names = set(dir(cls))
+    if dataclasses.is_dataclass(cls):
+        names |= {f.name for f in dataclasses.fields(cls)}
+    if cls is planner.Robot:
+        names |= set(vars(planner.Robot.load("panda")))
+    if cls is planner.CollisionModel:
+        names |= set(vars(planner.load_model("panda")))
+    return names
+
+
+def test_docs_name_only_attributes_that_exist():
+    """`PlanOptions.cloud_radius`, `Robot.pin_q`, `TrajOptSettings(barrier=...)` and the like, in the README and every
+    page (prose and code), name attributes of the public class they name: a renamed field fails here, not in a
+    reader's hands."""
+    classes = {name: getattr(planner, name) for name in planner.__all__ if isinstance(getattr(planner, name), type)}
+    known: dict[str, set[str]] = {}
+    stale = []
+    for page in [ROOT / "README.md", *sorted(DOCS.rglob("*.md"))]:
+        text = page.read_text()
+        named = re.findall(r"(?<!\w)([A-Z]\w+)\.([a-z_]\w*)", text)
+        for cls, arguments in re.findall(r"(?<!\w)([A-Z]\w+)\(([^()]*)\)", text):  # Settings(field=...)
+            named += [(cls, keyword) for keyword in re.findall(r"(\w+)=", arguments)]
+        for cls, attribute in named:
+            if cls in classes:
+                known.setdefault(cls, _attributes(classes[cls]))
+                if attribute not in known[cls]:
+                    stale.append(f"{page.relative_to(ROOT)}: {cls}.{attribute}")
+    assert not stale, "pages name attributes that do not exist:\n" + "\n".join(sorted(set(stale)))
