@@ -113,3 +113,15 @@ def test_docs_name_only_attributes_that_exist():
                 if attribute not in known[cls]:
                     stale.append(f"{page.relative_to(ROOT)}: {cls}.{attribute}")
     assert not stale, "pages name attributes that do not exist:\n" + "\n".join(sorted(set(stale)))
+
+
+def test_readme_first_example_runs(tmp_path):
+    """The README's first Python block runs as written from the repository root (its plan file written to a
+    temporary folder) and both of its plans succeed."""
+    code = _python_blocks(ROOT / "README.md")[0].replace('"plan.json"', f'"{tmp_path}/plan.json"')
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    run = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr[-3000:]
+    lines = run.stdout.splitlines()
+    assert lines[0].startswith("True") and lines[-1].startswith("True"), run.stdout
+    assert (tmp_path / "plan.json").exists()
