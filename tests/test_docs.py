@@ -67,17 +67,26 @@ def _python_blocks(page: Path) -> list[str]:
     return re.findall(r"^```python\n(.*?)^```", page.read_text(), flags=re.MULTILINE | re.DOTALL)
 
 
-@pytest.mark.parametrize("index", [0, 1])
-def test_getting_started_examples_run(index, tmp_path):
-    """Each Python block of the getting-started page runs as written, from the repository root (its out/ paths
-    redirected to a temporary folder), and plans successfully."""
-    blocks = _python_blocks(DOCS / "getting-started.md")
-    assert len(blocks) == 2, "getting-started.md should hold two Python examples: a first plan, a first cloud plan"
-    code = blocks[index].replace('"out/', f'"{tmp_path}/')
+# the pages' Python blocks that run as written (the others show a shape of use with the caller's own data)
+RUNNABLE = [
+    ("getting-started.md", 0),
+    ("getting-started.md", 1),
+    ("learned-distance.md", 0),
+    ("pose-goals.md", 0),
+    ("trajectories.md", 0),
+]
+
+
+@pytest.mark.parametrize(("page", "index"), RUNNABLE)
+def test_page_examples_run(page, index, tmp_path):
+    """The block runs from the repository root (its out/ paths redirected to a temporary folder); the getting-started
+    plans succeed."""
+    code = _python_blocks(DOCS / page)[index].replace('"out/', f'"{tmp_path}/')
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     run = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
     assert run.returncode == 0, run.stderr[-3000:]
-    assert run.stdout.startswith("True"), run.stdout
+    if page == "getting-started.md":
+        assert run.stdout.startswith("True"), run.stdout
 
 
 def _attributes(cls) -> set[str]:
