@@ -18,16 +18,19 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .. import parallel
+from ..errors import InputError
 from ..learned.model import shared_model
-from ..planning.solver import solve
+from ..planning.solver import PlanOptions, solve
 from ..planning.verify import PathChecker
 from ..world.camera import DepthCamera, capture_cloud
 from ..world.cloud import CloudCollision
 from ..world.scene import Problem, load_mbm_family, mbm_families
+from ..world.surface import SurfaceSettings
 from .common import machine
 from .generate import GENERATED_PREFIX, generated_by_family
 
 SOURCES = ("primitives", "surface2k", "surface20k", "rig")
+CERTIFICATES = ("surface", "points")  # each cloud with the surface certificate (the default) and the points' alone
 RIG_CLOSE_GOAL = 0.005  # m: rig goals nearer the true surfaces than this are counted apart
 
 
@@ -71,25 +74,49 @@ def _judge(problem: Problem, q: np.ndarray, cloud: np.ndarray | None) -> dict:
     return out
 
 
-def _cloud_problem(family: str, index: int, problem: Problem, sources: tuple[str, ...]) -> list[dict]:
-    """One problem planned from every source (a task, on a Dask worker or here): its rows."""
+def _runs(sources: tuple[str, ...], certificates: tuple[str, ...]) -> list[tuple[str, str | None]]:
+    """(source, certificate) pairs: the primitives once, each cloud once per certificate."""
+    return [
+        (s, None) if s == "primitives" else (s, c)
+        for s in sources
+        for c in (certificates if s != "primitives" else ("",))
+    ]
+
+
+def run_key(source: str, certificate: str | None) -> str:
+    """A summary's key: the source, and for a cloud its certificate (``surface2k:surface``)."""
+    return source if not certificate else f"{source}:{certificate}"
+
+
+def _cloud_problem(
+    family: str, index: int, problem: Problem, sources: tuple[str, ...], certificates: tuple[str, ...] = CERTIFICATES
+) -> list[dict]:
+    """One problem planned from every source, each cloud with every certificate on the same cloud (a task, on a Dask
+    worker or here): its rows."""
     rows = []
     robot = shared_model(problem.robot).robot
     true_goal = problem.scene.clearance(robot, problem.goal)
     goal_ok = bool(np.all((problem.goal >= robot.limit_lower) & (problem.goal <= robot.limit_upper)))
     goal_ok = goal_ok and not robot.in_self_collision(problem.goal)  # MBM has a goal outside the Panda's limits
-    for source in sources:
-        cloud = None if source == "primitives" else make_cloud(problem, source, seed=1000 + index)
+    clouds: dict[str, np.ndarray] = {}
+    for source, certificate in _runs(sources, certificates):
+        if source != "primitives" and source not in clouds:
+            clouds[source] = make_cloud(problem, source, seed=1000 + index)
+        cloud = clouds.get(source)
         t = time.perf_counter()
         if cloud is None:
             result = solve(problem.start, problem.goal, robot=problem.robot, scene=problem.scene)
         else:
-            result = solve(problem.start, problem.goal, cloud, robot=problem.robot)
+            options = PlanOptions(surface=SurfaceSettings() if certificate == "surface" else None)
+            result = solve(problem.start, problem.goal, cloud, robot=problem.robot, options=options)
         elapsed = time.perf_counter() - t
         row = {
             "family": family,
             "problem": problem.name,
             "source": source,
+            "certificate": certificate,
+            "surface_faces": result.info.get("surface_faces"),
+            "surface_edge_m": result.info.get("surface_edge"),
             "points": 0 if cloud is None else len(cloud),
             "success": bool(result.success),
             "status": result.status,
@@ -114,8 +141,11 @@ def bench_cloud(
     scaling: bool = True,
     progress: bool = True,
     generated: str | None = None,
+    certificates: tuple[str, ...] = CERTIFICATES,
 ) -> dict:
-    """Rows per (problem, source) and summaries per source and per (source, family). ``generated``: also the
+    """Rows per (problem, source, certificate) and summaries per source and per (source, family), each cloud with
+    each certificate (``surface``: the sensed surface's triangles and the points; ``points``: the points alone), on
+    the same cloud. ``generated``: also the
     generated problems of that spec (``F:N:SEED[,...]``, ``bench.generate``), as families ``generated/<family>``,
     pooled apart as the held-out figure."""
     rows = []
@@ -123,10 +153,13 @@ def bench_cloud(
     jobs = [(f, i, p) for f in fams for i, p in enumerate(load_mbm_family(f)) if first <= i < first + per_family]
     for family, items in generated_by_family(generated) if generated else ():
         jobs += [(f"{GENERATED_PREFIX}{family}", i, p) for i, p in enumerate(items)]
-    tasks = [(family, index, problem, sources) for family, index, problem in jobs]
+    unknown = sorted(set(certificates) - set(CERTIFICATES))
+    if unknown or not certificates:
+        raise InputError(f"certificates: unknown {unknown or 'none given'}; valid: {list(CERTIFICATES)}")
+    tasks = [(family, index, problem, sources, tuple(certificates)) for family, index, problem in jobs]
     for per_problem in parallel.current().map(_cloud_problem, tasks, desc="bench cloud", progress=progress):
         rows += per_problem
-    out = {"machine": machine(), "threads": 1, "rows": rows, "summary": _summaries(rows, sources)}
+    out = {"machine": machine(), "threads": 1, "rows": rows, "summary": _summaries(rows, _runs(sources, certificates))}
     out["generated"] = generated  # the spec: families, counts and the seed (used for nothing else)
     if scaling:
         out["scaling"] = bench_scaling()
@@ -157,18 +190,19 @@ def _summary(rows: list[dict]) -> dict:
     }
 
 
-def _summaries(rows: list[dict], sources: tuple[str, ...]) -> dict:
+def _summaries(rows: list[dict], runs: list[tuple[str, str | None]]) -> dict:
     out = {}
-    for source in sources:
-        mine = [r for r in rows if r["source"] == source]
-        out[source] = {"all": _summary(mine)}
+    for source, certificate in runs:
+        key = run_key(source, certificate)
+        mine = [r for r in rows if r["source"] == source and r.get("certificate") == certificate]
+        out[key] = {"all": _summary(mine)}
         held_out = [r for r in mine if r["family"].startswith(GENERATED_PREFIX)]
         if held_out:
             shipped = [r for r in mine if not r["family"].startswith(GENERATED_PREFIX)]
-            out[source]["mbm (shipped, all)"] = _summary(shipped)
-            out[source]["generated (held out, all)"] = _summary(held_out)
+            out[key]["mbm (shipped, all)"] = _summary(shipped)
+            out[key]["generated (held out, all)"] = _summary(held_out)
         for family in sorted({r["family"] for r in mine}):
-            out[source][family] = _summary([r for r in mine if r["family"] == family])
+            out[key][family] = _summary([r for r in mine if r["family"] == family])
     return out
 
 

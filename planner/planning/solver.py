@@ -15,6 +15,7 @@ from ..learned.model import CollisionModel, shared_model, warn_if_no_selfcollisi
 from ..robot.held import with_held
 from ..world.cloud import estimate_radius, filter_robot, point_tree, voxel_downsample, within_reach
 from ..world.scene import Scene, as_scene, surface_area
+from ..world.surface import SurfaceSettings
 from .constraints import as_constraints, check_path, project_path
 from .held import HeldBodies
 from .result import PlanResult, path_cost
@@ -80,6 +81,8 @@ class PlanOptions:
     project_seed: bool = True  # with task constraints, each seed is projected onto their rows (``project_path``)
     tool_line_seed: bool = True  # with a held object or a task constraint, the first seed tried is the tool's straight
     # line from start to goal (``_Attempts.tool_line``), before OMPL
+    surface: SurfaceSettings | None = field(default_factory=SurfaceSettings)  # the surface certificate: the robot
+    # keeps r from the triangles of the cloud's estimated surface too (``planner.world.surface``); None: the points'
     self_filter: bool = True  # remove the cloud points on the robot at the start configuration
     self_filter_padding: float = 0.02  # m
     timing: TimingOptions = field(default_factory=TimingOptions)  # the executed trajectory: spline, limits, rate
@@ -159,7 +162,7 @@ def solve(
     task = Task(as_attached(attached), as_constraints(constraints))
     from .ik import Pose, as_pose, ik
 
-    if not (isinstance(goal, Pose) or np.shape(goal) == (4, 4)):
+    if not (isinstance(goal, Pose) or _shape(goal) == (4, 4)):
         return _solve_joint(model, start, goal, pointcloud, scene, options, task)
     t_start = time.perf_counter()
     start = validate.configuration(start, model.robot.n, "start")
@@ -183,6 +186,14 @@ def solve(
     return result
 
 
+def _shape(value) -> tuple[int, ...] | None:
+    """``np.shape(value)``, or None for a ragged nesting (which the joint-goal check then reports)."""
+    try:
+        return np.shape(value)
+    except ValueError:
+        return None
+
+
 @dataclass(frozen=True)
 class Task:
     """What a solve carries and keeps besides the empty arm: held objects and task constraints."""
@@ -201,6 +212,8 @@ def as_attached(value) -> tuple:
 
     if value is None:
         return ()
+    if not isinstance(value, Attached) and not isinstance(value, (list, tuple)):
+        raise InputError(f"attached must be a planner.Attached, a list of them or None; got {type(value).__name__}")
     items = (value,) if isinstance(value, Attached) else tuple(value)
     bad = [type(a).__name__ for a in items if not isinstance(a, Attached)]
     if bad:
@@ -223,9 +236,10 @@ def _solve_joint(
     if scene is not None and len(scene.obstacles):
         samples = scene.pointcloud(options.cloud_density, seed=options.seed.seed, method="grid")
         learned_cloud = np.vstack([learned_cloud, samples])
-    checker = PathChecker(
-        rob, scene.obstacles if scene is not None else None, cloud, cloud_radius=radius, cloud_tree=tree
-    )
+    obstacles = scene.obstacles if scene is not None else None
+    checker = PathChecker(rob, obstacles, cloud, cloud_radius=radius, cloud_tree=tree, surface=options.surface)
+    if checker.surface_edge:
+        info["surface_edge"] = checker.surface_edge
     attempts = _Attempts(model, checker, start, goal, learned_cloud, scene, options, radius, info, t_start, task)
     if task.attached:
         info["attached"] = [a.describe(model.robot) for a in task.attached]
@@ -572,6 +586,8 @@ class _Attempts:
             self.learned_cloud = np.vstack([self.learned_cloud, *_patches(self.scene, check.witnesses)])
         if check.cloud_witnesses:
             self.learned_cloud = np.vstack([self.learned_cloud, *_cloud_patches(self.checker, check.cloud_witnesses)])
+        if check.surface_patches:  # a hole the sensed surface closed: the rows see its triangles' samples
+            self.learned_cloud = np.vstack([self.learned_cloud, *check.surface_patches])
 
     def fail(self, status: str, message: str) -> PlanResult:
         self.timings["total"] = time.perf_counter() - self.t_start
@@ -694,6 +710,9 @@ def _success(
     if np.isfinite(check.cloud_clearance):
         info["cloud_clearance"] = float(check.cloud_clearance)
         message += f"; every robot point kept >= {check.cloud_radius * 1e3:.1f} mm from every cloud point"
+        if check.surface_edge:
+            message += f" and from the sensed surface's triangles (edges <= {check.surface_edge * 1e3:.0f} mm)"
+            info["surface_faces"] = check.surface_faces
         if info.get("endpoints_within_radius"):
             message += f" (less near {' and '.join(info['endpoints_within_radius'])}, accepted at their own clearance)"
     return PlanResult(

@@ -26,7 +26,9 @@ from ..robot.geometry import lever_arms
 from ..world.cloud import CloudCollision
 from ..world.collision import SceneCollision
 from ..world.obstacle import Obstacle
+from ..world.surface import Surface, SurfaceSettings, cloud_surface, drop_crossing, edge_for_radius, near_path
 
+SURFACE_SAMPLES = 30_000  # the near-path points the surface is triangulated on (more: one per cell, ``cloud_surface``)
 CLOSE_ENDPOINT = 0.001  # m beyond r and the curve margin: an endpoint this close is relaxed (``_cloud_ramp``)
 
 
@@ -47,6 +49,11 @@ class Verification:
     cloud_witnesses: list[np.ndarray] = field(default_factory=list)  # cloud points nearest a cloud failure
     cloud_clearance: float = np.inf  # m, smallest certified lower bound on the distance to the cloud
     cloud_radius: float = 0.0  # m, r of the certificate (rho along the path, relaxed near close endpoints)
+    surface_edge: float = 0.0  # m, h of the surface certificate's triangles (0: the points alone were certified)
+    surface_faces: int = 0  # triangles of the sensed surface near the path the certificate checked
+    surface_failure: bool = False  # the points certified the path, the sensed surface did not
+    surface_patches: list[np.ndarray] = field(default_factory=list)  # samples of the triangles near each surface
+    # failure (corners, edge midpoints, centroids), for the repair's rows: a closed hole has no cloud points to show
 
 
 class PathChecker:
@@ -64,6 +71,8 @@ class PathChecker:
         cloud_radius: float = 0.0,
         ramp: float = 0.03,
         cloud_tree=None,
+        surface: SurfaceSettings | None = None,
+        cloud_collision: CloudCollision | None = None,
     ):
         self.robot = robot
         self.obstacles = list(obstacles or [])
@@ -72,11 +81,16 @@ class PathChecker:
         self.ramp = float(ramp)
         self.cloud_step = 0.02  # m: the largest clearance margin beyond rho one cloud check tries to certify
         self.max_checks = 300  # per segment: a path that creeps along the bound is failed, not certified forever
+        self.check_self = True  # certify the self pairs too (the surface pass leaves them to the first)
         self.lever = lever_arms(robot)
         self.scene = SceneCollision(robot, self.obstacles)
-        self.cloud_collision = None
-        if self.cloud is not None:
+        self.cloud_collision = cloud_collision
+        if self.cloud is not None and cloud_collision is None:
             self.cloud_collision = CloudCollision(robot, self.cloud, cutoff=self.cloud_radius + 0.04, tree=cloud_tree)
+        self.surface = surface if self.cloud is not None else None
+        self.surface_edge = 0.0  # m, h of the surface certificate (0: the point certificate alone)
+        if self.surface is not None:
+            self.surface_edge = surface.edge if surface.edge is not None else edge_for_radius(self.cloud_radius)
 
     def clearance(self, q: np.ndarray) -> float:
         """Certified signed clearance (m) at q: exact within 2 cm of contact, a lower bound beyond; inf when
@@ -136,7 +150,7 @@ class PathChecker:
             return _fail(out, "the path starts with a cloud point inside the robot", 0, 0.0)
         carry: dict = {}  # the last point certified: the next segment starts there (a polyline of many vertices)
         for seg, (qa, qb) in enumerate(zip(path[:-1], path[1:])):
-            failure = self._self_segment(out, seg, qa, qb, certify_below, carry)
+            failure = self._self_segment(out, seg, qa, qb, certify_below, carry) if self.check_self else None
             if failure is None:
                 failure = self._segment(out, seg, qa, qb, certify_below, ramp, margin, carry)
             if failure is not None:
@@ -151,7 +165,44 @@ class PathChecker:
         if out.ok and self.obstacles and len(path) > 1 and carry.get("c") is not None:  # the end, exactly
             out.min_clearance = min(out.min_clearance, self.scene.clearance(path[-1]) - margin)
             out.checks += 1
+        if out.ok and self.surface_edge > 0 and len(path) > 1:
+            self._surface_verify(path, out, certify_below, every_failure, margin)
         return out
+
+    def _surface_verify(self, path: np.ndarray, out: Verification, certify_below: float, every_failure, margin):
+        """The surface certificate of a path the points certified: the same advancement, rho and ramp against the
+        cloud points near the path and the triangles of their estimated surface (``planner.world.surface``), less
+        the triangles the robot crosses at the path's ends. A failure fails ``out``, named as the surface's."""
+        h, r = self.surface_edge, self.cloud_radius
+        settings = self.surface
+        reach = r + margin + self.cloud_step + h  # a triangle within r + margin + step: corners within + h
+        near = near_path(self.robot, path, self.cloud, self.cloud_collision.tree, reach, 0.5 * h, self.lever)
+        local = self.cloud[near]
+        surface = cloud_surface(
+            local, h, radius=r, k=settings.neighbours, max_tilt=np.radians(settings.max_tilt), limit=SURFACE_SAMPLES
+        )
+        surface = drop_crossing(surface, self.robot, (path[0], path[-1]), margin=2.0 * certify_below)
+        out.surface_faces, out.surface_edge = len(surface), surface.edge
+        if not len(surface):
+            return
+        used = np.unique(surface.faces)  # the triangles' corners: the points were certified by the first pass
+        corners = Surface(surface.vertices, np.searchsorted(used, surface.faces), surface.edge)
+        corners = Surface(surface.vertices[used], corners.faces, surface.edge)
+        collision = CloudCollision(self.robot, corners.vertices, cutoff=r + 0.04, surface=corners, points_in_tree=False)
+        judge = PathChecker(
+            self.robot, None, corners.vertices, cloud_radius=r, ramp=self.ramp, cloud_collision=collision
+        )
+        judge.check_self = False  # the first pass certified the self pairs
+        check = judge.verify(path, certify_below=certify_below, every_failure=every_failure, margin=margin)
+        out.checks += check.checks
+        out.cloud_clearance = min(out.cloud_clearance, check.cloud_clearance)
+        out.min_clearance = min(out.min_clearance, check.min_clearance)
+        if not check.ok:
+            out.cloud_witnesses.extend(check.cloud_witnesses)
+            for position in check.positions or [check.position]:
+                _fail(out, f"sensed surface (h {h * 1e3:.0f} mm): {check.reason}", check.segment or 0, position)
+            out.surface_failure = True
+            out.surface_patches.extend(_patches(surface, check.cloud_witnesses))
 
     def _self_segment(self, out: Verification, seg: int, qa, qb, certify_below: float, carry: dict):
         """(reason, segment, position) where the self pairs come within ``certify_below`` on qa -> qb, or None.
@@ -194,12 +245,16 @@ class PathChecker:
             return lambda seg, s: 0.0
         ends = [self.cloud_collision.signed_clearance(path[0]), self.cloud_collision.signed_clearance(path[-1])]
         out.checks += 2
+        close = r + margin + CLOSE_ENDPOINT
+        if self.cloud_collision.surface_faces:  # the triangles count too (unsigned: the points gave the sign)
+            for k, q in enumerate((path[0], path[-1])):
+                found = self.cloud_collision.nearest_point(q, close + certify_below)
+                ends[k] = ends[k] if found is None else min(ends[k], found[0])
         if ends[0] <= 0:
             return None
         # an endpoint that cannot keep r plus the curve's margin, and the grouped tree's up-to-a-cell caution
         # (``CloudCollision``), starts at half its own clearance: the lift of a held can beside its board began at
         # 6.2 mm from the cloud with r = 5.8 mm and could never certify its first step
-        close = r + margin + CLOSE_ENDPOINT
         rho0 = [min(r, 0.5 * c) if c < close + certify_below else r for c in ends]
         before = np.concatenate([[0.0], np.cumsum(arc)])  # joint-space arc length from the start, rad
         total = before[-1]
@@ -290,6 +345,19 @@ class PathChecker:
             if cloud is not None and checks > self.max_checks:
                 return f"clearance too close to the certificate to finish segment {seg} (at s={s:.3f})", seg, seg + s
             s = min(1.0, s + step)
+
+
+def _patches(surface: Surface, witnesses: list[np.ndarray], radius: float = 0.03) -> list[np.ndarray]:
+    """Samples of the surface's triangles with a corner within ``radius`` of each witness (the optimiser's rows see
+    points, and a closed hole has none)."""
+    T = surface.triangles()
+    samples = np.concatenate([T.reshape(-1, 3), 0.5 * (T + np.roll(T, 1, axis=1)).reshape(-1, 3), T.mean(axis=1)])
+    owner = np.concatenate([np.repeat(np.arange(len(T)), 3), np.repeat(np.arange(len(T)), 3), np.arange(len(T))])
+    out = []
+    for w in witnesses:
+        near = np.flatnonzero((np.linalg.norm(T - w, axis=2) <= radius).any(axis=1))
+        out.append(samples[np.isin(owner, near)])
+    return out
 
 
 def _fail(out: Verification, reason: str, segment: int, position: float | None = None) -> Verification:

@@ -464,12 +464,12 @@ def cmd_problems(args) -> int:
     return 0
 
 
-def _sources(given: str, valid: tuple[str, ...], where: str = "") -> tuple[str, ...]:
-    """The comma-separated ``--sources``, each one of ``valid``; an ``InputError`` naming the unknown ones."""
+def _sources(given: str, valid: tuple[str, ...], where: str = "", flag: str = "--sources") -> tuple[str, ...]:
+    """The comma-separated ``flag``, each one of ``valid``; an ``InputError`` naming the unknown ones."""
     sources = tuple(s for s in given.split(",") if s)
     unknown = sorted(set(sources) - set(valid))
     if unknown:
-        raise InputError(f"--sources: unknown {unknown}; valid{where}: {list(valid)}")
+        raise InputError(f"{flag}: unknown {unknown}; valid{where}: {list(valid)}")
     return sources
 
 
@@ -520,6 +520,7 @@ def cmd_bench(args) -> int:
             plot_path=plot,
             first=args.first,
             free_space=not args.no_free_space,
+            cache=args.cache,
         )
     elif args.what == "manipulation":
         from ..bench.manipulation import SOURCES as HELD_SOURCES
@@ -545,7 +546,7 @@ def cmd_bench(args) -> int:
         out = bench_scaleout(problems=args.problems, families=args.families)
         print(markdown(out))
     else:
-        from ..bench.cloud import SOURCES, bench_cloud
+        from ..bench.cloud import CERTIFICATES, SOURCES, bench_cloud
 
         sources = _sources(args.sources, SOURCES)
         out = bench_cloud(
@@ -554,6 +555,7 @@ def cmd_bench(args) -> int:
             sources=sources,
             scaling=not args.no_scaling,
             generated=args.generated,
+            certificates=_sources(args.certificates, CERTIFICATES, flag="--certificates"),
         )
     _write_json(out, args.json)
     return 0
@@ -824,7 +826,15 @@ def build_parser() -> argparse.ArgumentParser:
         "--no-ignored", action="store_true", help="manipulation: skip the run with the object ignored while carried"
     )
     b.add_argument("--no-scaling", action="store_true", help="cloud: skip the 10k / 100k / 1M point timings")
+    b.add_argument(
+        "--certificates",
+        default="surface,points",
+        help="cloud: comma-separated, from surface (the sensed surface and the points), points (the points alone)",
+    )
     b.add_argument("--no-free-space", action="store_true", help="reactive: skip the free-space runs")
+    b.add_argument(
+        "--cache", help="reactive: keep each finished scenario in this folder and reuse it (a run in pieces)"
+    )
     b.add_argument(
         "--generated",
         metavar="F:N:SEED[,...]",

@@ -111,7 +111,7 @@ def filter_robot(cloud: np.ndarray, robot: Robot, q: np.ndarray, padding: float 
     q = robot.check_q(q, "q")
     if not padding >= 0:
         raise InputError(f"padding must be >= 0 m; got {padding}")
-    near = _near_bodies(robot, q, cloud, padding)
+    near = near_bodies(robot, q, cloud, padding)
     keep = np.ones(len(cloud), dtype=bool)
     if near.any():
         keep[near] = ~robot.geometry.within(q, cloud[near], padding)
@@ -142,7 +142,7 @@ def within_reach(robot: Robot, points: np.ndarray, margin: float) -> np.ndarray:
     return keep
 
 
-def _near_bodies(
+def near_bodies(
     robot: Robot, q: np.ndarray, points: np.ndarray, margin: float, tree: cKDTree | None = None
 ) -> np.ndarray:
     """(N,) bool: points within ``margin`` of some body's bounding sphere at q. With a k-d tree over the
@@ -247,8 +247,14 @@ class CloudCollision:
         group_above: int = GROUP_ABOVE,
         cutoff: float = 0.05,
         tree: cKDTree | None = None,
+        surface=None,
+        points_in_tree: bool = True,
     ):
-        """``tree``: a k-d tree over ``cloud`` if the caller has one (building one costs 0.5 s at 1M points)."""
+        """``tree``: a k-d tree over ``cloud`` if the caller has one (building one costs 0.5 s at 1M points).
+        ``surface``: a ``planner.world.surface.Surface`` whose triangles join the points in the margin queries
+        (``surface_clear``, ``nearest_point``): the surface certificate; the exact point checks stay on the points.
+        ``points_in_tree`` False: the margin queries see the surface's triangles alone (the points were certified
+        apart)."""
         self.robot = robot
         self.cloud = np.asarray(cloud, dtype=float)
         self.tree = point_tree(self.cloud) if tree is None else tree
@@ -265,9 +271,16 @@ class CloudCollision:
         cell = None
         if len(points) > group_above:  # cells of about 5 points on a sampled surface
             cell = 2.0 * estimate_radius(points, lower=1e-4, upper=0.005, tree=self._point_tree) / 0.75
-        self._triangles = point_triangles(points, cell)  # (M, 3) indices into ``points``
-        self.exact_hits = slack == 0.0 and cell is None  # a tree hit is a point within the query's margin
-        self._shape = _cloud_bvh(points, self._triangles)
+        self._triangles = point_triangles(points, cell)  # (M, 3) indices into ``_vertices``
+        self._vertices = points
+        self.surface_faces = 0 if surface is None else len(surface)
+        if self.surface_faces:  # the surface's triangles after the points' (their corners are cloud points too)
+            self._vertices = np.vstack([points, surface.vertices])
+            faces = surface.faces + len(points)
+            self._triangles = np.vstack([self._triangles, faces]) if points_in_tree else faces
+        # a tree hit is a point within the query's margin
+        self.exact_hits = slack == 0.0 and cell is None and not self.surface_faces
+        self._shape = _cloud_bvh(self._vertices, self._triangles)
         self._identity = coal.Transform3s()
         objects = robot.collision_model.geometryObjects
         self._meshes = robot.geometry.obb_trees
@@ -368,7 +381,7 @@ class CloudCollision:
         """The cloud point the last ``surface_clear`` query found within its margin."""
         for result in self._surfaces_data.collisionResults:
             if result.isCollision():
-                return self.points[self._triangles[result.getContact(0).b2, 0]].copy()
+                return self._vertices[self._triangles[result.getContact(0).b2, 0]].copy()
         raise RuntimeError("no contact recorded by the last surface query")
 
     def signed_clearance(self, q: np.ndarray) -> float:
@@ -456,7 +469,7 @@ class CloudCollision:
                 continue
             g = pair.first
             hit = dict.fromkeys(self._triangles[result.getContact(0).b2].tolist())  # (i, i, i): one point
-            points = self.points[list(hit)]  # the hit triangle's real cloud points
+            points = self._vertices[list(hit)]  # the hit triangle's real cloud points
             k = self._body_of[g]
             if k is None:  # a primitive object is its own hull: exact, when a hit is a point's
                 return self.exact_hits and self._meshes[g] is self._hulls[g]
@@ -470,7 +483,7 @@ class CloudCollision:
         """After a mesh hit a grouped or reduced tree: whether one of the hit triangle's own cloud points lies
         within ``margin`` of the robot (libigl, exact). That settles most hits of a colliding state with three
         points instead of every candidate (100k points, uniform configurations: 3.6k -> 19.8k checks/s)."""
-        points = self.points[np.unique(self._triangles[result.getContact(0).b2])]
+        points = self._vertices[np.unique(self._triangles[result.getContact(0).b2])]
         return bool(self.robot.geometry.within(q, points, margin).any())
 
     def _hull_hit(self, g: int, request: coal.CollisionRequest) -> bool:
@@ -495,4 +508,4 @@ class CloudCollision:
 
     def _candidates(self, q: np.ndarray, margin: float) -> np.ndarray:
         """Cloud points within ``margin`` of some body's bounding sphere at q."""
-        return self.cloud[_near_bodies(self.robot, q, self.cloud, margin, self.tree)]
+        return self.cloud[near_bodies(self.robot, q, self.cloud, margin, self.tree)]

@@ -1,0 +1,348 @@
+"""The surface a cloud samples, as triangles: what the surface certificate keeps the robot away from.
+
+A cloud's points are samples of surfaces; between them the sensor saw nothing, and uniform random samples leave holes
+several times their mean spacing. The point certificate (``planner.world.cloud``) keeps every robot point r from every
+sample, which closes holes up to about 1.4 r. The surface certificate adds triangles between neighbouring samples and
+keeps the robot r from those too, so a hole whose neighbourhood triangles have edges up to h counts as closed.
+
+Two estimates, one per kind of cloud:
+
+- **Organized** (H, W, 3), a depth camera's pixel grid with NaN for no return (``grid_surface``): the two triangles of
+  each 2 x 2 block of valid pixels (on a grid of ``stride`` pixels), kept when every pair of its corners agrees in
+  range within ``jump`` x range x the pixel pitch x stride (a depth jump is an occlusion edge, not a surface) and no
+  edge is longer than h.
+- **Unorganized** (N, 3) (``cloud_surface``): around each sample, the fan of triangles to its ``k`` nearest
+  neighbours within h, in the order of their angle about the local normal (the smallest principal axis of the
+  neighbours), kept where consecutive neighbours are less than 180 degrees apart, the third edge is at most h, and
+  the triangle's normal is within ``max_tilt`` of each corner's normal (a triangle across two facing surfaces, or
+  across a box's edge, is not on either).
+
+What the certificate then excludes: contact with any part of the sampled surfaces that lies within r of those
+triangles or of the samples. A hole is closed when the triangles span it (its rim's samples are within h of each
+other and among each other's nearest neighbours); wider holes, surfaces no sensor saw, and concave corners cut by no
+triangle keep only the point certificate's r. What it costs: a gap narrower than h between two separate objects, when
+their samples are mutual neighbours with agreeing normals, is closed too (the fans make that rare for facing
+surfaces); and a triangle the robot crosses at a path's endpoint is not surface (the robot is there) and is dropped
+(``drop_crossing``).
+
+Dense clouds are triangulated on a subset (one sample per cubic cell, ``triangulation_cell``), so the triangle count
+stays in the tens of thousands: every sample stays in the certificate as a point, and the subset's triangles only
+close the holes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import coal
+import numpy as np
+import pinocchio as pin
+from scipy.spatial import cKDTree
+
+from ..errors import InputError
+from ..robot.arm import Robot
+from .cloud import estimate_radius, near_bodies, point_tree, voxel_representatives
+
+EDGE_PER_SPACING = 3.0  # h = this x the 90th percentile of nearest-neighbour spacing (of the triangulated samples)
+EDGE_BOUNDS = (0.005, 0.06)  # m: h is kept within these
+NORMAL_NEIGHBOURS = 10  # a sample's normal: the smallest principal axis of its nearest this many within h
+MAX_SURFACE_SAMPLES = 15_000  # above this the triangulation takes one sample per cell (``triangulation_cell``)
+
+
+@dataclass(frozen=True)
+class Surface:
+    """Triangles over cloud samples: ``vertices`` (V, 3) real cloud points, ``faces`` (F, 3) indices into them, and
+    the largest edge ``edge`` (h, m) the estimate allowed."""
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    edge: float
+
+    def __len__(self) -> int:
+        return len(self.faces)
+
+    def triangles(self) -> np.ndarray:
+        """(F, 3, 3) corner coordinates."""
+        return self.vertices[self.faces]
+
+
+def empty_surface(edge: float = 0.0) -> Surface:
+    return Surface(np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64), float(edge))
+
+
+def estimate_edge(points: np.ndarray, tree: cKDTree | None = None) -> float:
+    """h (m): ``EDGE_PER_SPACING`` x the 90th percentile of nearest-neighbour spacing, within ``EDGE_BOUNDS``. On
+    uniform random samples of density rho (per m^2) the 90th percentile is sqrt(2.3 / (pi rho)): 1.9 cm at 2,000/m^2
+    (h 5.7 cm), 6 mm at 20,000/m^2 (h 1.8 cm)."""
+    spacing = estimate_radius(points, lower=1e-4, upper=1.0, tree=tree) / 0.75
+    return float(np.clip(EDGE_PER_SPACING * spacing, *EDGE_BOUNDS))
+
+
+def edge_for_radius(radius: float) -> float:
+    """h (m) for a point certificate of radius r: r is 0.75 x the 90th-percentile spacing (``estimate_radius``),
+    so h = ``EDGE_PER_SPACING`` x r / 0.75, within ``EDGE_BOUNDS``."""
+    return float(np.clip(EDGE_PER_SPACING * radius / 0.75, *EDGE_BOUNDS))
+
+
+def triangulation_cell(points: np.ndarray, edge: float, limit: int = MAX_SURFACE_SAMPLES) -> float | None:
+    """The cell (m) of the subset the triangulation runs on, or None for every sample: cells of at least h / 3,
+    grown until at most ``limit`` samples remain."""
+    if len(points) <= limit:
+        return None
+    cell = edge / 3.0
+    while len(voxel_representatives(points, cell)[0]) > limit:
+        cell *= 1.25
+    return cell
+
+
+def cloud_surface(
+    points: np.ndarray,
+    edge: float | None = None,
+    *,
+    radius: float = 0.0,
+    k: int | None = None,
+    max_tilt: float = np.radians(45.0),
+    tree: cKDTree | None = None,
+    limit: int = MAX_SURFACE_SAMPLES,
+) -> Surface:
+    """The estimated surface of an unorganized cloud (N, 3): fans to each sample's ``k`` nearest neighbours within
+    ``edge`` (h, m; None: ``estimate_edge``), see the module docstring; without the triangles the point certificate of
+    ``radius`` (r, m) already covers."""
+    points = np.asarray(points, dtype=float)
+    if edge is not None and not (np.isfinite(edge) and edge > 0):
+        raise InputError(f"surface edge h must be a positive length in m or None (estimate); got {edge}")
+    if len(points) < 3:
+        return empty_surface(edge or 0.0)
+    h = estimate_edge(points, tree) if edge is None else float(edge)
+    cell = triangulation_cell(points, h, limit)
+    samples = points if cell is None else voxel_representatives(points, cell)[0]
+    if cell is not None:
+        h = max(h, 3.0 * cell)  # the subset's spacing: its triangles must reach across its cells
+    k = neighbours_within(samples, h) if k is None else k
+    return Surface(samples, _fans(samples, h, min(k, len(samples) - 1), max_tilt, radius), h)
+
+
+def neighbours_within(points: np.ndarray, h: float, sample: int = 2000) -> int:
+    """k for the fans: 1.2 x the samples expected within h of one, from the 90th-percentile spacing s (on uniform
+    random samples of density rho, s^2 = 2.3 / (pi rho), so pi h^2 rho = 2.3 h^2 / s^2), within [12, 64]. With the
+    estimated h = 3 s that is 25."""
+    spacing = estimate_radius(points, lower=1e-5, upper=1.0, sample=sample) / 0.75
+    return int(np.clip(np.ceil(1.2 * 2.3 * (h / spacing) ** 2), 12, 64))
+
+
+def _fans(P: np.ndarray, h: float, k: int, max_tilt: float, radius: float = 0.0, sectors: int = 6) -> np.ndarray:
+    """(F, 3) the fan triangles of every sample (each once), less those the point certificate already covers.
+
+    Each sample's neighbours are the nearest within h in each of ``sectors`` equal angular sectors about its normal
+    (the smallest principal axis of its 10 nearest): on a hole's rim the sectors facing the hole reach across it,
+    where the k nearest would all lie on the rim's side. A triangle whose circumradius is at most ``radius`` lies
+    within r of its corners: the point certificate holds it already."""
+    n = len(P)
+    dist, idx = point_tree(P).query(P, k=k + 1, distance_upper_bound=h)
+    ok = np.isfinite(dist[:, 1:])  # the sample itself first
+    idx = np.where(ok, idx[:, 1:], np.arange(n)[:, None])  # by distance, nearest first
+    D = (P[idx] - P[:, None, :]).astype(np.float32)  # (N, k, 3), zero where no neighbour
+    nearest = D[:, :NORMAL_NEIGHBOURS]  # the normal from the nearest few: the far ones may lie on another surface
+    _, vectors = np.linalg.eigh(np.einsum("nki,nkj->nij", nearest, nearest))  # ascending: normal, tangent plane
+    normal = vectors[:, :, 0]
+    angle = np.arctan2(np.einsum("nki,ni->nk", D, vectors[:, :, 1]), np.einsum("nki,ni->nk", D, vectors[:, :, 2]))
+    sector = np.floor((angle + np.pi) * (sectors / (2.0 * np.pi))).astype(np.int64).clip(0, sectors - 1)
+    chosen = np.full((n, sectors), -1, dtype=np.int64)  # the nearest neighbour in each sector
+    for s in range(sectors):
+        hit = ok & (sector == s)
+        first = np.argmax(hit, axis=1)
+        chosen[:, s] = np.where(hit.any(axis=1), np.take_along_axis(idx, first[:, None], axis=1)[:, 0], -1)
+    faces = []
+    for s in range(sectors):  # sectors s and s + 1 (or s + 2 across an empty one): at most 180 degrees apart
+        a, b, c = chosen[:, s], chosen[:, (s + 1) % sectors], chosen[:, (s + 2) % sectors]
+        rows = np.arange(n)
+        both = (a >= 0) & (b >= 0)
+        faces.append(np.stack([rows[both], a[both], b[both]], axis=1))
+        skip = (a >= 0) & (b < 0) & (c >= 0)
+        faces.append(np.stack([rows[skip], a[skip], c[skip]], axis=1))
+    F = np.concatenate(faces)
+    a, b, c3 = P[F[:, 0]], P[F[:, 1]], P[F[:, 2]]
+    ab, ac, bc = b - a, c3 - a, c3 - b
+    cross = np.cross(ab, ac)
+    area2 = np.linalg.norm(cross, axis=1)  # twice the area
+    lengths = np.linalg.norm(ab, axis=1) * np.linalg.norm(ac, axis=1) * np.linalg.norm(bc, axis=1)
+    uncovered = lengths > 2.0 * radius * area2  # circumradius abc / (4 area) > r
+    tilt_ok = np.ones(len(F), dtype=bool)  # the normal of each corner's own neighbourhood, not only the fan's
+    for corner in range(3):
+        tilt_ok &= np.abs(np.einsum("ij,ij->i", cross, normal[F[:, corner]])) >= np.cos(max_tilt) * area2
+    keep = (np.linalg.norm(bc, axis=1) <= h) & tilt_ok & (area2 > 1e-12) & uncovered
+    return _unique_faces(F[keep], n)
+
+
+def _unique_faces(F: np.ndarray, n: int) -> np.ndarray:
+    """Each triangle once, whichever sample's fan made it."""
+    if len(F) == 0:
+        return np.zeros((0, 3), dtype=np.int64)
+    S = np.sort(F, axis=1).astype(np.int64)
+    if n < 1 << 21:
+        keys = (S[:, 0] << 42) | (S[:, 1] << 21) | S[:, 2]
+        _, first = np.unique(keys, return_index=True)
+    else:
+        _, first = np.unique(S, axis=0, return_index=True)
+    return S[np.sort(first)]
+
+
+def grid_surface(
+    organized: np.ndarray,
+    edge: float,
+    *,
+    stride: int = 1,
+    jump: float = 5.0,
+    pitch: float | None = None,
+    origin=None,
+) -> Surface:
+    """The surface of an organized cloud (H, W, 3) with NaN for no return: the triangles of each 2 x 2 block of
+    valid pixels on a grid of ``stride``, kept when its corners' ranges (from ``origin``, the camera centre; None:
+    the norm of the points, for a cloud in the camera frame) agree within ``jump`` x range x ``pitch`` x stride
+    (``pitch``: the pixel's angle in rad; None: estimated from the grid) and every edge is at most ``edge`` (m)."""
+    P = np.asarray(organized, dtype=float)
+    if P.ndim != 3 or P.shape[2] != 3 or P.shape[0] < 2 or P.shape[1] < 2:
+        raise InputError(f"an organized cloud must be (H, W, 3) with H, W >= 2; got {P.shape}")
+    if not (np.isfinite(edge) and edge > 0):
+        raise InputError(f"surface edge h must be a positive length in m; got {edge}")
+    if isinstance(stride, bool) or not isinstance(stride, int | np.integer) or stride < 1:
+        raise InputError(f"stride must be an int >= 1 (pixels); got {stride!r}")
+    G = P[::stride, ::stride]
+    H, W = G.shape[:2]
+    o = np.zeros(3) if origin is None else np.asarray(origin, dtype=float).reshape(3)
+    rng = np.linalg.norm(G - o, axis=2)  # NaN where no return
+    valid = np.isfinite(rng)
+    if pitch is None:
+        pitch = _pixel_pitch(G, rng, o) / stride
+    tol = jump * pitch * stride * rng  # per pixel: what a surface at up to ~80 degrees from the ray spans
+    ids = np.full((H, W), -1, dtype=np.int64)
+    ids[valid] = np.arange(int(valid.sum()))
+    vertices = G[valid]
+    corners = [(slice(0, -1), slice(0, -1)), (slice(0, -1), slice(1, None)), (slice(1, None), slice(0, -1))]
+    corners_b = [(slice(1, None), slice(1, None)), (slice(1, None), slice(0, -1)), (slice(0, -1), slice(1, None))]
+    faces = []
+    for tri in (corners, corners_b):
+        I = np.stack([ids[c] for c in tri], axis=-1).reshape(-1, 3)
+        R = np.stack([rng[c] for c in tri], axis=-1).reshape(-1, 3)
+        T = np.stack([tol[c] for c in tri], axis=-1).reshape(-1, 3)
+        good = (I >= 0).all(axis=1)
+        I, R, T = I[good], R[good], T[good]
+        spread = R.max(axis=1) - R.min(axis=1)
+        I = I[spread <= T.min(axis=1)]
+        V = vertices[I]
+        longest = np.max([np.linalg.norm(V[:, a] - V[:, b], axis=1) for a, b in ((0, 1), (1, 2), (2, 0))], axis=0)
+        faces.append(I[longest <= edge])
+    return Surface(vertices, np.concatenate(faces).astype(np.int64), float(edge))
+
+
+def _pixel_pitch(G: np.ndarray, rng: np.ndarray, origin: np.ndarray) -> float:
+    """The median angle (rad) between horizontally neighbouring rays of valid pixels."""
+    a, b = G[:, :-1] - origin, G[:, 1:] - origin
+    both = np.isfinite(rng[:, :-1]) & np.isfinite(rng[:, 1:])
+    if not both.any():
+        return 1e-3
+    cos = np.einsum("ij,ij->i", a[both], b[both]) / (rng[:, :-1][both] * rng[:, 1:][both])
+    return float(np.median(np.arccos(np.clip(cos, -1.0, 1.0))))
+
+
+def join_surfaces(surfaces: list[Surface]) -> Surface:
+    """One surface of several (views of a rig), vertices stacked, faces re-indexed."""
+    surfaces = [s for s in surfaces if len(s)]
+    if not surfaces:
+        return empty_surface()
+    offsets = np.cumsum([0] + [len(s.vertices) for s in surfaces[:-1]])
+    return Surface(
+        np.vstack([s.vertices for s in surfaces]),
+        np.vstack([s.faces + o for s, o in zip(surfaces, offsets)]),
+        max(s.edge for s in surfaces),
+    )
+
+
+def surface_bvh(surface: Surface) -> coal.BVHModelOBB:
+    bvh = coal.BVHModelOBB()
+    bvh.beginModel(len(surface.faces), len(surface.vertices))
+    bvh.addVertices(np.ascontiguousarray(surface.vertices, dtype=np.float64))
+    bvh.addTriangles(np.ascontiguousarray(surface.faces, dtype=np.int64))
+    bvh.endModel()
+    return bvh
+
+
+def drop_crossing(surface: Surface, robot: Robot, configurations, margin: float = 0.0) -> Surface:
+    """The surface without the triangles the robot's bodies meet (within ``margin``) at any of the configurations:
+    where the robot stands is free space, so a triangle through it spans a gap, not a surface."""
+    if not len(surface):
+        return surface
+    near = np.zeros(len(surface.vertices), dtype=bool)
+    for q in configurations:
+        near |= near_bodies(robot, np.asarray(q, dtype=float), surface.vertices, margin + surface.edge)
+    candidates = np.flatnonzero(near[surface.faces].all(axis=1))  # a face the robot meets: corners within h of it
+    if not len(candidates):
+        return surface
+    bvh = surface_bvh(Surface(surface.vertices, surface.faces[candidates], surface.edge))
+    identity = coal.Transform3s()
+    request = coal.CollisionRequest()
+    request.num_max_contacts = len(surface.faces)
+    request.security_margin = margin
+    data = robot.model.createData()
+    geometry_data = pin.GeometryData(robot.collision_model)
+    crossed: set[int] = set()
+    for q in configurations:
+        pin.framesForwardKinematics(robot.model, data, robot.pin_q(np.asarray(q, dtype=float)))
+        pin.updateGeometryPlacements(robot.model, data, robot.collision_model, geometry_data)
+        for mesh, M in zip(robot.geometry.obb_trees, geometry_data.oMg):
+            result = coal.CollisionResult()
+            if coal.collide(mesh, coal.Transform3s(M.rotation, M.translation), bvh, identity, request, result):
+                crossed.update(int(result.getContact(i).b2) for i in range(result.numContacts()))
+    if not crossed:
+        return surface
+    keep = np.ones(len(surface.faces), dtype=bool)
+    keep[candidates[list(crossed)]] = False
+    return Surface(surface.vertices, surface.faces[keep], surface.edge)
+
+
+@dataclass(frozen=True)
+class SurfaceSettings:
+    """How the surface certificate estimates the sensed surface (``planner.world.surface``)."""
+
+    edge: float | None = None  # m, h: the longest triangle edge; None: 3 x the cloud's 90th-percentile spacing
+    neighbours: int | None = None  # k: each sample's fan picks from its k nearest within h (the nearest in each
+    # sector); None: as many as a uniform sampling of the cloud's spacing puts within h (``neighbours_within``)
+    max_tilt: float = 45.0  # degrees: a triangle's normal may turn this far from its sample's (PCA of the fan)
+
+    def __post_init__(self):
+        if self.edge is not None and not (np.isfinite(self.edge) and self.edge > 0):
+            raise InputError(f"SurfaceSettings.edge must be None (estimate) or a length > 0 in m; got {self.edge}")
+        k = self.neighbours
+        if k is not None and (isinstance(k, bool) or not isinstance(k, int) or k < 3):
+            raise InputError(f"SurfaceSettings.neighbours must be None (from the spacing) or an int >= 3; got {k!r}")
+        if not (np.isfinite(self.max_tilt) and 0 < self.max_tilt <= 90):
+            raise InputError(f"SurfaceSettings.max_tilt must be in (0, 90] degrees; got {self.max_tilt}")
+
+
+def near_path(
+    robot: Robot, path: np.ndarray, cloud: np.ndarray, tree: cKDTree, within: float, step: float, lever
+) -> np.ndarray:
+    """(M,) indices of the cloud points that come within ``within`` (m) of the robot somewhere along the polyline
+    ``path`` (and some more): each body's bounding sphere plus ``within + step``, at the places along the path where
+    its centre has moved ``step`` (m) since the last (``lever``: the robot's lever arms bound the motion between the
+    configurations the centres are taken at, at most ``step`` apart)."""
+    path = np.asarray(path, dtype=float)
+    Q = [path[:1]]
+    for qa, qb in zip(path[:-1], path[1:]):
+        steps = max(1, int(np.ceil(float(np.abs(qb - qa) @ lever) / step)))
+        Q.append(qa + (np.arange(1, steps + 1) / steps)[:, None] * (qb - qa))
+    T, _, _ = robot.batch_kinematics(np.vstack(Q))  # (B, K, 4, 4)
+    spheres = [b.bounding_sphere for b in robot.bodies_info]
+    centres, radii = [], []
+    for k, (c, r) in enumerate(spheres):
+        C = T[:, k, :3, :3] @ np.asarray(c, dtype=float) + T[:, k, :3, 3]  # (B, 3)
+        last = C[0]
+        kept = [last]
+        for x in C[1:]:
+            if np.linalg.norm(x - last) > step:
+                kept.append(x)
+                last = x
+        centres.extend(kept)
+        radii.extend([r + within + 2.0 * step] * len(kept))  # step: the motion between samples, and to the next kept
+    found = tree.query_ball_point(np.array(centres), np.array(radii))
+    return np.unique(np.concatenate([np.asarray(f, dtype=np.int64) for f in found]))
