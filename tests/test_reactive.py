@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 import torch
 
-from planner.bench.reactive import bench_reactive, run_scenario_cli
+from planner.bench import reactive as bench_module
+from planner.bench.reactive import bench_reactive, failure_cause, run_scenario_cli, wilson
 from planner.errors import InputError
 from planner.learned.model import CollisionModel, load_model
 from planner.learned.sdf.network import LinkSDF
@@ -33,9 +34,11 @@ from planner.reactive import (
     simulate,
 )
 from planner.reactive.neo import ExactCloudObstacles, geometry_bodies
-from planner.reactive.neoss import LearnedObstacles, SelfCollisionDamper, SelfPenalty
-from planner.reactive.sim import reach_exists, target_clearance
+from planner.reactive.neoss import CloudRadius, LearnedObstacles, SelfCollisionDamper, SelfPenalty
+from planner.reactive.selfrows import ExactSelfDamper
+from planner.reactive.sim import ObservationStream, RunResult, reach_exists, target_clearance
 from planner.resources import models_dir
+from planner.world.cloud import estimate_radius
 from planner.world.obstacle import Obstacle
 
 SHORT = ScenarioSettings(duration=0.3)
@@ -333,7 +336,10 @@ def test_qp_has_fixed_structure(panda):
     assert qp_far.A.shape == qp_near.A.shape == (rows, panda.n + 7)  # qdot, the servo slack, the relaxation
     obstacle = slice(6 + 2 * panda.n, rows)
     assert np.all(qp_far.A[obstacle, : panda.n] == 0) and np.all(np.isinf(qp_far.uba[obstacle]))
-    assert np.all(qp_far.A[6:, -1] == -1.0) and np.all(qp_far.A[:6, -1] == 0)
+    joints = slice(6, 6 + 2 * panda.n)  # the joint-limit rows are never relaxed
+    assert (
+        np.all(qp_far.A[obstacle, -1] == -1.0) and np.all(qp_far.A[:6, -1] == 0) and np.all(qp_far.A[joints, -1] == 0)
+    )
     assert np.isfinite(qp_near.uba[obstacle]).sum() > 0
 
 
@@ -496,3 +502,126 @@ def test_bench_json_keys_and_plot_where_told(panda, sphere_model, tmp_path, monk
     )
     assert (tmp_path / "j" / "bench.png").is_file() and (tmp_path / "j" / "bench.json").is_file()
     assert list((tmp_path / "work").iterdir()) == []
+
+
+# --- issue 35: trusted self rows, rows between points, the held-out report ---------------------------------
+def test_exact_self_rows_are_hull_distance_gradients(panda, rng):
+    """The rows' distances are the hull pass's (a lower bound of the exact self clearance, equal to
+    ``self_clearance`` where no pair needs refining) and their gradients match finite differences."""
+    damper = ExactSelfDamper(panda, DamperSettings(0.5, 0.005, 0.5), max_rows=3)
+    conf = ArmConfiguration(panda)
+    checked = 0
+    for _ in range(20):
+        q = _q(panda, rng)
+        conf.update(q)
+        d, grad = damper.rows(conf)
+        hull = damper.distances(conf)
+        assert np.allclose(d, np.sort(hull)[: len(d)])
+        if len(d) == 0 or d[0] <= 0.002:
+            continue
+        assert d[0] <= panda.geometry.self_clearance(q, refine_below=1.0) + 1e-9  # a lower bound of the meshes
+        order = np.argsort(hull)[: len(d)]
+
+        def f(x, order=order):
+            conf.update(x)
+            return damper.distances(conf)[order]
+
+        fd = _fd(f, q, h=1e-3)  # GJK's tolerance (about 1e-6 m) swamps smaller steps
+        conf.update(q)
+        assert np.allclose(grad, fd, atol=5e-3), (grad, fd)
+        checked += 1
+    assert checked >= 10
+
+
+def test_exact_self_rows_are_hard_and_stop_the_approach(panda):
+    """The self rows take no relaxation, and a servo driving the hand into link 0 stops short of contact."""
+    settings = ControllerSettings()
+    damper = ExactSelfDamper(panda, settings.exact_self, 4)
+    controller = ReactiveController(
+        panda, [JointLimitDamper(panda.limit_lower, panda.limit_upper, settings.joints), damper], settings
+    )
+    assert not controller._relaxable.any()
+    q = np.array([0.0, 0.2, 0.0, -2.6, 0.0, 2.6, 0.8])
+    T = panda.frame_pose(q)
+    T[:3, 3] = [0.0, 0.0, 0.15]  # the tool inside the base link's reach
+    controller.set_target(T)
+    for _ in range(400):
+        q = q + 0.01 * controller.step(q, Observation()).qdot
+        assert panda.geometry.self_clearance(q) > 0.003
+    with pytest.raises(InputError):
+        ExactSelfDamper(panda, settings.exact_self, 4, gate=1.0)  # a gate needs the score
+
+
+def test_cloud_radius_is_the_certificate_radius_and_moves_the_rows(panda, model, rng):
+    """r is estimate_radius of the cloud, kept for ``every`` calls; the rows' distances are D - r."""
+    points = _cloud(np.array([0.4, 0.0, 0.5]), 0.08, 300, rng)
+    radius = CloudRadius(every=3)
+    r = radius(points)
+    assert r == pytest.approx(estimate_radius(points, sample=200)) and 0.002 <= r <= 0.03
+    assert radius(points[:20]) == r and radius(points[:20]) == r and radius(points[:20]) != r  # every 3rd call
+    radius.reset()
+    assert radius(points) == r
+    plain = LearnedObstacles(model, DamperSettings(0.4, 0.02, 1.0), 64, SelfPenalty(model))
+    inflated = LearnedObstacles(model, DamperSettings(0.4, 0.02, 1.0), 64, SelfPenalty(model), radius=CloudRadius())
+    q = np.array([0.0, -0.3, 0.0, -2.0, 0.0, 1.8, 0.8])
+    conf = ArmConfiguration(panda, q)
+    near = conf.body_poses[7, :3, 3] + np.array([0.15, 0.0, 0.0])
+    cloud = _cloud(near, 0.06, 300, rng)
+    world = Observation(points=cloud, labels=np.zeros(len(cloud), dtype=int), speed_bound=0.2)
+    r = estimate_radius(cloud, sample=200)
+    w0, w1 = plain.worst_points(conf, cloud, world.labels), plain.worst_points(conf, cloud, world.labels, r)
+    assert len(w0.D) > 0 and np.allclose(w1.D[: len(w0.D)], w0.D - r)
+    _, h = inflated.compute_qp_inequalities(conf, world)
+    assert np.allclose(h, DamperSettings(0.4, 0.02, 1.0).bound(w1.D) - 0.2)
+
+
+def test_observation_stream_is_the_scenario_stream_and_checked(panda, servo, sphere_model):
+    settings = ScenarioSettings(duration=0.05)
+    scenario = make_scenario(panda, 3, servo, settings)
+    stream = ObservationStream(scenario, Sensing.SAMPLES, settings)
+    rng = np.random.default_rng([scenario.seed, 1])
+    for i in range(3):
+        expected = scenario.observation(i * settings.dt, Sensing.SAMPLES, settings, rng)
+        assert np.array_equal(stream.at(i).points, expected.points)
+    assert stream.at(1) is stream.at(1)  # kept: a second run sees the same cloud
+    with pytest.raises(InputError):
+        simulate(panda, build_neo(panda), scenario, "NEO", settings, Sensing.SPHERES, stream)
+
+
+def test_wilson_interval_and_failure_causes():
+    assert wilson(0, 10) == pytest.approx((0.0, 0.2775), abs=1e-4)
+    assert wilson(10, 10) == pytest.approx((0.7225, 1.0), abs=1e-4)
+    assert wilson(196, 200) == pytest.approx((0.9497, 0.9922), abs=1e-4)
+    with pytest.raises(InputError):
+        wilson(3, 2)
+
+    def run(collided, self_hit, within):
+        z = np.zeros(2)
+        return RunResult("NEO", 0, z, np.zeros((2, 7)), z, collided, self_hit, None, True, 0.0, 0.0, within, 0)
+
+    assert failure_cause(run(True, True, True)) == "self contact"
+    assert failure_cause(run(True, False, False)) == "obstacle contact"
+    assert failure_cause(run(False, False, False)) == "joint limit"
+    assert failure_cause(run(False, False, True)) is None
+
+
+def test_bench_keeps_scenarios_and_reports_held_out_seeds(panda, sphere_model, tmp_path, monkeypatch):
+    """--first moves the seeds, --cache keeps each scenario (a second call runs none), failures carry a cause."""
+    settings = ScenarioSettings(duration=0.1)
+    kwargs = dict(model=sphere_model, settings=settings, parked=0, sensing=(Sensing.SPHERES,), progress=False)
+    out = bench_reactive(2, first=60, free_space=False, cache=tmp_path / "kept", **kwargs)
+    assert out["settings"]["seeds"] == "60..61" and out["free_space"] == {}
+    assert [r["seed"] for r in out["rows"]["NEO-SS"]["runs"]] == [60, 61]
+    ci = out["rows"]["NEO"]["intervals"]["collision_free"]
+    assert ci["of"] == 2 and ci["ci95"][0] <= ci["rate"] <= ci["ci95"][1]
+    assert set(out["failing"]["spheres"]) == {"NEO", "NEO-SS"}
+    assert len(list((tmp_path / "kept").iterdir())) == 2
+
+    def fail(*args):
+        raise AssertionError("a kept scenario was run again")
+
+    monkeypatch.setattr(bench_module, "_scenario_task", fail)
+    again = bench_reactive(2, first=60, free_space=False, cache=tmp_path / "kept", **kwargs)
+    assert again["rows"]["NEO"]["runs"] == out["rows"]["NEO"]["runs"]
+    with pytest.raises(InputError):
+        bench_reactive(2, first=999, **kwargs)

@@ -19,6 +19,8 @@ from __future__ import annotations
 import functools
 import json
 import os
+import pickle
+import tempfile
 import threading
 from dataclasses import asdict
 from enum import Enum
@@ -271,6 +273,30 @@ def _scenario_task(
     return scenario, exists, runs, free
 
 
+def _kept_task(cache: str | None, *args) -> tuple[Scenario, bool, dict, dict]:
+    """``_scenario_task(*args)``, kept in ``cache`` (a folder) and read back from there when it was run before
+    with the same arguments (a long benchmark, stopped, goes on where it was)."""
+    if cache is None:
+        return _scenario_task(*args)
+    seed, park, model_ref, settings, controller_settings, sensing, free_space = args
+    key = repr((model_ref if not isinstance(model_ref, CollisionModel) else "given", settings, controller_settings))
+    path = (
+        Path(cache) / f"{'parked' if park else 'scenario'}_{seed}_{'-'.join(m.value for m in sensing)}"
+        f"{'_free' if free_space else ''}.pkl"
+    )
+    if path.is_file():
+        with open(path, "rb") as f:
+            kept_key, result = pickle.load(f)
+        if kept_key == key:
+            return result
+    result = _scenario_task(*args)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.NamedTemporaryFile(dir=path.parent, delete=False, suffix=".tmp") as f:
+        pickle.dump((key, result), f)
+    os.replace(f.name, path)
+    return result
+
+
 def bench_reactive(
     trials: int = 50,
     *,
@@ -284,12 +310,15 @@ def bench_reactive(
     progress: bool = True,
     first: int = 0,
     free_space: bool = True,
+    cache: str | Path | None = None,
 ) -> dict:
     """NEO and NEO-SS on scenarios first..first+trials-1 and ``parked`` parked ones, under each ``sensing``, and
     in free space (unless ``free_space`` is False); returns the benchmark JSON, written to ``json_path`` when given.
 
     ``first`` > 0 holds scenarios out: the controllers' settings were tuned on seeds 0..49, so a report on
-    seeds 50.. is on scenarios they never saw.
+    seeds 50.. is on scenarios they never saw. ``cache``: a folder where each finished scenario is kept, and read
+    back by a later call with the same settings (and the same code: the folder does not know it), so a long run
+    can go in pieces.
 
     ``model``: a CollisionModel, a model folder, or None for the shipped Panda model. ``plot_path``: where the
     distance / pose-error figure goes; None: beside ``json_path`` (same name, .png), or nowhere without one.
@@ -316,8 +345,9 @@ def bench_reactive(
     # one scenario per task: in-process by default, on Dask workers inside ``planner.parallel.where``; a given
     # CollisionModel travels with its tasks, a model folder is loaded once per worker
     model_ref = model if given else (None if folder is None else str(folder))
-    tasks = [(seed, park, model_ref, settings, controller_settings, sensing, free_space) for seed, park in draws]
-    results = parallel.current().map(_scenario_task, tasks, desc="reactive scenarios", progress=progress)
+    kept = None if cache is None else str(cache)
+    tasks = [(kept, seed, park, model_ref, settings, controller_settings, sensing, free_space) for seed, park in draws]
+    results = parallel.current().map(_kept_task, tasks, desc="reactive scenarios", progress=progress)
     scenarios = [scenario for scenario, _, _, _ in results]
     exists = [exist for _, exist, _, _ in results]
     runs = {m: {name: [r[2][m][name] for r in results] for name in CONTROLLERS} for m in sensing}

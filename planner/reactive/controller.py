@@ -61,6 +61,16 @@ class ControllerSettings:
     # SVM score minus its colliding threshold, score units and score / s (NEO-SS's self row, ``SelfCollisionDamper``)
     self_collision: DamperSettings = field(default_factory=lambda: DamperSettings(3.0, -0.6, 5.0))
     obstacle_rows: int = 64  # fixed maximum number of obstacle rows (NEO: 16 moving Panda collision objects x 3)
+    # NEO-SS's exact self rows (``selfrows.ExactSelfDamper``): dampers on the convex-hull distances of the SRDF self
+    # pairs (m, m, m/s), the closest ``self_rows`` of them (0: none), run where the SVM score is below ``self_gate``
+    exact_self: DamperSettings = field(default_factory=lambda: DamperSettings(0.04, 0.005, 0.5))
+    # self_gate = inf: every step. The SVM cannot gate them: of 6000 random Panda configurations, those with hulls
+    # overlapping scored up to +4.9 (1 % above -0.28), and those with hulls within 4 cm up to +10.1
+    self_rows: int = 4
+    self_gate: float = np.inf
+    # point-cloud rows (NEO-SS, and NEO from a cloud) hold the cloud radius r off the points, r re-estimated every
+    # this many steps (``neoss.CloudRadius``); 0: the distance to the points themselves
+    cloud_radius_every: int = 25
     solver: QPSolver = QPSolver.QPOASES
 
 
@@ -108,7 +118,12 @@ class ReactiveController:
         self._mask = np.zeros((6 + self.rows, self.nx), dtype=bool)
         self._mask[:, :n] = True
         self._mask[np.arange(6), n + np.arange(6)] = True
-        self._mask[6:, n + 6 :] = True  # the relaxation column
+        # the relaxation column, on the rows of relaxable limits: not the joint limits (alone they can always be
+        # met, and a relaxation shared with them let joints run past their limits between two obstacles)
+        self._relaxable = np.concatenate(
+            [np.full(limit.max_rows, getattr(limit, "relaxable", True)) for limit in self.limits] or [np.zeros(0)]
+        ).astype(bool)
+        self._mask[6:, n + 6 :] = self._relaxable[:, None]
         rows, cols = np.nonzero(self._mask)
         self._a_sparsity = ca.Sparsity.triplet(*self._mask.shape, rows.tolist(), cols.tolist())
         self._h_sparsity = ca.Sparsity.diag(self.nx)
@@ -144,8 +159,12 @@ class ReactiveController:
 
     def reset(self) -> None:
         """A fresh solver. qpOASES warm-starts from its last active set: runs repeat exactly only after a reset,
-        and after a failed solve every later warm start fails too, so ``step`` resets after each failure."""
+        and after a failed solve every later warm start fails too, so ``step`` resets after each failure. Limits
+        that keep state between steps (a cloud radius) forget it."""
         self.solver = self._build_solver()
+        for limit in self.limits:
+            if hasattr(limit, "reset"):
+                limit.reset()
 
     def set_target(self, T_world_target: np.ndarray) -> None:
         """Tool target pose (4, 4), world-from-tool."""
@@ -171,7 +190,7 @@ class ReactiveController:
         A = np.zeros((6 + self.rows, self.nx))
         A[:6, :n] = self.pose_task.compute_jacobian(self.conf)
         A[:6, n : n + 6] = np.eye(6)
-        A[6:, n + 6 :] = -1.0
+        A[6:, n + 6 :] = np.where(self._relaxable, -1.0, 0.0)[:, None]
         nu = self.pose_task.twist(error)
         upper = np.full(6 + self.rows, np.inf)
         upper[:6] = nu

@@ -65,7 +65,10 @@ def damper_constraint(
 
 
 class JointLimitDamper:
-    """NEO's joint-limit dampers: two rows per joint, on q - q_lower and q_upper - q (rad)."""
+    """NEO's joint-limit dampers: two rows per joint, on q - q_lower and q_upper - q (rad). Never relaxed: the
+    controller's row relaxation leaves them hard (``relaxable``)."""
+
+    relaxable = False
 
     def __init__(self, lower: np.ndarray, upper: np.ndarray, settings: DamperSettings):
         self.lower, self.upper = np.asarray(lower, dtype=float), np.asarray(upper, dtype=float)

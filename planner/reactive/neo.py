@@ -18,7 +18,7 @@ from ..robot.arm import Robot
 from .configuration import ArmConfiguration
 from .controller import ControllerSettings, ReactiveController
 from .limits import Constraint, DamperSettings, JointLimitDamper, Limit, damper_constraint
-from .neoss import BodyParts, LearnedObstacles
+from .neoss import BodyParts, CloudRadius, LearnedObstacles
 from .world import Observation
 
 
@@ -133,9 +133,16 @@ class ExactCloudObstacles(LearnedObstacles):
     """
 
     def __init__(
-        self, robot: Robot, settings: DamperSettings, max_rows: int, parts: BodyParts | None = None, candidates: int = 8
+        self,
+        robot: Robot,
+        settings: DamperSettings,
+        max_rows: int,
+        parts: BodyParts | None = None,
+        candidates: int = 8,
+        radius: CloudRadius | None = None,
     ):
         self.model = None
+        self.radius = radius
         self.robot = robot
         self.settings = settings
         self.max_rows = max_rows
@@ -187,7 +194,12 @@ def build_neo(robot: Robot, settings: ControllerSettings | None = None, cloud: b
     to the exact primitives (``cloud=False``, the paper's NEO) or to the points of a cloud (``cloud=True``)."""
     settings = settings or ControllerSettings()
     rows: Limit = (
-        ExactCloudObstacles(robot, settings.obstacles, settings.obstacle_rows)
+        ExactCloudObstacles(
+            robot,
+            settings.obstacles,
+            settings.obstacle_rows,
+            radius=CloudRadius(settings.cloud_radius_every) if settings.cloud_radius_every > 0 else None,
+        )
         if cloud
         else ClosestPointObstacles(robot, settings.obstacles, settings.obstacle_rows)
     )

@@ -18,13 +18,41 @@ import torch
 import trimesh
 from scipy.cluster.vq import kmeans2
 
+from ..errors import InputError
 from ..learned.model import CollisionModel
 from ..learned.sdf.network import value_and_gradient
 from ..robot.arm import Robot
+from ..world.cloud import estimate_radius
 from .configuration import ArmConfiguration
 from .controller import ControllerSettings, ReactiveController
 from .limits import Constraint, DamperSettings, JointLimitDamper, Limit, damper_constraint
+from .selfrows import ExactSelfDamper
 from .world import Observation
+
+
+class CloudRadius:
+    """The cloud radius r (m) of the planner's certificate (``planner.world.cloud.estimate_radius``: 0.75 x the
+    90th percentile of the nearest-neighbour spacing) of the clouds a controller is given, so that its rows hold
+    between the sensed points too: every surface point lies within about r of a sensed one, so a distance to the
+    points less r bounds the distance to the surface. A sensor's spacing changes slowly (spheres at 0.2 m/s move
+    5 cm in a quarter second), so r is re-estimated every ``every`` calls on ``sample`` points, not every step;
+    ``reset`` (each run's start) forgets it."""
+
+    def __init__(self, every: int = 25, sample: int = 200):
+        if every < 1 or sample < 2:
+            raise InputError(f"CloudRadius needs every >= 1 and sample >= 2; got {every}, {sample}")
+        self.every, self.sample = every, sample
+        self.reset()
+
+    def reset(self) -> None:
+        self._calls, self._r = 0, 0.0
+
+    def __call__(self, points: np.ndarray) -> float:
+        """r (m) for the cloud (N, 3); 0 for fewer than two points."""
+        if self._calls % self.every == 0 or self._r == 0.0:
+            self._r = estimate_radius(points, sample=self.sample) if len(points) >= 2 else 0.0
+        self._calls += 1
+        return self._r
 
 
 class SelfPenalty:
@@ -117,8 +145,10 @@ class LearnedObstacles:
         penalty: SelfPenalty,
         parts: BodyParts | None = None,
         candidates: int = 8,
+        radius: CloudRadius | None = None,
     ):
         self.model = model
+        self.radius = radius
         self.robot = model.robot
         self.settings = settings
         self.max_rows = max_rows
@@ -148,13 +178,17 @@ class LearnedObstacles:
         _, g_body = value_and_gradient(self.model.net, self._tensor(p_body))
         return g_body.cpu().numpy().astype(np.float64)[self._moving][b, g]
 
-    def worst_points(self, conf: ArmConfiguration, points: np.ndarray, labels: np.ndarray) -> WorstPoints:
-        """Worst points of the cloud (N, 3) m with cluster labels (N,) at the configuration of ``conf``."""
+    def worst_points(
+        self, conf: ArmConfiguration, points: np.ndarray, labels: np.ndarray, margin: float = 0.0
+    ) -> WorstPoints:
+        """Worst points of the cloud (N, 3) m with cluster labels (N,) at the configuration of ``conf``; their D
+        is less ``margin`` (m: the cloud radius, for the surface between the points)."""
         d_i, n = self.settings.influence, self.robot.n
         empty = WorstPoints(np.zeros(0, dtype=int), np.zeros((0, 3)), np.zeros(0), np.zeros((0, n)))
         if len(points) == 0:
             return empty
         pen, dpen = self.penalty(conf.q)
+        pen = pen - margin
         T = conf.body_poses[self._moving]
         R, t = T[:, :3, :3], T[:, :3, 3]
         B, P = self._radii.shape
@@ -196,8 +230,14 @@ class LearnedObstacles:
         J = conf.point_jacobians(bodies, points[index])  # (m, 3, n)
         return WorstPoints(bodies, points[index], D[b, g], -(g_world[:, None] @ J)[:, 0] + dpen[None])
 
+    def reset(self) -> None:
+        """A new run: forget the last cloud radius."""
+        if self.radius is not None:
+            self.radius.reset()
+
     def compute_qp_inequalities(self, conf: ArmConfiguration, world: Observation) -> Constraint:
-        worst = self.worst_points(conf, world.points, world.labels)
+        margin = self.radius(world.points) if self.radius is not None and len(world.points) else 0.0
+        worst = self.worst_points(conf, world.points, world.labels, margin)
         return damper_constraint(worst.D, worst.grad, np.full(len(worst.D), -world.speed_bound), self.settings)
 
 
@@ -228,10 +268,18 @@ def build_neoss(model: CollisionModel, settings: ControllerSettings | None = Non
     settings = settings or ControllerSettings()
     robot = model.robot
     penalty = SelfPenalty(model)
+    radius = CloudRadius(settings.cloud_radius_every) if settings.cloud_radius_every > 0 else None
     limits: list[Limit] = [
         JointLimitDamper(robot.limit_lower, robot.limit_upper, settings.joints),
-        LearnedObstacles(model, settings.obstacles, settings.obstacle_rows, penalty),
+        LearnedObstacles(model, settings.obstacles, settings.obstacle_rows, penalty, radius=radius),
     ]
     if model.selfcollision is not None:
         limits.append(SelfCollisionDamper(penalty, settings.self_collision))
+    if settings.self_rows > 0:
+        gate = settings.self_gate if model.selfcollision is not None else np.inf
+        limits.append(
+            ExactSelfDamper(
+                robot, settings.exact_self, settings.self_rows, gate, penalty.score if gate < np.inf else None
+            )
+        )
     return ReactiveController(robot, limits, settings)

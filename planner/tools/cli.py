@@ -216,6 +216,7 @@ def parse_attach(spec: str, robot):
 
 def cmd_plan(args) -> int:
     from .. import parallel
+    from ..planning.cloudsettings import CloudSettings
     from ..planning.solver import PlanOptions
     from ..world.scene import Problem, Scene, load_any, load_mbm_problem, load_mbm_request, pick_index
 
@@ -264,7 +265,8 @@ def cmd_plan(args) -> int:
     timing = TimingOptions(
         rate=args.rate, vel_scale=args.vel_scale, acc_scale=args.acc_scale, smooth=not args.stop_at_waypoints
     )
-    options = PlanOptions(cloud_radius=args.cloud_radius, self_filter=not args.no_self_filter, timing=timing)
+    cloud_settings = CloudSettings(radius=args.cloud_radius, self_filter=not args.no_self_filter)
+    options = PlanOptions(cloud=cloud_settings, timing=timing)
     robot = args.robot or "panda"  # our problem files name their own robot; --robot given must match it
     if cloud is not None and not args.scene and (args.request or args.start or args.goal):
         if args.request:
@@ -318,7 +320,7 @@ def cmd_plan(args) -> int:
             target = bag_out if len(problems) == 1 else bag_out.with_name(f"{bag_out.name}_{p.name.replace('/', '_')}")
             write_bag_trajectory(target, r.trajectory, r.joint_names)
             print(f"{target}: the plan as trajectory_msgs/JointTrajectory on /planned_trajectory (ROS 2 bag, MCAP)")
-        else:  # a failed plan never replaces a file (a good plan from an earlier run, say)
+        elif not r.success and not args.save_failures:  # a failed plan never replaces a file (an earlier good plan)
             print(
                 f"{path} not written: the plan failed ({r.status}: {_one_line(r.message)}); "
                 "--save-failures writes failed plans too"
