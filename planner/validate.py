@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import numbers
+
 import numpy as np
 
 from .errors import InputError
@@ -11,11 +13,44 @@ WORKSPACE_BOUND_M = 1e3  # m from the robot base: no real point lies farther (se
 
 def _as_float(value, name: str, shape: tuple[int | None, ...]) -> np.ndarray:
     """``value`` as a float64 array (any shape), or an InputError saying what it was: a ragged list (rows of
-    different lengths), or something that is not numbers."""
+    different lengths), or something that is not real numbers. Integers and reals of any width pass; booleans,
+    complex numbers (NumPy would drop the imaginary part), strings (NumPy would parse "1.5"), dates and records are
+    refused rather than converted."""
     try:
-        return np.asarray(value, dtype=np.float64)
+        arr = np.asarray(value)
     except (TypeError, ValueError) as exc:
         raise InputError(f"{name} must be numeric with shape {_fmt(shape)}; got {_describe(value)}") from exc
+    if arr.dtype.kind == "O":
+        bad = [v for v in arr.flat if isinstance(v, (bool, np.bool_)) or not isinstance(v, numbers.Real)][:1]
+        if bad:
+            what = f"{_describe(value)}, an entry of type {type(bad[0]).__name__} ({_short(bad[0])})"
+            got = what if arr.ndim else _short(value)
+            raise InputError(f"{name} must be real numbers with shape {_fmt(shape)}; got {got}")
+    elif arr.dtype.kind not in "iuf":
+        raise InputError(
+            f"{name} must be real numbers with shape {_fmt(shape)}; got {_KINDS.get(arr.dtype.kind, 'a')} "
+            f"array (dtype {arr.dtype}) of shape {arr.shape}"
+        )
+    try:
+        return np.asarray(arr, dtype=np.float64)
+    except (TypeError, ValueError, OverflowError) as exc:
+        raise InputError(f"{name} must be numeric with shape {_fmt(shape)}; got {_describe(value)}") from exc
+
+
+_KINDS = {
+    "b": "a boolean",
+    "c": "a complex",
+    "U": "a string",
+    "S": "a bytes",
+    "M": "a datetime",
+    "m": "a timedelta",
+    "V": "a record (structured)",
+}
+
+
+def _short(value, width: int = 40) -> str:
+    text = repr(value)
+    return text if len(text) <= width else text[: width - 3] + "..."
 
 
 def _describe(value) -> str:

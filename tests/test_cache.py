@@ -3,6 +3,7 @@
 import threading
 import time
 
+import numpy as np
 import pytest
 
 from planner.cache import Cache, cache_sizes, clear_caches
@@ -127,3 +128,18 @@ def test_caches_that_grow_with_scenes_clouds_or_held_objects_are_bounded():
         "CasADi twins by model",
     ):
         assert sizes[name]["maxsize"] is not None, name
+
+
+def test_a_scene_keeps_a_bounded_number_of_sampled_clouds():
+    from planner.world.obstacle import Obstacle
+    from planner.world.scene import SAMPLES_KEPT, Scene
+
+    scene = Scene([Obstacle("box", (0.2, 0.2, 0.2), np.eye(4), "box")])
+    first = scene.pointcloud(500.0, seed=0)
+    for seed in range(1, 3 * SAMPLES_KEPT):
+        scene.pointcloud(500.0, seed=seed)
+        scene.pointcloud(500.0, seed=0)  # used again and again: never the one evicted
+        assert scene.samples_cached <= SAMPLES_KEPT
+    assert scene.samples_cached == SAMPLES_KEPT
+    np.testing.assert_array_equal(scene.pointcloud(500.0, seed=0), first)
+    np.testing.assert_array_equal(scene.pointcloud(500.0, seed=1), Scene(scene.obstacles).pointcloud(500.0, seed=1))

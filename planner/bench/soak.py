@@ -99,6 +99,7 @@ def bench_soak(
         if isinstance(value, bool) or not isinstance(value, int) or value < (0 if name == "warmup" else 1):
             raise InputError(f"soak {name} must be an int >= {0 if name == 'warmup' else 1}; got {value!r}")
     problems = soak_problems()
+    scenes = list({id(p.scene): p.scene for p in problems}.values())
     report: dict = {
         "machine": {"cpu": platform.processor() or platform.machine(), "cores": os.cpu_count()},
         "command": f"planner bench soak --solves {solves} --every {every}",
@@ -108,7 +109,7 @@ def bench_soak(
         "cloud_every": CLOUD_EVERY,
         "cloud_density": CLOUD_DENSITY,
         "problems": len(problems),
-        "scenes": len({id(p.scene) for p in problems}),
+        "scenes": len(scenes),
         "robots": sorted({p.robot for p in problems}),
         "samples": [],
         "errors": {},
@@ -122,6 +123,8 @@ def bench_soak(
         row["median_solve_s"] = float(np.median(window)) if window else None
         row["caches"] = cache_sizes()
         row["lru_caches"] = lru_cache_sizes()
+        kept = [scene.samples_cached for scene in scenes]
+        row["scene_samples"] = {"entries": sum(kept), "most_per_scene": max(kept), "scenes": len(kept)}
         window.clear()
         report["samples"].append(row)
         report["summary"] = summarise(report["samples"], warmup)
@@ -167,7 +170,7 @@ def summarise(samples: list[dict], warmup: int) -> dict:
     }
     before = {**base["caches"], **base["lru_caches"]}
     grown = {}  # unbounded caches with more entries at the end than after warm-up: [after warm-up, at the end]
-    for name, c in {**last["caches"], **last["lru_caches"]}.items():
+    for name, c in {**last["caches"], **last["lru_caches"]}.items():  # Scene.pointcloud's are bounded (SAMPLES_KEPT)
         then = before.get(name, {"entries": 0})["entries"]
         if c["maxsize"] is None and c["entries"] > then:
             grown[name] = [then, c["entries"]]

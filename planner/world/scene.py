@@ -31,6 +31,7 @@ from __future__ import annotations
 import math
 import os
 import re
+import sys
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -50,6 +51,7 @@ if TYPE_CHECKING:
     from ..robot.arm import Robot
 
 DEFAULT_DENSITY = 2000.0  # points per m^2 of obstacle surface
+SAMPLES_KEPT = 4  # clouds a Scene keeps by arguments: solve asks for one, each new seed would add one for good
 SIZE_FIELDS = {
     "box": (3, "[x, y, z] (full side lengths)"),
     "sphere": (1, "[radius]"),
@@ -78,7 +80,7 @@ class Scene:
     obstacles: list[Obstacle]
     name: str = ""
     source: str = ""
-    _samples: dict = field(default_factory=dict, init=False, repr=False)  # pointcloud() by arguments, obstacles
+    _samples: dict = field(default_factory=dict, init=False, repr=False)  # pointcloud() by arguments: LRU
 
     def pointcloud(
         self,
@@ -114,8 +116,10 @@ class Scene:
                 method,
                 tuple((o.kind, o.size, o.pose.tobytes()) for o in self.obstacles),
             )
-            if key in self._samples:
-                return self._samples[key].copy()
+            cached = self._samples.pop(key, None)
+            if cached is not None:
+                self._samples[key] = cached  # re-inserted: the most recently used is last
+                return cached.copy()
         areas = np.array([surface_area(o) for o in self.obstacles])
         total = count if count is not None else round(density_per_m2 * areas.sum())
         counts = apportion(total, areas)
@@ -124,7 +128,17 @@ class Scene:
         points = np.vstack(parts) if parts else np.zeros((0, 3))
         if key is not None:
             self._samples[key] = points.copy()
+            while len(self._samples) > SAMPLES_KEPT:  # the least recently used go (a race only costs a resample)
+                try:
+                    self._samples.pop(next(iter(self._samples)), None)
+                except (RuntimeError, StopIteration):
+                    break
         return points
+
+    @property
+    def samples_cached(self) -> int:
+        """How many sampled clouds ``pointcloud`` keeps (at most ``SAMPLES_KEPT``; for long-run reports)."""
+        return len(self._samples)
 
     def signed_distance(self, points: np.ndarray) -> np.ndarray:
         """(N,) exact signed distance (m, negative inside) from world points (N, 3) to the nearest obstacle."""
@@ -238,7 +252,12 @@ def _numbers(value: Any, count: int | None, where: str, what: str) -> np.ndarray
     ok = isinstance(value, list) and all(isinstance(v, int | float) and not isinstance(v, bool) for v in value)
     if not ok:
         raise ProblemError(f"{where}: {what} must be a list of numbers; got {value!r}")
-    arr = np.array(value, dtype=float)
+    try:
+        arr = np.array(value, dtype=float)
+    except OverflowError as exc:  # a YAML integer past float's range (1e308)
+        raise ProblemError(
+            f"{where}: {what} must be finite; got an integer too large for a float in {value!r:.80}"
+        ) from exc
     if count is not None and len(arr) != count:
         raise ProblemError(f"{where}: {what} needs {count} numbers; got {len(arr)}: {value}")
     if not np.all(np.isfinite(arr)):
@@ -320,8 +339,8 @@ def _density(data: dict, path: Path) -> float | None:
         raise ProblemError(f"{where}: expected a mapping like {{density: 2000}}; got {cloud!r}")
     _check_keys(cloud, ("density",), where)
     density = _get(cloud, "density", where, (int, float))
-    if isinstance(density, bool) or not (math.isfinite(density) and density > 0):
-        raise ProblemError(f"{where}: density must be a positive number of points per m^2; got {density!r}")
+    if isinstance(density, bool) or not 0 < density <= sys.float_info.max:  # NaN, inf and ints past a float fail
+        raise ProblemError(f"{where}: density must be a positive number of points per m^2; got {density!r:.40}")
     return float(density)
 
 
