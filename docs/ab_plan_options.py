@@ -5,8 +5,9 @@ rotating per problem), so that a loaded machine slows them alike; primitives giv
         --variants '{"restart_range": null}' '{"restart_range": 1.0}'
 
 FOLDER: MBM-format problem folders (generated ones: ``bench.generate.generated_folder``); ``--shipped`` adds the
-shipped MBM families. Each variant is the JSON of ``PlanOptions`` keyword arguments. Prints, per variant, the valid
-problems, how many were solved, the median / p95 / max / mean time and the seed's median / p95 / max.
+shipped MBM families. Each variant is the JSON of ``PlanOptions`` keyword arguments; a nested object builds its
+settings (``'{"cloud": {"cell": 0.025}}'``: ``CloudSettings``; ``seed``, ``trajopt`` alike). Prints, per variant,
+the valid problems, how many were solved, the median / p95 / max / mean time and the seed's median / p95 / max.
 """
 
 from __future__ import annotations
@@ -22,8 +23,19 @@ import numpy as np
 import torch
 
 from planner.learned.model import shared_model
+from planner.planning.cloudsettings import CloudSettings
+from planner.planning.seed import SeedSettings
 from planner.planning.solver import PlanOptions, solve
+from planner.planning.trajopt import TrajOptSettings
 from planner.world.scene import load_mbm_family, mbm_families
+
+NESTED = {"cloud": CloudSettings, "seed": SeedSettings, "trajopt": TrajOptSettings}
+
+
+def _options(kwargs: dict) -> PlanOptions:
+    """``PlanOptions`` from a variant's JSON: a nested object (``cloud``, ``seed``, ``trajopt``) builds its settings."""
+    nested = {k: NESTED[k](**v) for k, v in kwargs.items() if k in NESTED and isinstance(v, dict)}
+    return PlanOptions(**{**kwargs, **nested})
 
 
 def main() -> None:
@@ -37,7 +49,7 @@ def main() -> None:
     problems = [p for folder in args.folders for p in load_mbm_family(Path(folder))]
     if args.shipped:
         problems += [p for family in mbm_families() for p in load_mbm_family(family)]
-    variants = {text: PlanOptions(**json.loads(text)) for text in args.variants}
+    variants = {text: _options(json.loads(text)) for text in args.variants}
     names = list(variants)
     times: dict[str, list] = {v: [] for v in names}
     seeds: dict[str, list] = {v: [] for v in names}

@@ -12,6 +12,7 @@ from .errors import InputError, ModelError, PlannerError, ProblemError, RobotErr
 from .learned.model import CollisionModel, load_model
 from .planning import constraints
 from .planning.cartesian import Approach, CartesianSettings, Retreat, solve_cartesian
+from .planning.cloudsettings import CloudSettings
 from .planning.ik import IKResult, IKSettings, Pose, ik
 from .planning.result import PlanResult
 from .planning.seed import SeedSettings
@@ -69,6 +70,7 @@ __all__ = [
     "Attached",
     "CartesianSettings",
     "CloudCollision",
+    "CloudSettings",
     "CollisionModel",
     "DepthCamera",
     "IKResult",

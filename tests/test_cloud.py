@@ -206,19 +206,19 @@ def test_cloud_input_errors():
         planner.solve(READY, READY, np.array([[0.0, 0.0, np.nan]]))
     with pytest.raises(planner.InputError, match="shape"):
         planner.solve(READY, READY, np.zeros((4, 2)))
-    with pytest.raises(planner.InputError, match="cloud_radius"):
-        planner.PlanOptions(cloud_radius=-1.0)
+    with pytest.raises(planner.InputError, match=r"CloudSettings\.radius"):
+        planner.PlanOptions(cloud=planner.CloudSettings(radius=-1.0))
     for bad in (0, 2.5, True, "10"):
-        with pytest.raises(planner.InputError, match="cloud_max_iter"):
-            planner.PlanOptions(cloud_max_iter=bad)
+        with pytest.raises(planner.InputError, match=r"CloudSettings\.max_iter"):
+            planner.CloudSettings(max_iter=bad)
     for bad in (0.0, -0.05, float("nan")):
-        with pytest.raises(planner.InputError, match="cloud_seed_resolution"):
-            planner.PlanOptions(cloud_seed_resolution=bad)
+        with pytest.raises(planner.InputError, match=r"CloudSettings\.seed_resolution"):
+            planner.CloudSettings(seed_resolution=bad)
 
 
 def test_ipopt_iterations_follow_the_clouds_density():
-    """``cloud_max_iter=None``: the optimiser's own iterations (at most 10) and barrier for a dense cloud
-    (r <= 5 mm), 20 with the adaptive barrier for a sparse one; a given ``cloud_max_iter`` wins."""
+    """``CloudSettings.max_iter=None``: the optimiser's own iterations (at most 10) and barrier for a dense cloud
+    (r <= 5 mm), 20 with the adaptive barrier for a sparse one; a given ``max_iter`` wins."""
     from planner.planning.solver import DENSE_RADIUS, cloud_ipopt
 
     default = planner.PlanOptions()
@@ -226,7 +226,7 @@ def test_ipopt_iterations_follow_the_clouds_density():
     assert own == {"max_iter": 8, "barrier": "monotone"}
     assert cloud_ipopt(default, DENSE_RADIUS) == own and cloud_ipopt(default, 0.002) == own
     assert cloud_ipopt(default, 0.0145) == {"max_iter": 20, "barrier": "adaptive"}
-    assert cloud_ipopt(planner.PlanOptions(cloud_max_iter=7), 0.0145)["max_iter"] == 7
+    assert cloud_ipopt(planner.PlanOptions(cloud=planner.CloudSettings(max_iter=7)), 0.0145)["max_iter"] == 7
 
 
 def test_points_beyond_reach_never_come_near(robot):

@@ -20,6 +20,7 @@ from scipy.spatial import cKDTree
 from .. import parallel
 from ..errors import InputError
 from ..learned.model import shared_model
+from ..planning.cloudsettings import CloudSettings
 from ..planning.solver import PlanOptions, solve
 from ..planning.verify import PathChecker
 from ..world.camera import DepthCamera, capture_cloud
@@ -107,7 +108,8 @@ def _cloud_problem(
         if cloud is None:
             result = solve(problem.start, problem.goal, robot=problem.robot, scene=problem.scene)
         else:
-            options = PlanOptions(surface=SurfaceSettings() if certificate == "surface" else None)
+            surface = SurfaceSettings() if certificate == "surface" else None
+            options = PlanOptions(cloud=CloudSettings(surface=surface))
             result = solve(problem.start, problem.goal, cloud, robot=problem.robot, options=options)
         elapsed = time.perf_counter() - t
         row = {

@@ -414,7 +414,8 @@ def pick_and_place(
         own = max(TARGET_POINTS, estimate_radius(cloud) + TARGET_BEYOND_RADIUS)
         cloud_rest = cloud[target.signed_distance(cloud) > own]
         # the cloud holds no robot point (filtered at the capture): no stage filters it again, which would also
-        options = replace(options, self_filter=False)  # blind it to the support beside the held object
+        # blind it to the support beside the held object
+        options = replace(options, cloud=replace(options.cloud, self_filter=False))
     lifting = () if ignore_object else (held,)
     _, top = _support_top(world_rest, target)
     sink = max(0.0, top - _vertices(target)[:, 2].min()) if np.isfinite(top) else 0.0

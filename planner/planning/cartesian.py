@@ -247,7 +247,7 @@ def judged_world(arm, attached: tuple, constraints: tuple, scene, pointcloud, st
         info["constraints"] = [c.describe() for c in constraints]
     cloud, radius, _, tree = _prepare_cloud(rob, validate.cloud(pointcloud, "pointcloud"), start, options, info)
     obstacles = scene.obstacles if scene is not None else None
-    checker = PathChecker(rob, obstacles, cloud, cloud_radius=radius, cloud_tree=tree, surface=options.surface)
+    checker = PathChecker(rob, obstacles, cloud, cloud_radius=radius, cloud_tree=tree, surface=options.cloud.surface)
     return checker, info, _endpoint_failure(rob, checker, start, goal, radius, info, constraints)
 
 

@@ -22,22 +22,16 @@ Simplifier = Literal["shortcut", "full"]
 
 @dataclass(frozen=True)
 class SeedSettings:
+    """The OMPL seed's settings. Why each default: docs/tuning.md."""
+
     planner: SeedPlanner = "rrtconnect"
     time_limit: float = 5.0  # s per attempt
-    resolution: float = 0.1  # rad, joint-space step between OMPL's motion checks (the optimiser and the
-    # exact verification take care of what passes between them; MBM 0001-0004, one thread: 0.05 rad seeds in
-    # 0.084 s median, plans in 0.35 s; 0.1 in 0.052 s and 0.29 s, same successes and p95 within 0.2 s; 0.2 doubled
-    # the p95 with repairs)
+    resolution: float = 0.1  # rad, joint-space step between OMPL's motion checks (the exact check sees between)
     simplify: bool = True  # shorten the raw path (``simplifier``)
-    simplifier: Simplifier = "shortcut"  # "shortcut": OMPL's vertex reduction, then its rope shortcut (straight
-    # runs between the obstacles' corners); "full": OMPL's ``simplify`` (shortcuts, vertex collapsing and B-spline
-    # smoothing until ``simplify_time``). MBM 0001-0010 with OMPL seeds 0, 1, 2 (one thread, two runs at once on
-    # two cores): median 0.22 / 0.27 / 0.23 s against 0.28 / 0.33 / 0.27 s, p95 1.03 / 1.36 / 0.95 against 0.85 /
-    # 1.79 / 1.97, the seed's median 0.023-0.033 s against 0.043-0.049 s; tuned on 0001-0004 with seed 0
+    simplifier: Simplifier = "shortcut"  # "shortcut": vertex reduction + rope shortcut; "full": OMPL's ``simplify``
     simplify_time: float = 0.1  # s: "full" runs at least once, then until this budget is spent
-    seed: int = 0
-    range: float | None = None  # rad: RRTConnect's longest extension (joint-space norm); None: OMPL's default, a
-    # fifth of the space's extent (3.1 rad for the Panda), which crosses a shelf bay in one step and then fails
+    seed: int = 0  # OMPL's random seed (``solve`` adds the attempt's index)
+    range: float | None = None  # rad: RRTConnect's longest extension; None: OMPL's (a fifth of the space's extent)
 
     def __post_init__(self):
         validate.choice(self.planner, get_args(SeedPlanner), "SeedSettings.planner")

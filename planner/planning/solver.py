@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field, replace
-from typing import get_args
 
 import numpy as np
 
@@ -15,99 +14,46 @@ from ..learned.model import CollisionModel, shared_model, warn_if_no_selfcollisi
 from ..robot.held import with_held
 from ..world.cloud import estimate_radius, filter_robot, point_tree, voxel_downsample, within_reach
 from ..world.scene import Scene, as_scene, surface_area
-from ..world.surface import SurfaceSettings
+from .cloudsettings import CloudSettings
 from .constraints import as_constraints, check_path, project_path
 from .held import HeldBodies
 from .result import PlanResult, path_cost
-from .seed import SeedSettings, Simplifier, plan_joint_path, resample, retreat
+from .seed import SeedSettings, plan_joint_path, resample, retreat
 from .timing import Curve, TimingOptions, chord_bounds, curve_check, time_trajectory
 from .trajopt import TrajectoryOptimiser, TrajOptSettings
 from .verify import PathChecker, Verification
 
-DENSE_RADIUS = 0.005  # m: a cloud whose radius r is at most this is dense (``cloud_ipopt``). The depth rig (r 5-10 mm)
-# as dense (1 cm) planned faster (all 70 MBM problems: median 1.06 -> 0.83 s) but one path touched a surface its
-# cameras saw (table_pick 0003, 1 cm from its goal): it stays sparse
+DENSE_RADIUS = 0.005  # m: a cloud whose r is at most this is dense (``cloud_ipopt``; why 5 mm: docs/tuning.md)
 REACH_MARGIN = 0.1  # m: cloud points kept beyond the robot's reach (> r + every margin a check or repair uses)
 
 
 @dataclass(frozen=True)
 class PlanOptions:
-    trajopt: TrajOptSettings = field(default_factory=TrajOptSettings)
-    seed: SeedSettings = field(default_factory=SeedSettings)
+    """Every setting of ``solve``: the seed, the optimiser, the cloud, the timing. Why each default: docs/tuning.md."""
+
+    trajopt: TrajOptSettings = field(default_factory=TrajOptSettings)  # the optimiser (IPOPT on the learned rows)
+    seed: SeedSettings = field(default_factory=SeedSettings)  # the OMPL seed
+    cloud: CloudSettings = field(default_factory=CloudSettings)  # the cloud certificate, rows, seed and self filter
     seed_validity: str = "exact"  # "exact" (coal / libigl) or "learned" (D > seed_clearance)
     seed_clearance: float = 0.0  # m, extra clearance the seed's states must keep (learned validity)
     seed_attempts: int = 3  # new OMPL seeds after a failed seed or a failed optimisation
-    retreat_first: bool = True  # an endpoint with less than 2.5 cm of room is backed out first (``seed.retreat``,
-    # along the tool's own axes) and OMPL plans from there, the way out appended; then the endpoints themselves.
-    # MBM 0001-0010, OMPL seeds 0, 1, 2, one thread (two runs at once on two cores): median 0.19 / 0.20 / 0.22 s
-    # against 0.22 / 0.26 / 0.23 s, p95 0.52 / 1.31 / 0.86 s against 1.01 / 1.34 / 0.99 s (the bookshelf goals
-    # 5-9 mm inside a bay: RRTConnect spent its whole quick budget, 0.5 s, before the retreat)
-    seed_quick: float = 0.5  # s: OMPL between the endpoints themselves first; if that finds nothing, between the
-    # endpoints backed out of their tight spots (``seed.retreat``), with the rest of the seed's budget
-    restart_range: float | None = 1.0  # rad: RRTConnect's extension in the restarts after the quick run failed (the
-    # quick run keeps OMPL's 3.1 rad, which crosses a shelf bay in one step). Tuned on the generated problems of
-    # seed 0 and the shipped ones (133 valid, one thread, interleaved in one process): max 10.1 -> 2.3 s, mean
-    # 0.49 -> 0.41 s, one more solved (an OMPL seed that found nothing in 10 s), median 0.28 s and p95 1.1-1.2 s
-    # alike. 1 rad in every run, the quick one too, cut the seed's p95 0.40 -> 0.18 s but raised the plans' p95
-    # 0.86 -> 1.08 s (other seed paths, harder to optimise)
+    retreat_first: bool = True  # an endpoint with < 2.5 cm of room is backed out first (``seed.retreat``) for OMPL
+    seed_quick: float = 0.5  # s: OMPL between the endpoints themselves first, then from their retreats
+    restart_range: float | None = 1.0  # rad: RRTConnect's extension in the restarts after the quick run failed
     refine_attempts: int = 4  # repairs after a failed verification: re-solves constrained where it failed
-    cloud_density: float = 1500.0  # points per m^2 sampled from a scene when no cloud is given
     fallback_to_seed: bool = True  # return the exact-verified seed path if optimisation cannot verify
     time_limit: float = 10.0  # s: no new seed or re-solve starts after this
-    cloud_radius: float | None = None  # m, r of the cloud certificate; None: estimated from the cloud's spacing
-    cloud_cell: float = 0.015  # m, voxel cell of the cloud the learned rows see (the exact check sees every point)
-    cloud_clearance: float = 0.015  # m, learned clearance asked beyond r in the path's interior
-    cloud_ramp: float = 0.025  # m per waypoint: the learned clearance's growth away from the endpoints, with a
-    # cloud (the certificate's rho grows up to 0.03 m/rad x 0.35 rad steps = 1.05 cm per waypoint; the trajopt
-    # default 1 cm left paths creeping along r near the goal on the tuning problems, 2.5 cm did not). Looser
-    # values (2.5 cm cells, r + 1 cm, 1.5 cm, floor r + 3 mm) planned 10-20 % faster on MBM 0001-0003 but let
-    # 1 of 45 surface-cloud paths on 0004-0010 touch a true surface between samples: kept conservative
-    cloud_floor: float = 0.005  # m beyond r: the learned clearance asked wherever the seed ran closer
-    cloud_max_iter: int | None = None  # IPOPT iterations per trust-region round with a cloud (its rounds mostly
-    # end at the budget a little short of IPOPT's tolerance). None: the optimiser's own (at most 10) for a dense
-    # cloud (r <= DENSE_RADIUS), 20 with the adaptive barrier otherwise (``cloud_ipopt``). Near an endpoint
-    # the certificate asks only half its clearance, and a hole of width w between
-    # samples lets a body of radius R reach about w^2 / 8R past them: 4 mm for the 4 cm holes of 2k/m^2 samples,
-    # 0.25 mm for the 1 cm holes at 20k/m^2. 10 on 2k/m^2 clouds (MBM 0001-0003: median 0.74 s, not 1.15 s) let one
-    # of 18 paths touch a true surface near its goal; on 20k/m^2 clouds (all 70 MBM problems) it cut the median
-    # from 1.58 to 1.27 s and the p95 from 5.1 to 4.8 s with no contact, one problem fewer solved (cage 0009), and
-    # the 1M-point plan from 2.6-2.7 s to 1.8-2.0 s
-    cloud_seed_resolution: float = 0.05  # rad: the seed's motion checks against a cloud (seed.resolution without
-    # one). At 0.1 rad, one of 24 2k/m^2 paths on MBM 0001-0004 (table_pick 0003) touched a true surface near its
-    # goal through a 1.5 cm hole between samples; at 0.05 the same problem kept 1 mm
-    cloud_seed_simplifier: Simplifier = "full"  # the seed's simplifier with a cloud (``SeedSettings.simplifier``
-    # without one): the shortcut one's straight runs between corners hug the surfaces, and a rig's path on box_panda
-    # 0002 came within 0.1 mm of a face no camera saw, where the smoothed one keeps clear
     project_seed: bool = True  # with task constraints, each seed is projected onto their rows (``project_path``)
-    tool_line_seed: bool = True  # with a held object or a task constraint, the first seed tried is the tool's straight
-    # line from start to goal (``_Attempts.tool_line``), before OMPL
-    surface: SurfaceSettings | None = field(default_factory=SurfaceSettings)  # the surface certificate: the robot
-    # keeps r from the triangles of the cloud's estimated surface too (``planner.world.surface``); None: the points'
-    self_filter: bool = True  # remove the cloud points on the robot at the start configuration
-    self_filter_padding: float = 0.02  # m
+    tool_line_seed: bool = True  # held object or task constraint: the tool's straight line is the first seed tried
     timing: TimingOptions = field(default_factory=TimingOptions)  # the executed trajectory: spline, limits, rate
 
     def __post_init__(self):
         if self.seed_validity not in ("exact", "learned"):
             raise InputError(f"seed_validity must be 'exact' or 'learned'; got {self.seed_validity!r}")
-        if self.cloud_radius is not None and not (np.isfinite(self.cloud_radius) and self.cloud_radius >= 0):
-            raise InputError(f"cloud_radius must be None (estimate) or a length >= 0 in m; got {self.cloud_radius}")
-        given = self.cloud_max_iter
-        if given is not None and (isinstance(given, bool) or not isinstance(given, int) or given < 1):
-            raise InputError(
-                f"cloud_max_iter must be None (by the cloud's density) or an int >= 1 (IPOPT iterations); got "
-                f"{self.cloud_max_iter!r}"
-            )
-        validate.positive(self.cloud_seed_resolution, "cloud_seed_resolution", "rad")
+        if not isinstance(self.cloud, CloudSettings):
+            raise InputError(f"PlanOptions.cloud must be a planner.CloudSettings; got {type(self.cloud).__name__}")
         if self.restart_range is not None:
             validate.positive(self.restart_range, "restart_range", "rad")
-        validate.choice(self.cloud_seed_simplifier, get_args(Simplifier), "PlanOptions.cloud_seed_simplifier")
-        for name in ("cloud_cell", "cloud_clearance", "cloud_ramp", "cloud_floor", "self_filter_padding"):
-            value = getattr(self, name)
-            if not (np.isfinite(value) and value >= (0 if name != "cloud_cell" else 1e-4)):
-                raise InputError(
-                    f"{name} must be a finite length in m (cloud_cell >= 0.1 mm, others >= 0); got {value}"
-                )
 
 
 def solve(
@@ -234,10 +180,10 @@ def _solve_joint(
     info: dict = {"seeds": 0, "solves": 0, "iterations": 0, "exact_checks": 0}
     cloud, radius, learned_cloud, tree = _prepare_cloud(rob, cloud, start, options, info)
     if scene is not None and len(scene.obstacles):
-        samples = scene.pointcloud(options.cloud_density, seed=options.seed.seed, method="grid")
+        samples = scene.pointcloud(options.cloud.scene_density, seed=options.seed.seed, method="grid")
         learned_cloud = np.vstack([learned_cloud, samples])
     obstacles = scene.obstacles if scene is not None else None
-    checker = PathChecker(rob, obstacles, cloud, cloud_radius=radius, cloud_tree=tree, surface=options.surface)
+    checker = PathChecker(rob, obstacles, cloud, cloud_radius=radius, cloud_tree=tree, surface=options.cloud.surface)
     if checker.surface_edge:
         info["surface_edge"] = checker.surface_edge
     attempts = _Attempts(model, checker, start, goal, learned_cloud, scene, options, radius, info, t_start, task)
@@ -252,11 +198,10 @@ def _solve_joint(
 def cloud_ipopt(options: PlanOptions, radius: float) -> dict:
     """IPOPT's iterations per trust-region round and barrier against a cloud of radius r, as ``TrajOptSettings``
     fields: a dense cloud (r <= ``DENSE_RADIUS``) keeps the optimiser's own (its iterations at most 10), a sparse
-    one gets 20 iterations and the adaptive barrier (``PlanOptions.cloud_max_iter`` says the iterations instead).
-    With the monotone barrier's 8 iterations a round, one of 24 2k/m^2 paths on MBM 0001-0004 (bookshelf_small
-    0004) passed near its goal through a 1.5-1.9 cm hole between samples; adaptive with 20 touched none of 63."""
+    one gets 20 iterations and the adaptive barrier (``CloudSettings.max_iter`` says the iterations instead).
+    Why the sparse cloud's 20 adaptive iterations: docs/tuning.md."""
     dense, own = radius <= DENSE_RADIUS, options.trajopt.max_iter
-    max_iter = options.cloud_max_iter or (min(own, 10) if dense else max(own, 20))
+    max_iter = options.cloud.max_iter or (min(own, 10) if dense else max(own, 20))
     return {"max_iter": max_iter, "barrier": options.trajopt.barrier if dense else "adaptive"}
 
 
@@ -358,7 +303,7 @@ class _Attempts:
             seed_settings = replace(options.seed, seed=options.seed.seed + attempt)
             if self.checker.cloud is not None:
                 seed_settings = replace(
-                    seed_settings, resolution=options.cloud_seed_resolution, simplifier=options.cloud_seed_simplifier
+                    seed_settings, resolution=options.cloud.seed_resolution, simplifier=options.cloud.seed_simplifier
                 )
             quick = replace(seed_settings, time_limit=min(options.seed_quick, seed_settings.time_limit))
             raw, tried = None, False  # tried: the quick run between the retreated endpoints, which failed
@@ -523,10 +468,10 @@ class _Attempts:
         ends = tuple(t + f for t in (0, 1, T - 3, T - 2) for f in (0.25, 0.75))
         return replace(
             settings,
-            clearance=max(settings.clearance, self.radius + options.cloud_clearance),
-            ramp=max(settings.ramp, options.cloud_ramp),
+            clearance=max(settings.clearance, self.radius + options.cloud.clearance),
+            ramp=max(settings.ramp, options.cloud.ramp),
             # the seed keeps no margin: without a floor at r the rows could never ask more than it had
-            floor=None if settings.floor is None else max(settings.floor, self.radius + options.cloud_floor),
+            floor=None if settings.floor is None else max(settings.floor, self.radius + options.cloud.floor),
             # pushed away like a failed check's locations: within r of an endpoint the certificate is weakest
             # (rho climbs from half the endpoint's clearance), and a surface between sparse samples can pass
             # there; constrained at the ordinary eps, bookshelf_small 0004's 2k/m^2 path touched a shelf 4.5 mm
@@ -615,11 +560,11 @@ def _prepare_cloud(robot, cloud: np.ndarray, start: np.ndarray, options: PlanOpt
     if len(cloud) == 0:
         return cloud, 0.0, cloud, None
     info["cloud_points"] = len(cloud)
-    if options.self_filter:
-        kept = filter_robot(cloud, robot, start, options.self_filter_padding)
+    if options.cloud.self_filter:
+        kept = filter_robot(cloud, robot, start, options.cloud.self_filter_padding)
         info["self_filter_removed"] = len(cloud) - len(kept)
         cloud = kept
-    given = options.cloud_radius
+    given = options.cloud.radius
     margin = REACH_MARGIN if given is None else max(REACH_MARGIN, given + 0.07)  # estimated r <= 3 cm
     reach = within_reach(robot, cloud, margin)  # points no configuration can come near: exact to drop
     info["beyond_reach_removed"] = int(len(cloud) - reach.sum())
@@ -630,7 +575,7 @@ def _prepare_cloud(robot, cloud: np.ndarray, start: np.ndarray, options: PlanOpt
     radius = estimate_radius(cloud, tree=tree) if given is None else float(given)
     info["cloud_radius"] = radius
     info["cloud_radius_source"] = "estimated" if given is None else "given"
-    learned, _ = voxel_downsample(cloud, options.cloud_cell)
+    learned, _ = voxel_downsample(cloud, options.cloud.cell)
     info["learned_points"] = len(learned)
     return cloud, radius, learned, tree
 

@@ -46,6 +46,8 @@ Barrier = Literal["monotone", "adaptive"]
 
 @dataclass(frozen=True)
 class TrajOptSettings:
+    """The trajectory optimiser's settings (IPOPT on the learned rows). Why each default: docs/tuning.md."""
+
     waypoints: int = 24  # T, including start and goal
     clearance: float = 0.02  # m, eps required at the interior of the path
     ramp: float = 0.01  # m per waypoint: how fast eps may grow away from the endpoints
@@ -55,27 +57,22 @@ class TrajOptSettings:
     midpoints: bool = True  # also constrain each segment's midpoint
     step_max: float = 0.35  # rad, joint-space step norm
     ee_step_max: float = 0.15  # m, tool step
-    max_iter: int = 8  # per round; a round that stops here still moves the trajectory if it is accepted
-    # (MBM problems 1-4, one thread: 20 adaptive: median 0.70-0.80 s, p95 3.9-4.2 s, cost 0.19; 8 monotone from
-    # mu 1e-3: 0.38 s, 0.95 s, 0.21; 8 monotone from 1e-2: 0.34 s, 0.99 s, 0.30; 8 adaptive: 0.63 s, 1.2 s, 0.21)
+    max_iter: int = 8  # IPOPT iterations per round; a round that stops here still moves the trajectory if accepted
     barrier: Barrier = "monotone"  # IPOPT's mu_strategy: "monotone" (Fiacco-McCormick from ``mu_init``) or "adaptive"
-    mu_init: float = 1e-3  # the first barrier parameter; each round starts near a feasible trajectory, so a
-    # small one lets IPOPT move along the constraints at once (adaptive needed 68 iterations a problem, this 19)
-    tol: float = 1e-3
+    mu_init: float = 1e-3  # the first barrier parameter: small, as each round starts near a feasible trajectory
+    tol: float = 1e-3  # IPOPT's convergence tolerance
     hessian: Hessian = "gauss-newton"  # "gauss-newton" (cost and steps; see _smooth_terms) or "limited-memory"
     refresh: int = 6  # rounds: NLPs solved in the trust region, each with a refreshed active set
     max_wall_time: float = 10.0  # s per IPOPT run
     self_margin: float = 0.0  # added to the SVM's threshold for the self-collision rows
     self_band: float = 1.0  # score units: an S row enters where S < s_min + self_band
-    floor: float | None = 0.005  # m: eps at a location never exceeds the initial trajectory's distance there
-    # (less ``slack``) or this, whichever is larger; None: always the full eps (tight scenes start infeasible)
+    floor: float | None = 0.005  # m: eps <= max(this, the initial distance - slack) at a location; None: full eps
     shortfall: float = 1e-3  # m: a round is accepted when no point falls further than this below eps
     accept_shortfall: float = 0.005  # m: a rejected round this close is still offered to the exact check
     min_gain: float = 0.03  # stop when an accepted round lowers the cost by less than this fraction
     max_time: float = 4.0  # s: no new round starts after this
     trust_region: float = 0.15  # rad per joint and waypoint, the first round's region (see ``solve``)
-    extra_locations: tuple[float, ...] = ()  # taus (waypoint units) constrained besides waypoints and midpoints,
-    # with eps raised above the initial trajectory's distance there (push away): where an exact check failed
+    extra_locations: tuple[float, ...] = ()  # taus (waypoints) where an exact check failed: pushed away, eps raised
     temperature: float | None = 0.001  # m: soft-minimum rows per (location, body); None: a row per point
     rows: RowsBackend = "numpy"  # "numpy" (``TrajectoryRows``) or "casadi" (the twin's expressions): same values
 
