@@ -620,6 +620,8 @@ def test_bench_keeps_scenarios_and_reports_held_out_seeds(panda, sphere_model, t
     def fail(*args):
         raise AssertionError("a kept scenario was run again")
 
+    table = bench_module.markdown_table(out)
+    assert table.count("\n") == 3 and "| spheres | NEO-SS |" in table and "/2)" in table
     monkeypatch.setattr(bench_module, "_scenario_task", fail)
     again = bench_reactive(2, first=60, free_space=False, cache=tmp_path / "kept", **kwargs)
     assert again["rows"]["NEO"]["runs"] == out["rows"]["NEO"]["runs"]

@@ -437,6 +437,35 @@ def bench_reactive(
     return result
 
 
+def _ci(rate: dict | None) -> str:
+    if rate is None:
+        return "-"
+    low, high = rate["ci95"]
+    return f"{rate['rate']:.3f} [{low:.3f}, {high:.3f}] ({rate['count']}/{rate['of']})"
+
+
+def markdown_table(result: dict) -> str:
+    """The benchmark's rows as a Markdown table: per sensing and controller, the three rates with their 95 %
+    Wilson intervals (count / scenarios), the step time (wall and thread CPU, median / p95) and the failed
+    scenarios with their causes."""
+    lines = [
+        "| sensing | controller | collision-free | reached | reached and free | step ms wall med / p95 "
+        "| step ms CPU med / p95 | failed (cause) |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    tables = {result["sensing"]: result["rows"], **result["sensed"]}
+    for sensing, rows in tables.items():
+        for name, row in rows.items():
+            ci = row["intervals"]
+            failed = ", ".join(f"{seed} ({cause})" for seed, cause in row["failures"].items()) or "none"
+            lines.append(
+                f"| {sensing} | {name} | {_ci(ci['collision_free'])} | {_ci(ci['reached'])} "
+                f"| {_ci(ci['reached_and_free'])} | {row['step_ms_median']:.2f} / {row['step_ms_p95']:.2f} "
+                f"| {row['step_cpu_ms_median']:.2f} / {row['step_cpu_ms_p95']:.2f} | {failed} |"
+            )
+    return "\n".join(lines)
+
+
 def run_scenario_cli(
     seed: int,
     controller: str,

@@ -505,7 +505,7 @@ def cmd_bench(args) -> int:
 
         out = bench_pose_goals(problems=args.problems)
     elif args.what == "reactive":
-        from ..bench.reactive import bench_reactive
+        from ..bench.reactive import bench_reactive, markdown_table
         from ..reactive.sim import Sensing
 
         modes = [m.strip() for m in args.sensing.split(",") if m.strip()]
@@ -524,6 +524,7 @@ def cmd_bench(args) -> int:
             free_space=not args.no_free_space,
             cache=args.cache,
         )
+        print(markdown_table(out))
     elif args.what == "manipulation":
         from ..bench.manipulation import SOURCES as HELD_SOURCES
         from ..bench.manipulation import bench_manipulation, markdown_table
