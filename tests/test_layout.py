@@ -71,3 +71,100 @@ def test_imports_go_down_the_layers_only():
             if top in FACADE or _layer(top) > here:
                 bad.append(f"{rel}:{line} imports {module}")
     assert not bad, "imports from a higher layer (or the package facade):\n" + "\n".join(bad)
+
+
+def _module_name(path: Path) -> str:
+    parts = list(path.relative_to(ROOT).with_suffix("").parts)
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def _import_graph() -> dict[str, set[str]]:
+    """planner module -> the planner modules it imports (every import: module-level, in functions, TYPE_CHECKING)."""
+    files = {_module_name(p): p for p in (ROOT / "planner").rglob("*.py")}
+
+    def resolve(name: str) -> str:  # "planner.robot.arm.Robot" -> "planner.robot.arm"
+        while name and name not in files:
+            name = name.rpartition(".")[0]
+        return name
+
+    return {m: {resolve(t) for _, t in _imports(p)} - {m, ""} for m, p in files.items()}
+
+
+def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected components of more than one module (Tarjan)."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    found: list[list[str]] = []
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        for w in sorted(graph[v]):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            component = []
+            while not component or component[-1] != v:
+                component.append(stack.pop())
+            if len(component) > 1:
+                found.append(sorted(component))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return found
+
+
+# cycles known outside the robot layer, to be removed (issue 34, item 4); a new one fails the test
+KNOWN_CYCLES = (
+    ["planner.planning.cartesian", "planner.planning.solver"],
+    ["planner.bench.cloud", "planner.bench.generate", "planner.bench.manipulation"],
+)
+
+
+def test_no_import_cycles():
+    cycles = _cycles(_import_graph())
+    new = [c for c in cycles if c not in KNOWN_CYCLES]
+    assert not new, "modules that import each other (directly or round a loop): " + "; ".join(map(" <-> ".join, new))
+    assert not [c for c in cycles if any(m.startswith("planner.robot.") for m in c)]
+
+
+def test_the_cycle_finder_finds_a_cycle():
+    graph = {"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}
+    assert _cycles(graph) == [["a", "b", "c"]] and _cycles({"a": {"b"}, "b": set()}) == []
+
+
+# private names imported across modules, to be made public (issue 34, item 4); a new one fails the test
+KNOWN_PRIVATE_IMPORTS = {
+    "planning/cartesian.py imports planner.planning.solver._endpoint_failure",
+    "planning/cartesian.py imports planner.planning.solver._prepare_cloud",
+}
+
+
+def _private_imports(path: Path) -> list[str]:
+    """'<file> imports <module>.<_name>' for every ``from planner... import _name`` in a planner file."""
+    import ast
+
+    rel = path.relative_to(ROOT / "planner")
+    package = list(path.relative_to(ROOT).with_suffix("").parts[:-1])
+    found = []
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.ImportFrom):
+            base = package[: len(package) - node.level + 1] if node.level else []
+            module = ".".join(base + ([node.module] if node.module else []))
+            if not module.startswith("planner"):
+                continue
+            for alias in node.names:
+                if alias.name.startswith("_") and not alias.name.startswith("__"):
+                    found.append(f"{rel.as_posix()} imports {module}.{alias.name}")
+    return found
+
+
+def test_no_private_names_imported_across_modules():
+    found = {f for path in sorted((ROOT / "planner").rglob("*.py")) for f in _private_imports(path)}
+    new = sorted(found - KNOWN_PRIVATE_IMPORTS)
+    assert not new, "private names imported from another module (make them public):\n" + "\n".join(new)

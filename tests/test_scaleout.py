@@ -53,9 +53,9 @@ def test_sdf_data_on_a_cluster_is_the_in_process_data_bit_for_bit(panda, cluster
 
 def test_selfcollision_labels_on_a_cluster_equal_in_process(panda, cluster):
     q = panda.random_configurations(2 * selfcollision.LABEL_CHUNK + 200, np.random.default_rng(3))  # 3 chunks
-    here = selfcollision._label(panda, q, "label", False)
+    here = selfcollision.label_configurations(panda, q)
     with parallel.where(cluster=cluster):
-        there = selfcollision._label(panda, q, "label", False)
+        there = selfcollision.label_configurations(panda, q)
     assert here.dtype == there.dtype == np.int8 and np.array_equal(here, there)
     assert (here == selfcollision.COLLIDING).any() and (here == selfcollision.FREE).any()
 

@@ -87,18 +87,18 @@ def test_an_arm_naming_a_joint_like_a_link_loads(rng):
 
 
 def test_srdf_is_found_beside_a_urdf_only_when_there_is_one(tmp_path):
-    from planner.robot.arm import _srdf_beside
+    from planner.robot.arm import srdf_beside
 
     (tmp_path / "urdf").mkdir()
     urdf = tmp_path / "urdf" / "arm.urdf"
-    assert _srdf_beside(urdf) is None
+    assert srdf_beside(urdf) is None
     (tmp_path / "srdf").mkdir()
     (tmp_path / "srdf" / "other.srdf").write_text("<robot/>")
-    assert _srdf_beside(urdf) == tmp_path / "srdf" / "other.srdf"
+    assert srdf_beside(urdf) == tmp_path / "srdf" / "other.srdf"
     (tmp_path / "srdf" / "third.srdf").write_text("<robot/>")
-    assert _srdf_beside(urdf) is None  # two, neither named like the URDF: none is guessed
+    assert srdf_beside(urdf) is None  # two, neither named like the URDF: none is guessed
     (tmp_path / "urdf" / "arm.srdf").write_text("<robot/>")
-    assert _srdf_beside(urdf) == tmp_path / "urdf" / "arm.srdf"
+    assert srdf_beside(urdf) == tmp_path / "urdf" / "arm.srdf"
 
 
 def test_the_shipped_xarm7_model_matches_exact_geometry_and_plans(rng):

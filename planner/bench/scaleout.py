@@ -19,7 +19,7 @@ import numpy as np
 
 from .. import parallel
 from ..learned.sdf.data import SdfDataSettings, generate
-from ..learned.selfcollision import _label
+from ..learned.selfcollision import label_configurations
 from ..robot.arm import shared_robot
 from .common import machine
 from .trajopt import bench_trajopt
@@ -63,7 +63,7 @@ def _workloads(sdf: SdfDataSettings, configurations: int, problems: int, familie
     out["sdf"] = (time.perf_counter() - t, data)
     q = robot.random_configurations(configurations, np.random.default_rng([sdf.seed, 99]))
     t = time.perf_counter()
-    labels = _label(robot, q, "label", False)
+    labels = label_configurations(robot, q)
     out["selfcollision"] = (time.perf_counter() - t, labels)
     t = time.perf_counter()
     bench = bench_trajopt(problems=problems, families=families, planners=("ours",), progress=False)

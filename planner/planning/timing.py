@@ -39,8 +39,8 @@ class TimingOptions:
     vel_scale: float = 1.0  # fractions of the robot's velocity, acceleration and jerk limits
     acc_scale: float = 1.0
     jerk_scale: float = 1.0
-    acceleration: tuple[float, ...] | None = None  # rad/s^2 per joint (or one for all); None: the robot's table
-    jerk: tuple[float, ...] | None = None  # rad/s^3
+    acceleration: tuple[float, ...] | None = None  # rad/s^2 per joint (or one for all); None: table, else the rule
+    jerk: tuple[float, ...] | None = None  # rad/s^3 (``planner.robot.limits``)
     smooth: bool = True  # a certified spline through the waypoints; False: stop at every waypoint
     deviation: float = 3e-4  # m: the most any body point strays from the verified polyline along the curve
     gridpoints: int = 200  # TOPP-RA's discretisation of the path
@@ -334,7 +334,7 @@ def time_trajectory(robot, Q: np.ndarray, curve: Curve | None, options: TimingOp
     """The executed trajectory: time-optimal along the certified spline ``curve`` (from ``curve_check``), or
     with ``curve`` None, resting at every waypoint of the certified polyline Q."""
     limits = options.limits(robot)
-    info: dict = {"limits_source": limits.source}
+    info: dict = {"limits": dict(limits.sources)}  # where each limit came from: "urdf", "table: ...", "rule: ..."
     if curve is not None:
         traj = time_optimal(curve.spline, curve.knots, limits, options, at=curve.s)  # times at the certified samples
         info.update(

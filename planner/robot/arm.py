@@ -14,9 +14,15 @@ import pinocchio as pin
 
 from .. import validate
 from ..cache import Cache
-from ..errors import RobotError
+from ..errors import InputError, RobotError
 from ..resources import example_robot_data_share
 from ..scratch import PerThread
+from .body import Body as Body
+from .body import Part as Part
+from .body import box_part as box_part
+from .body import concatenate as concatenate
+from .body import object_mesh as object_mesh
+from .body import object_part as object_part
 from .kinematics import (
     Chain,
     batch_kinematics,
@@ -26,14 +32,12 @@ from .kinematics import (
     is_continuous,
     joints_casadi,
 )
+from .limits import urdf_velocity
 
 if TYPE_CHECKING:
-    import trimesh
+    from .geometry import ExactGeometry
 
 _LOG = logging.getLogger(__name__)
-
-Part = tuple[np.ndarray, np.ndarray]
-"""A closed triangle mesh as plain arrays: vertices (V, 3) float64 (m) and faces (F, 3) int64."""
 
 
 @dataclass(frozen=True)
@@ -63,47 +67,12 @@ ROBOTS: dict[str, RobotSpec] = {
         "example-robot-data/robots/xarm_description/srdf/xarm7.srdf",
         tool_frame="link_eef",
     ),
+    "kinova": RobotSpec(  # Kinova Jaco 2 j2s6s200: three continuous joints, no acceleration table (the rule)
+        "example-robot-data/robots/kinova_description/robots/kinova.urdf",
+        "example-robot-data/robots/kinova_description/srdf/kinova.srdf",
+        tool_frame="j2s6s200_end_effector",
+    ),
 }
-
-
-@dataclass(frozen=True)
-class Body:
-    """A rigid body that carries collision geometry; its frame is its URDF link frame.
-
-    ``parts`` hold the geometry as arrays, which is all planning reads; ``meshes`` and ``mesh`` are the same
-    triangles as trimesh objects, made on first use (drawing, surface sampling, data generation), so that
-    planning never imports trimesh (0.3 s of a fresh process's start, measured)."""
-
-    name: str
-    frame_id: int  # Pinocchio frame id in the reduced model
-    parts: tuple[Part, ...]  # closed components, in the body frame (m)
-
-    @cached_property
-    def meshes(self) -> tuple[trimesh.Trimesh, ...]:
-        """The components as trimesh meshes (``parts``, same vertices and faces)."""
-        import trimesh
-
-        return tuple(trimesh.Trimesh(V, F, process=False) for V, F in self.parts)
-
-    @cached_property
-    def mesh(self) -> trimesh.Trimesh:
-        """All components as one mesh (for drawing and sampling)."""
-        import trimesh
-
-        return trimesh.Trimesh(*concatenate(self.parts), process=False)
-
-    @cached_property
-    def bounding_sphere(self) -> tuple[np.ndarray, float]:
-        """Centre (3,) of the vertices' bounding box and radius enclosing every vertex."""
-        vertices = np.vstack([V for V, _ in self.parts])
-        centre = 0.5 * (vertices.min(0) + vertices.max(0))
-        return centre, float(np.linalg.norm(vertices - centre, axis=1).max())
-
-
-def concatenate(parts: tuple[Part, ...] | list[Part]) -> Part:
-    """One (vertices, faces) of several meshes' arrays, face indices shifted to the stacked vertices."""
-    offsets = np.cumsum([0] + [len(V) for V, _ in parts])
-    return np.vstack([V for V, _ in parts]), np.vstack([F + o for (_, F), o in zip(parts, offsets)])
 
 
 class Robot:
@@ -115,6 +84,11 @@ class Robot:
             raise RobotError(f"URDF file not found: {urdf}")
         if srdf is not None and not srdf.is_file():
             raise RobotError(f"SRDF file not found: {srdf}")
+        if srdf is not None:
+            _check_srdf(srdf)
+        if tool_frame is not None and not isinstance(tool_frame, str):
+            raise InputError(f"tool_frame must be a frame name (str) or None; got {tool_frame!r:.60}")
+        locked = _locked_values(locked)
         package_dirs = [str(example_robot_data_share()), str(urdf.parent)]
         try:
             full = pin.buildModelFromUrdf(str(urdf))
@@ -122,12 +96,16 @@ class Robot:
         except (RuntimeError, ValueError) as exc:
             raise RobotError(f"could not parse URDF {urdf}: {exc}") from exc
         _unique_frame_names(full)
-        unknown = sorted(set(locked) - set(full.names))
+        unknown = sorted(set(locked) - set(list(full.names)[1:]))
         if unknown:
             raise RobotError(f"locked joints {unknown} are not in {urdf.name}; joints: {list(full.names)[1:]}")
         q_lock = pin.neutral(full)
         for joint, value in locked.items():
-            locked_joint = full.joints[full.getJointId(joint)]
+            j = full.getJointId(joint)
+            locked_joint = full.joints[j]
+            low, high = full.lowerPositionLimit[locked_joint.idx_q], full.upperPositionLimit[locked_joint.idx_q]
+            if locked_joint.nq == 1 and not low <= value <= high:
+                raise InputError(f"locked joint {joint!r} = {value:g} is outside its limits [{low:g}, {high:g}]")
             if locked_joint.nq == 2:  # continuous: (cos, sin)
                 q_lock[locked_joint.idx_q : locked_joint.idx_q + 2] = np.cos(value), np.sin(value)
             else:
@@ -137,6 +115,11 @@ class Robot:
             self.model, self.collision_model = pin.buildReducedModel(full, collision, lock_ids, q_lock)
         except (RuntimeError, ValueError) as exc:
             raise RobotError(f"could not build the model of {urdf}: {exc}") from exc
+        if self.model.nv == 0:
+            raise RobotError(
+                f"{urdf} has no actuated joint: {_joint_summary(full)}; the planner needs a chain of at least one "
+                "revolute, prismatic or continuous joint" + (f" once {sorted(locked)} are locked" if locked else "")
+            )
         self._scratch = PerThread(self.model.createData)
         self.name = name
         self.urdf_path, self.srdf_path = urdf, srdf
@@ -158,9 +141,19 @@ class Robot:
         # the limits that bind (validation, clipping, certification): none on a continuous joint
         self.limit_lower = np.where(self.continuous, -np.inf, self.lower)
         self.limit_upper = np.where(self.continuous, np.inf, self.upper)
-        self.velocity_limits = np.array(self.model.velocityLimit, dtype=float)
-        if not np.all(np.isfinite(self.lower) & np.isfinite(self.upper) & (self.upper > self.lower)):
-            raise RobotError(f"{urdf.name} must give finite joint limits for every actuated joint")
+        self.urdf_velocity_limits = np.array(self.model.velocityLimit, dtype=float)
+        """(n,) the URDF's ``<limit velocity>`` as given (0 where it gives none)."""
+        self.velocity_limits, self.velocity_source = urdf_velocity(self.urdf_velocity_limits, self.joint_names)
+        """(n,) rad/s (m/s) the velocity limits that bind (timing, the reactive controllers): the URDF's, set by the
+        rule of ``planner.robot.limits`` where it gives none or a placeholder; ``velocity_source`` says which."""
+        bad = ~(np.isfinite(self.lower) & np.isfinite(self.upper) & (self.upper > self.lower))
+        if bad.any():
+            given = ", ".join(f"{self.joint_names[j]} [{lower[j]:g}, {upper[j]:g}]" for j in np.flatnonzero(bad))
+            raise RobotError(
+                f"{urdf.name} must give finite joint limits, lower < upper, for every actuated joint; got {given} "
+                "(a revolute or prismatic joint without <limit lower upper> reads as [0, 0]; make an unbounded one "
+                'type="continuous")'
+            )
         self.full_model = full  # before locking joints (the reactive controllers need the gripper's)
         self.bodies_info = self._collect_bodies(full, set(locked))
         self.bodies: list[str] = [b.name for b in self.bodies_info]
@@ -174,7 +167,10 @@ class Robot:
         self.fingerprint = hashlib.sha256(urdf.read_bytes() + repr(sorted(self.locked.items())).encode()).hexdigest()[
             :16
         ]
-        self.chain: Chain = chain_from_pinocchio(self.model, [b.frame_id for b in self.bodies_info])
+        try:
+            self.chain: Chain = chain_from_pinocchio(self.model, [b.frame_id for b in self.bodies_info])
+        except RobotError as exc:
+            raise RobotError(f"{urdf.name}: {exc}") from exc
         # held objects (``planner.robot.held.with_held`` makes a copy that holds some): none here
         self.held: tuple = ()
         self.held_count = 0
@@ -191,7 +187,8 @@ class Robot:
         tool_frame: str | None = None,
         locked: dict[str, float] | None = None,
     ) -> Robot:
-        """A named robot (``"panda"``, ``"ur5"``) from example-robot-data, or any URDF (+ SRDF) path."""
+        """A named robot (``ROBOTS``: "panda", "ur5", "xarm7", "kinova") from example-robot-data, or any URDF path
+        (+ an SRDF; else the one beside it, ``srdf_beside``). ``RobotError`` / ``InputError`` name what is wrong."""
         key = str(name_or_urdf)
         if key in ROBOTS:
             spec = ROBOTS[key]
@@ -206,7 +203,7 @@ class Robot:
         path = Path(key)
         if path.suffix.lower() != ".urdf":
             raise RobotError(f"unknown robot '{key}'; available: {sorted(ROBOTS)}, or a path to a .urdf file")
-        return cls(path.stem, path, Path(srdf) if srdf is not None else _srdf_beside(path), tool_frame, locked or {})
+        return cls(path.stem, path, Path(srdf) if srdf is not None else srdf_beside(path), tool_frame, locked or {})
 
     def _collect_bodies(self, full: pin.Model, locked: set[str]) -> list[Body]:
         """Group collision geometry by URDF link; links behind a locked joint merge into their parent link."""
@@ -333,7 +330,9 @@ class Robot:
 
     # --- exact geometry (the judge) -----------------------------------------------------------
     @cached_property
-    def geometry(self):
+    def geometry(self) -> ExactGeometry:
+        """The exact geometry (signed distance, self-collision, clearance), built on first use (libigl is imported
+        then: 0.3 s that a process which never judges a path does not spend)."""
         from .geometry import ExactGeometry
 
         return ExactGeometry(self)
@@ -355,7 +354,7 @@ def wrap_angle(a):
     return np.mod(np.asarray(a, dtype=np.float64) + np.pi, 2 * np.pi) - np.pi
 
 
-def _srdf_beside(urdf: Path) -> Path | None:
+def srdf_beside(urdf: Path) -> Path | None:
     """The SRDF that belongs to a URDF given alone: the one ``.srdf`` in its folder or in ``../srdf`` (the
     example-robot-data layout), or the one of those named like the URDF; None when there is none or no single
     one (then every non-adjacent pair of bodies is checked for self-collision)."""
@@ -366,6 +365,43 @@ def _srdf_beside(urdf: Path) -> Path | None:
         _LOG.info("%s: using the SRDF beside it, %s", urdf.name, chosen)
         return chosen
     return None
+
+
+def _locked_values(locked) -> dict[str, float]:
+    """``locked`` as {joint name: finite float}; an ``InputError`` naming what was given otherwise."""
+    if not isinstance(locked, dict):
+        raise InputError(f"locked must be a dict {{joint name: value (rad or m)}}; got {type(locked).__name__}")
+    out = {}
+    for joint, value in locked.items():
+        if not isinstance(joint, str):
+            raise InputError(f"locked joints must be named by str; got {joint!r:.60}")
+        try:
+            out[joint] = float(value)
+        except (TypeError, ValueError):
+            out[joint] = np.nan
+        if not np.isfinite(out[joint]):
+            raise InputError(f"locked joint {joint!r} needs a finite value (rad or m); got {value!r:.60}")
+    return out
+
+
+def _check_srdf(srdf: Path) -> None:
+    """A ``RobotError`` naming the file unless the SRDF is well-formed XML with a <robot> root (Pinocchio reads it
+    only when the exact geometry is built, and then fails with a bare parser error)."""
+    import xml.etree.ElementTree as ET
+
+    try:
+        root = ET.parse(srdf).getroot()
+    except (ET.ParseError, UnicodeDecodeError, OSError) as exc:
+        raise RobotError(f"could not parse SRDF {srdf}: {exc}") from exc
+    if root.tag != "robot":
+        raise RobotError(f"SRDF {srdf} must have a <robot> root element; got <{root.tag}>")
+
+
+def _joint_summary(model: pin.Model) -> str:
+    """The joints and links of a Pinocchio model in a few words (for errors about a URDF's structure)."""
+    links = [f.name for f in model.frames if f.type == pin.FrameType.BODY]
+    joints = list(model.names)[1:]
+    return f"{len(joints)} joint(s) {joints[:5]} and {len(links)} link(s) {links[:5]}"
 
 
 def _unique_frame_names(model: pin.Model) -> None:
@@ -383,47 +419,3 @@ def _unique_frame_names(model: pin.Model) -> None:
 
 shared_robot: Cache[str, Robot] = Cache(lambda name: Robot.load(name), "robots by name")
 """``shared_robot(name)``: the one ``Robot`` per known name that the planner, IK, scenes and models share."""
-
-
-def object_part(geom: pin.GeometryObject) -> Part:
-    """(vertices, faces) of one collision object's closed mesh, in the object's own frame.
-
-    A mesh is the triangles coal loaded for the exact check (scaled, identical vertices merged: the same vertices
-    and oriented faces as trimesh's ``load(process=True)``, measured on the Panda, UR5 and xArm7); a box is its 12
-    triangles; other primitives come from trimesh."""
-    shape = geom.geometry
-    kind = type(shape).__name__
-    if kind.startswith("BVHModel"):
-        vertices = np.array(shape.vertices(), dtype=np.float64).reshape(-1, 3)
-        triangles = (shape.tri_indices(i) for i in range(shape.num_tris))
-        faces = np.array([[t[0], t[1], t[2]] for t in triangles], dtype=np.int64).reshape(-1, 3)
-        return vertices, faces
-    if kind == "Box":
-        return box_part(np.asarray(shape.halfSide, dtype=np.float64))
-    mesh = object_mesh(geom)
-    return np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int64)
-
-
-def box_part(half: np.ndarray) -> Part:
-    """(vertices, faces) of a box of half extents ``half`` (3,) about the origin: 8 corners, 12 outward triangles."""
-    corners = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=np.float64)
-    faces = [[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1]]
-    faces += [[2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]]
-    return corners * half, np.array(faces, dtype=np.int64)
-
-
-def object_mesh(geom: pin.GeometryObject) -> trimesh.Trimesh:
-    """A closed triangle mesh of one collision object, in the object's own frame (trimesh, for drawing)."""
-    import trimesh
-
-    shape = geom.geometry
-    kind = type(shape).__name__
-    if kind == "Sphere":
-        return trimesh.creation.icosphere(subdivisions=3, radius=shape.radius)
-    if kind == "Cylinder":
-        return trimesh.creation.cylinder(radius=shape.radius, height=2 * shape.halfLength, sections=32)
-    if kind == "Capsule":
-        return trimesh.creation.capsule(radius=shape.radius, height=2 * shape.halfLength)
-    if kind == "Box" or kind.startswith("BVHModel"):
-        return trimesh.Trimesh(*object_part(geom), process=False)
-    raise RobotError(f"collision object '{geom.name}' has unsupported geometry {kind}")

@@ -3,17 +3,38 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import TYPE_CHECKING, Protocol
+from pathlib import Path
+from typing import Protocol
 
 import coal
 import igl
 import numpy as np
 import pinocchio as pin
 
+from ..errors import RobotError
 from ..scratch import PerThread
+from .body import Body
+from .kinematics import Chain
 
-if TYPE_CHECKING:
-    from .arm import Robot
+
+class JudgedRobot(Protocol):
+    """What the exact geometry reads of a robot (``planner.robot.arm.Robot`` is one, a holding copy from
+    ``planner.robot.held`` another): this module never imports the arm, which builds its geometry from it."""
+
+    model: pin.Model
+    collision_model: pin.GeometryModel
+    data: pin.Data
+    srdf_path: Path | None
+    chain: Chain
+    bodies_info: list[Body]
+    geometry_body: list[str]
+    held_count: int
+    held_geometries: list[tuple[int, set[str]]]
+    unheld: JudgedRobot
+
+    def body_poses(self, q) -> np.ndarray: ...
+
+    def pin_q(self, q) -> np.ndarray: ...
 
 
 class Primitive(Protocol):
@@ -48,7 +69,7 @@ def bvh_of(vertices: np.ndarray, faces: np.ndarray, kind=coal.BVHModelOBBRSS):
     return tree
 
 
-def lever_arms(robot: Robot) -> np.ndarray:
+def lever_arms(robot: JudgedRobot) -> np.ndarray:
     """(n,) m: for joint j, an upper bound on the distance from its origin to any point of a downstream body.
 
     By the triangle inequality along the chain: joint-to-joint offsets, then the body's
@@ -69,10 +90,30 @@ def lever_arms(robot: Robot) -> np.ndarray:
     return np.where(np.array(chain.revolute), lever, 1.0)
 
 
+def held_pairs(robot: JudgedRobot) -> list[tuple[int, int]]:
+    """The self pairs that involve held objects: each held geometry against every robot geometry whose body
+    it may not touch (``planner.robot.held.with_held``). Empty for a robot that holds nothing."""
+    pairs = []
+    for g, allowed in robot.held_geometries:
+        pairs += [(other, g) for other, body in enumerate(robot.unheld.geometry_body) if body not in allowed]
+    return pairs
+
+
+def _pairs(gm: pin.GeometryModel) -> list[tuple[int, int]]:
+    """The model's collision pairs as plain index tuples. (Pinocchio hands out references into its vector of pairs:
+    after a removal they name other pairs, so a loop that removes while it holds them skips some.)"""
+    return [(p.first, p.second) for p in gm.collisionPairs]
+
+
+def _remove_pairs(gm: pin.GeometryModel, pairs: list[tuple[int, int]]) -> None:
+    for a, b in pairs:
+        gm.removeCollisionPair(pin.CollisionPair(a, b))
+
+
 class ExactGeometry:
     """Exact distances for one robot; built once, reused for every query."""
 
-    def __init__(self, robot: Robot):
+    def __init__(self, robot: JudgedRobot):
         self.robot = robot
         self.components = [
             [
@@ -85,15 +126,14 @@ class ExactGeometry:
         gm = robot.collision_model.copy()
         gm.addAllCollisionPairs()
         if robot.srdf_path is not None:
-            pin.removeCollisionPairs(robot.model, gm, str(robot.srdf_path))
+            try:
+                pin.removeCollisionPairs(robot.model, gm, str(robot.srdf_path))
+            except (RuntimeError, ValueError) as exc:  # checked well-formed on load; Pinocchio's reader is stricter
+                raise RobotError(f"could not read the SRDF {robot.srdf_path}: {exc}") from exc
         self._remove_adjacent_pairs(gm)
         if robot.held_count:  # a held object: against every body but the ones it may touch (``robot.held``)
-            from .held import held_pairs
-
             held = {g for g, _ in robot.held_geometries}
-            for pair in list(gm.collisionPairs):
-                if pair.first in held or pair.second in held:
-                    gm.removeCollisionPair(pair)
+            _remove_pairs(gm, [(a, b) for a, b in _pairs(gm) if a in held or b in held])
             for a, b in held_pairs(robot):
                 gm.addCollisionPair(pin.CollisionPair(a, b))
         self.self_model = gm
@@ -116,17 +156,19 @@ class ExactGeometry:
             geom.geometry = hull
         self.self_hull_model = hull_model
         self._self_hull_data = PerThread(lambda: pin.GeometryData(hull_model))
-        self._self_pairs = [(p.first, p.second) for p in gm.collisionPairs]
+        self._self_pairs = _pairs(gm)
         self._distance_request = coal.DistanceRequest()
 
     def _remove_adjacent_pairs(self, gm: pin.GeometryModel) -> None:
         """Objects on the same or on directly connected joints always touch; never check them."""
-        model = self.robot.model
-        for pair in list(gm.collisionPairs):
-            ja = gm.geometryObjects[pair.first].parentJoint
-            jb = gm.geometryObjects[pair.second].parentJoint
-            if ja == jb or model.parents[ja] == jb or model.parents[jb] == ja:
-                gm.removeCollisionPair(pair)
+        parents = self.robot.model.parents
+        joint = [g.parentJoint for g in gm.geometryObjects]
+        adjacent = [
+            (a, b)
+            for a, b in _pairs(gm)
+            if joint[a] == joint[b] or parents[joint[a]] == joint[b] or parents[joint[b]] == joint[a]
+        ]
+        _remove_pairs(gm, adjacent)
 
     @property
     def self_data(self) -> pin.GeometryData:

@@ -19,7 +19,9 @@ import pinocchio as pin
 
 from ..errors import InputError
 from ..scratch import PerThread
-from .arm import Body, Part, Robot
+from .arm import Robot
+from .body import Body, Part
+from .geometry import held_pairs as held_pairs
 from .kinematics import chain_from_pinocchio
 
 _CACHED = ("geometry", "fk_casadi", "joints_casadi", "tool_fk_casadi", "fk_torch")
@@ -106,12 +108,3 @@ def with_held(robot: Robot, held: Sequence[HeldShape]) -> Robot:
     out.held_allowed_obstacles = {base + i: set(item.allowed_obstacles) for i, item in enumerate(held)}
     out.unheld = getattr(robot, "unheld", robot)
     return out
-
-
-def held_pairs(robot: Robot) -> list[tuple[int, int]]:
-    """The self pairs that involve held objects: each held geometry against every robot geometry whose body
-    it may not touch (``with_held``). Empty for a robot that holds nothing."""
-    pairs = []
-    for g, allowed in getattr(robot, "held_geometries", []):
-        pairs += [(other, g) for other, body in enumerate(robot.unheld.geometry_body) if body not in allowed]
-    return pairs

@@ -61,6 +61,8 @@ def chain_from_pinocchio(model: pin.Model, body_frames: list[int]) -> Chain:
     continuous joint (Pinocchio's unbounded revolute, nq = 2: (cos, sin)) is a revolute joint of its angle; every
     joint reads the user's q (nv,) at its ``idx_v``."""
     parents, placements, axes, revolute, q_index = [], [], [], [], []
+    at_rest = model.createData()  # the motion subspaces of unaligned joints (Pinocchio exposes no axis for some)
+    pin.forwardKinematics(model, at_rest, pin.neutral(model))
     for j in range(1, model.njoints):
         joint = model.joints[j]
         kind = joint.shortname()
@@ -74,9 +76,14 @@ def chain_from_pinocchio(model: pin.Model, body_frames: list[int]) -> Chain:
             "JointModelPrismaticUnaligned",
             "JointModelRevoluteUnboundedUnaligned",
         ):
-            axis, is_rev = tuple(joint.extract().axis), kind.startswith("JointModelR")
+            is_rev = kind.startswith("JointModelR")
+            S = np.array(at_rest.joints[j].S, dtype=float).ravel()  # (linear, angular) of the unit joint velocity
+            axis = tuple(S[3:] if is_rev else S[:3])
         else:
             raise RobotError(f"joint '{model.names[j]}' has unsupported type {kind}")
+        if not 0.999 < np.linalg.norm(axis) < 1.001:
+            axis_given = [round(float(a), 6) for a in axis]
+            raise RobotError(f"joint '{model.names[j]}' has axis {axis_given}: a joint needs a non-zero axis")
         parents.append(model.parents[j] - 1)
         placements.append(model.jointPlacements[j].homogeneous)
         axes.append(axis)
