@@ -93,6 +93,9 @@ def test_a_robot_without_a_table_warns_once_and_names_its_sources(tmp_path):
     np.testing.assert_allclose(first.acceleration, 1.0)
     np.testing.assert_allclose(first.jerk, 100.0 / 3.14)
     assert given.sources == {"velocity": "urdf", "acceleration": "given", "jerk": "given"}
+    half = joint_limits(robot, acceleration=[2.0, 0.5])  # the rule's jerk from the acceleration given
+    np.testing.assert_allclose(half.jerk, [2.0 * 100 / 3.14, 0.5 * 100 / 3.14])
+    assert half.sources["acceleration"] == "given" and half.sources["jerk"] == limits.JERK_RULE
     with pytest.raises(planner.InputError, match="jerk"):
         joint_limits(robot, jerk=[1.0, -2.0])
 

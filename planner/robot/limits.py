@@ -20,9 +20,9 @@ warning (``DefaultLimitsWarning``, once per robot); ``PlanResult.info["limits"]`
 - acceleration a_j = min(v_j / 1.0 s, 3.14): full speed from rest in no less than one second, the ratio of the
   least agile tabled arms (UR5, xArm7: 3.14 rad/s^2 for 3.14-3.2 rad/s; the Panda needs 0.13-0.29 s), and
   never more than the smallest tabled acceleration (3.14 rad/s^2).
-- jerk jk_j = min(a_j x 31.8 /s, 100): the acceleration built up in no less than 1/31.8 s, again the least agile
-  tabled ratio (UR5 and xArm7: 100 / 3.14; the Panda's is 500 /s), never more than the smallest tabled jerk
-  (100 rad/s^3).
+- jerk jk_j = min(a_j x 31.8 /s, 100), a_j the acceleration in force (given or the rule's): the acceleration
+  built up in no less than 1/31.8 s, again the least agile tabled ratio (UR5 and xArm7: 100 / 3.14; the Panda's
+  is 500 /s), never more than the smallest tabled jerk (100 rad/s^3).
 
 So the rule gives back the UR5's and the xArm7's table from their own URDF velocities, and less than the Panda's
 table from the Panda's: on the three arms whose limits are known it is never above them (tested). A user with
@@ -115,7 +115,8 @@ def _names(names: list[str], mask: np.ndarray) -> str:
 
 
 def rule_limits(velocity: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(acceleration, jerk) (n,) of the rule from the velocities (n,) (after ``urdf_velocity``)."""
+    """(acceleration, jerk) (n,) of the rule from the velocities (n,) (after ``urdf_velocity``); a given acceleration
+    replaces the rule's in the jerk line (``joint_limits``)."""
     acceleration = np.minimum(np.asarray(velocity, float) / RISE_TIME_S, ACCELERATION_CAP)
     return acceleration, np.minimum(acceleration * JERK_PER_ACCELERATION, JERK_CAP)
 
@@ -167,6 +168,8 @@ def joint_limits(robot, acceleration=None, jerk=None) -> JointLimits:
     for name in ("acceleration", "jerk"):
         if given[name] is None:
             values[name], sources[name] = defaults[name], rules[name]
+            if name == "jerk" and entry is None:  # the rule's jerk follows the acceleration in force, given or not
+                values[name] = np.minimum(values["acceleration"] * JERK_PER_ACCELERATION, JERK_CAP)
             continue
         try:
             value = np.asarray(given[name], dtype=float)
