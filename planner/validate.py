@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import numbers
+import os
+from pathlib import Path
 
 import numpy as np
 
-from .errors import InputError
+from .errors import InputError, ProblemError
 
 WORKSPACE_BOUND_M = 1e3  # m from the robot base: no real point lies farther (sensor sentinels such as FLT_MAX do)
 
@@ -158,3 +160,22 @@ def positive(value, name: str, unit: str = "") -> float:
     if not (isinstance(value, (int, float)) and np.isfinite(value) and value > 0):
         raise InputError(f"{name} must be a finite number > 0{' ' + unit if unit else ''}; got {value!r}")
     return float(value)
+
+
+def as_path(value, what: str) -> Path:
+    """``value`` (a str or an ``os.PathLike``) as a Path; an ``InputError`` naming ``what`` otherwise."""
+    if not isinstance(value, (str, os.PathLike)):
+        raise InputError(f"{what} must be a path (str or os.PathLike); got {type(value).__name__} {_short(value)}")
+    try:
+        return Path(value)
+    except TypeError as exc:  # a PathLike whose __fspath__ returns bytes
+        raise InputError(f"{what} must be a path (str or os.PathLike); got {_short(value)}: {exc}") from exc
+
+
+def is_file(path: Path, what: str) -> bool:
+    """``path.is_file()``, with a name the system refuses (too long, say) a ``ProblemError`` naming it."""
+    try:
+        return path.is_file()
+    except OSError as exc:
+        text = str(path) if len(str(path)) <= 120 else str(path)[:117] + "..."
+        raise ProblemError(f"{what} '{text}' cannot be opened: {exc.strerror or exc}") from exc

@@ -251,6 +251,10 @@ def as_constraints(value) -> tuple:
     kinds = (Orientation, PositionBox, Custom, Line)
     if value is None:
         return ()
+    if not isinstance(value, (*kinds, list, tuple)):
+        raise InputError(
+            f"constraints must be a planner.constraints object, a list of them or None; got {type(value).__name__}"
+        )
     items = (value,) if isinstance(value, kinds) else tuple(value)
     bad = [type(c).__name__ for c in items if not isinstance(c, kinds)]
     if bad:

@@ -17,7 +17,7 @@ import numpy as np
 
 from ..errors import InputError, ProblemError
 from ..files import atomic_open
-from ..validate import WORKSPACE_BOUND_M, beyond_workspace
+from ..validate import WORKSPACE_BOUND_M, as_path, beyond_workspace, is_file
 
 logger = logging.getLogger(__name__)
 
@@ -56,9 +56,9 @@ def load_cloud_with_stats(path: str | os.PathLike) -> tuple[np.ndarray, dict]:
     Raises ProblemError naming the file for a missing file, an unknown suffix, an unreadable or truncated file, a
     non-numeric array or a shape other than (N, 3).
     """
-    path = Path(path)
+    path = as_path(path, "point-cloud file")
     suffix = _suffix(path)
-    if not path.is_file():
+    if not is_file(path, "point-cloud file"):
         raise ProblemError(f"point-cloud file '{path}' does not exist or is not a file")
     reader = _READERS[suffix]
     try:
@@ -187,7 +187,7 @@ def save_cloud(points, path: str | os.PathLike) -> None:
     ``points``). Atomic: written to a temporary file in the same folder, then renamed over ``path``; on failure the
     temporary is removed and an existing file is left untouched. Non-finite points are written as they are.
     """
-    path = Path(path)
+    path = as_path(path, "point-cloud file")
     suffix = _suffix(path)
     points = _check_points(points)
     if not path.parent.is_dir():

@@ -214,8 +214,8 @@ _SAFE_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)  # libyaml's: 10x f
 def _read_yaml(path: str | Path) -> dict[str, Any]:
     """The top-level mapping of a YAML file, read with the safe loader (plain data, never objects): libyaml's
     when PyYAML has it (a MotionBenchMaker family's 20 files: 0.5 s in pure Python)."""
-    path = Path(path)
-    if not path.is_file():
+    path = validate.as_path(path, "problem file")
+    if not validate.is_file(path, "problem file"):
         raise ProblemError(f"problem file not found: {path}" + (" (it is a folder)" if path.is_dir() else ""))
     try:
         data = yaml.load(path.read_text(), Loader=_SAFE_LOADER)
@@ -346,7 +346,7 @@ def _density(data: dict, path: Path) -> float | None:
 
 def load_scene(path: str | Path) -> Scene:
     """The obstacles of one of our problem files, or of a MoveIt PlanningScene file (it has a ``world`` key)."""
-    path = Path(path)
+    path = validate.as_path(path, "problem file")
     data = _read_yaml(path)
     if "world" in data:
         return _parse_mbm_scene(data, path)
@@ -359,7 +359,7 @@ def load_problems(path: str | Path, robot: Robot | None = None) -> list[Problem]
 
     ``robot``: the Robot to check joint vectors against (default: the one the file names, loaded once).
     """
-    path = Path(path)
+    path = validate.as_path(path, "problem file")
     data = _read_yaml(path)
     _check_keys(data, _FILE_KEYS, str(path))
     robot_name = _get(data, "robot", str(path), str) if "robot" in data else "panda"
