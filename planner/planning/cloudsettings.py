@@ -31,7 +31,7 @@ class CloudSettings:
     scene_density: float = 1500.0  # points per m^2 the learned rows sample from a scene's primitives
     self_filter: bool = True  # remove the cloud points on the robot at the start (a camera sees the arm too)
     self_filter_padding: float = 0.02  # m around the robot's bodies that the self filter removes
-    surface: SurfaceSettings | None = field(default_factory=SurfaceSettings)  # the surface certificate; None: points
+    surface: SurfaceSettings | None = field(default_factory=SurfaceSettings)  # surface certificate; None: points alone
 
     def __post_init__(self):
         if self.radius is not None and not _is_length(self.radius, 0.0):
