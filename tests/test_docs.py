@@ -105,7 +105,7 @@ def _attributes(cls) -> set[str]:
 
 
 def test_docs_name_only_attributes_that_exist():
-    """`PlanOptions.cloud_radius`, `Robot.pin_q`, `TrajOptSettings(barrier=...)` and the like, in the README and every
+    """`CloudSettings.radius`, `Robot.pin_q`, `TrajOptSettings(barrier=...)` and the like, in the README and every
     page (prose and code), name attributes of the public class they name: a renamed field fails here, not in a
     reader's hands."""
     classes = {name: getattr(planner, name) for name in planner.__all__ if isinstance(getattr(planner, name), type)}
