@@ -17,6 +17,7 @@ least rho away (L the segment's motion bound).
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -28,6 +29,7 @@ from ..world.collision import SceneCollision
 from ..world.obstacle import Obstacle
 from ..world.surface import Surface, SurfaceSettings, cloud_surface, drop_crossing, edge_for_radius, near_path
 
+SURFACES_KEPT = 4  # surfaces kept per checker, one per pair of path ends (a solve has one; a pick and place a few)
 SURFACE_SAMPLES = 30_000  # the near-path points the surface is triangulated on (more: one per cell, ``cloud_surface``)
 CLOSE_ENDPOINT = 0.001  # m beyond r and the curve margin: an endpoint this close is relaxed (``_cloud_ramp``)
 
@@ -51,6 +53,7 @@ class Verification:
     cloud_radius: float = 0.0  # m, r of the certificate (rho along the path, relaxed near close endpoints)
     surface_edge: float = 0.0  # m, h of the surface certificate's triangles (0: the points alone were certified)
     surface_faces: int = 0  # triangles of the sensed surface near the path the certificate checked
+    surface_span: float = 0.0  # the share of the path (in segment units) the surface pass had to look at
     surface_failure: bool = False  # the points certified the path, the sensed surface did not
     surface_patches: list[np.ndarray] = field(default_factory=list)  # samples of the triangles near each surface
     # failure (corners, edge midpoints, centroids), for the repair's rows: a closed hole has no cloud points to show
@@ -88,9 +91,14 @@ class PathChecker:
         if self.cloud is not None and cloud_collision is None:
             self.cloud_collision = CloudCollision(robot, self.cloud, cutoff=self.cloud_radius + 0.04, tree=cloud_tree)
         self.surface = surface if self.cloud is not None else None
+        self._surfaces: dict[bytes, tuple] = {}  # (ends) -> (near point indices, surface, its checker): the last few
+        self._surface_lock = threading.Lock()
         self.surface_edge = 0.0  # m, h of the surface certificate (0: the point certificate alone)
         if self.surface is not None:
             self.surface_edge = surface.edge if surface.edge is not None else edge_for_radius(self.cloud_radius)
+            # the point pass tries margins past twice the triangles' reach, h / sqrt 3 (every point of a triangle with
+            # edges <= h lies within it of a corner): where it finds them, no triangle can be near the robot
+            self.cloud_step = max(self.cloud_step, 2.2 * self.surface_edge / np.sqrt(3.0))
 
     def clearance(self, q: np.ndarray) -> float:
         """Certified signed clearance (m) at q: exact within 2 cm of contact, a lower bound beyond; inf when
@@ -133,11 +141,13 @@ class PathChecker:
         certify_below: float = 1e-4,
         every_failure: bool = False,
         margin: float = 0.0,
+        ends: list[float] | None = None,
     ) -> Verification:
         """Certify the piecewise-linear joint path (M, n); stops at the first uncertifiable point, or with
         ``every_failure`` goes on to the next segment and lists every failing position (for the repair).
         ``margin`` (m): every clearance must exceed it too, so that any curve whose body points stay within
-        ``margin`` of the polyline's is certified as well (``planner.planning.timing``)."""
+        ``margin`` of the polyline's is certified as well (``planner.planning.timing``). ``ends``: upper bounds on
+        the endpoints' cloud clearances (the surface pass keeps the point pass's requirement or less)."""
         robot = self.robot
         path = np.asarray(path, dtype=float)
         out = Verification(True, np.inf, 0, 0, cloud_radius=self.cloud_radius)
@@ -145,17 +155,19 @@ class PathChecker:
             if np.any(q < robot.limit_lower - 1e-9) or np.any(q > robot.limit_upper + 1e-9):
                 return _fail(out, f"waypoint {i} leaves the joint limits", max(i - 1, 0))
         arc = np.linalg.norm(np.diff(path, axis=0), axis=1)
-        ramp = self._cloud_ramp(path, arc, out, certify_below, margin)
+        ramp = self._cloud_ramp(path, arc, out, certify_below, margin, ends)
         if ramp is None:
             return _fail(out, "the path starts with a cloud point inside the robot", 0, 0.0)
-        carry: dict = {}  # the last point certified: the next segment starts there (a polyline of many vertices)
+        carry: dict = {"queries": []}  # the last point certified: the next segment starts there; the cloud queries
         for seg, (qa, qb) in enumerate(zip(path[:-1], path[1:])):
             failure = self._self_segment(out, seg, qa, qb, certify_below, carry) if self.check_self else None
             if failure is None:
                 failure = self._segment(out, seg, qa, qb, certify_below, ramp, margin, carry)
             if failure is not None:
                 _fail(out, *failure)
+                queries = carry["queries"]
                 carry.clear()  # the failing segment certified nothing for the next one to build on
+                carry["queries"] = queries
                 if not every_failure:
                     return out
         if len(path) == 1:
@@ -166,34 +178,69 @@ class PathChecker:
             out.min_clearance = min(out.min_clearance, self.scene.clearance(path[-1]) - margin)
             out.checks += 1
         if out.ok and self.surface_edge > 0 and len(path) > 1:
-            self._surface_verify(path, out, certify_below, every_failure, margin)
+            self._surface_verify(path, out, certify_below, every_failure, margin, carry["queries"], ramp.ends)
         return out
 
-    def _surface_verify(self, path: np.ndarray, out: Verification, certify_below: float, every_failure, margin):
+    def _surface_judge(self, path: np.ndarray, pieces: list[np.ndarray], margin: float, certify_below: float):
+        """(the estimated surface near the path, a checker of its triangles or None when there are none): built from
+        the cloud points near the path, less the triangles the robot meets at its ends, and kept for later paths
+        between the same ends whose points it already holds (a solve checks several: polyline, curve, repairs)."""
+        h, r = self.surface_edge, self.cloud_radius
+        reach = r + margin + self.cloud_step + h  # a triangle within r + margin + step: corners within + h
+        tree = self.cloud_collision.tree
+        near = near_path(self.robot, pieces, self.cloud, tree, reach, 0.5 * h, self.lever)
+        key = path[0].tobytes() + path[-1].tobytes()
+        with self._surface_lock:
+            kept = self._surfaces.get(key)
+            if kept is not None and np.isin(near, kept[0], assume_unique=True).all():
+                return kept[1], kept[2]
+            if kept is not None:  # grow it: the next path of this solve is likely near both
+                near = np.union1d(near, kept[0])
+        settings = self.surface
+        surface = cloud_surface(
+            self.cloud[near],
+            h,
+            radius=r,
+            k=settings.neighbours,
+            max_tilt=np.radians(settings.max_tilt),
+            limit=SURFACE_SAMPLES,
+        )
+        surface = drop_crossing(surface, self.robot, (path[0], path[-1]), margin=2.0 * certify_below)
+        judge = None
+        if len(surface):
+            used = np.unique(surface.faces)  # the triangles' corners: the points were certified by the first pass
+            corners = Surface(surface.vertices[used], np.searchsorted(used, surface.faces), surface.edge)
+            collision = CloudCollision(
+                self.robot, corners.vertices, cutoff=r + 0.04, surface=corners, points_in_tree=False
+            )
+            judge = PathChecker(
+                self.robot, None, corners.vertices, cloud_radius=r, ramp=self.ramp, cloud_collision=collision
+            )
+            judge.check_self = False  # the first pass certified the self pairs
+        with self._surface_lock:
+            self._surfaces[key] = (near, surface, judge)
+            while len(self._surfaces) > SURFACES_KEPT:
+                self._surfaces.pop(next(iter(self._surfaces)))
+        return surface, judge
+
+    def _surface_verify(
+        self, path: np.ndarray, out: Verification, certify_below: float, every_failure, margin, queries, ends
+    ):
         """The surface certificate of a path the points certified: the same advancement, rho and ramp against the
         cloud points near the path and the triangles of their estimated surface (``planner.world.surface``), less
         the triangles the robot crosses at the path's ends. A failure fails ``out``, named as the surface's."""
-        h, r = self.surface_edge, self.cloud_radius
-        settings = self.surface
-        reach = r + margin + self.cloud_step + h  # a triangle within r + margin + step: corners within + h
-        near = near_path(self.robot, path, self.cloud, self.cloud_collision.tree, reach, 0.5 * h, self.lever)
-        local = self.cloud[near]
-        surface = cloud_surface(
-            local, h, radius=r, k=settings.neighbours, max_tilt=np.radians(settings.max_tilt), limit=SURFACE_SAMPLES
-        )
-        surface = drop_crossing(surface, self.robot, (path[0], path[-1]), margin=2.0 * certify_below)
-        out.surface_faces, out.surface_edge = len(surface), surface.edge
-        if not len(surface):
+        h = self.surface_edge
+        out.surface_edge = h
+        spans = close_spans(queries, len(path) - 1, h / np.sqrt(3.0) + certify_below)
+        if not spans:  # the point pass showed every point h / sqrt 3 past its requirement: no triangle is nearer
             return
-        used = np.unique(surface.faces)  # the triangles' corners: the points were certified by the first pass
-        corners = Surface(surface.vertices, np.searchsorted(used, surface.faces), surface.edge)
-        corners = Surface(surface.vertices[used], corners.faces, surface.edge)
-        collision = CloudCollision(self.robot, corners.vertices, cutoff=r + 0.04, surface=corners, points_in_tree=False)
-        judge = PathChecker(
-            self.robot, None, corners.vertices, cloud_radius=r, ramp=self.ramp, cloud_collision=collision
-        )
-        judge.check_self = False  # the first pass certified the self pairs
-        check = judge.verify(path, certify_below=certify_below, every_failure=every_failure, margin=margin)
+        out.surface_span = float(sum(b - a for _, a, b in spans) / (len(path) - 1))
+        pieces = [np.array([q(path, seg, a), q(path, seg, b)]) for seg, a, b in spans]
+        surface, judge = self._surface_judge(path, pieces, margin, certify_below)
+        out.surface_faces, out.surface_edge = len(surface), surface.edge
+        if judge is None:
+            return
+        check = judge.verify(path, certify_below=certify_below, every_failure=every_failure, margin=margin, ends=ends)
         out.checks += check.checks
         out.cloud_clearance = min(out.cloud_clearance, check.cloud_clearance)
         out.min_clearance = min(out.min_clearance, check.min_clearance)
@@ -236,14 +283,22 @@ class PathChecker:
             s = min(1.0, s + d / L)
 
     def _cloud_ramp(
-        self, path: np.ndarray, arc: np.ndarray, out: Verification, certify_below: float, margin: float = 0.0
+        self,
+        path: np.ndarray,
+        arc: np.ndarray,
+        out: Verification,
+        certify_below: float,
+        margin: float = 0.0,
+        cap: list[float] | None = None,
     ):
         """rho(seg, s): the clearance the cloud must keep at s on segment seg; None when the path starts with
         a cloud point inside the robot (advancement needs a start free of them, it tracks surfaces only)."""
         r = self.cloud_radius
         if self.cloud_collision is None:
-            return lambda seg, s: 0.0
+            return _Ramp(lambda seg, s: 0.0, [])
         ends = [self.cloud_collision.signed_clearance(path[0]), self.cloud_collision.signed_clearance(path[-1])]
+        if cap is not None:
+            ends = [min(e, c) for e, c in zip(ends, cap)]
         out.checks += 2
         close = r + margin + CLOSE_ENDPOINT
         if self.cloud_collision.surface_faces:  # the triangles count too (unsigned: the points gave the sign)
@@ -263,7 +318,7 @@ class PathChecker:
             b = before[seg] + s * arc[seg] if len(arc) else 0.0
             return min(r, rho0[0] + self.ramp * b, rho0[1] + self.ramp * (total - b))
 
-        return rho
+        return _Ramp(rho, ends)
 
     def _segment(
         self,
@@ -327,6 +382,8 @@ class PathChecker:
                 out.min_clearance = min(out.min_clearance, rho_here + margin)
                 certified_cloud = need + margin
                 growth = self.ramp * float(np.linalg.norm(dq)) if rho_here < self.cloud_radius else 0.0  # rho <= r
+                # no point within need + margin at s: the surface pass needs only where margin falls short of h / sqrt 3
+                carry["queries"].append((seg, s, margin, L + self.ramp * float(np.linalg.norm(dq))))
                 step = min(step, margin / (L + growth) if L > 0 else np.inf)
             if L > 0.0 and s < 1.0:  # the rest of the segment inside what q certified: carry it, check no more
                 rest = 1.0 - s  # body motion to its end <= L rest; clearance is 1-Lipschitz in body motion
@@ -345,6 +402,45 @@ class PathChecker:
             if cloud is not None and checks > self.max_checks:
                 return f"clearance too close to the certificate to finish segment {seg} (at s={s:.3f})", seg, seg + s
             s = min(1.0, s + step)
+
+
+def q(path: np.ndarray, seg: int, s: float) -> np.ndarray:
+    """The configuration at s on segment seg of the polyline."""
+    return path[seg] + s * (path[seg + 1] - path[seg])
+
+
+@dataclass
+class _Ramp:
+    """rho(seg, s) of a path, and the endpoints' cloud clearances it was built from."""
+
+    rho: object
+    ends: list[float]
+
+    def __call__(self, seg: int, s: float) -> float:
+        return self.rho(seg, s)
+
+
+def close_spans(queries: list[tuple], segments: int, reach: float) -> list[tuple[int, float, float]]:
+    """(segment, s0, s1): where the point pass's cloud queries do not show every cloud point at least ``reach`` (m)
+    beyond its requirement. A query at s with margin m (no point within need + m) and bound K (m of body motion and
+    of requirement growth per unit s) shows it over |s' - s| <= (m - reach) / K; everywhere else is close."""
+    far: dict[int, list[tuple[float, float]]] = {}
+    for seg, s, m, K in queries:
+        if m > reach:
+            half = (m - reach) / K if K > 0 else np.inf
+            far.setdefault(seg, []).append((s - half, s + half))
+    spans = []
+    for seg in range(segments):
+        start = 0.0
+        for a, b in sorted(far.get(seg, [])):
+            if a > start:
+                spans.append((seg, start, min(a, 1.0)))
+            start = max(start, b)
+            if start >= 1.0:
+                break
+        if start < 1.0:
+            spans.append((seg, start, 1.0))
+    return [(seg, a, b) for seg, a, b in spans if b > a]
 
 
 def _patches(surface: Surface, witnesses: list[np.ndarray], radius: float = 0.03) -> list[np.ndarray]:

@@ -319,22 +319,23 @@ class SurfaceSettings:
             raise InputError(f"SurfaceSettings.max_tilt must be in (0, 90] degrees; got {self.max_tilt}")
 
 
-def near_path(
-    robot: Robot, path: np.ndarray, cloud: np.ndarray, tree: cKDTree, within: float, step: float, lever
-) -> np.ndarray:
-    """(M,) indices of the cloud points that come within ``within`` (m) of the robot somewhere along the polyline
-    ``path`` (and some more): each body's bounding sphere plus ``within + step``, at the places along the path where
-    its centre has moved ``step`` (m) since the last (``lever``: the robot's lever arms bound the motion between the
-    configurations the centres are taken at, at most ``step`` apart)."""
-    path = np.asarray(path, dtype=float)
-    Q = [path[:1]]
-    for qa, qb in zip(path[:-1], path[1:]):
-        steps = max(1, int(np.ceil(float(np.abs(qb - qa) @ lever) / step)))
-        Q.append(qa + (np.arange(1, steps + 1) / steps)[:, None] * (qb - qa))
+def near_path(robot: Robot, pieces, cloud: np.ndarray, tree: cKDTree, within: float, step: float, lever) -> np.ndarray:
+    """(M,) indices of the cloud points that come within ``within`` (m) of the robot somewhere along the polylines
+    ``pieces`` (each (K, n)), and some more: each body's bounding sphere plus ``within + 2 step``, at the places
+    where its centre has moved ``step`` (m) since the last kept (``lever``: the robot's lever arms, which bound the
+    motion between the configurations the centres are taken at, at most ``step`` apart). One batched FK, one ball
+    query."""
+    Q = []
+    for piece in pieces:
+        piece = np.asarray(piece, dtype=float)
+        Q.append(piece[:1])
+        for qa, qb in zip(piece[:-1], piece[1:]):
+            steps = max(1, int(np.ceil(float(np.abs(qb - qa) @ lever) / step)))
+            Q.append(qa + (np.arange(1, steps + 1) / steps)[:, None] * (qb - qa))
     T, _, _ = robot.batch_kinematics(np.vstack(Q))  # (B, K, 4, 4)
-    spheres = [b.bounding_sphere for b in robot.bodies_info]
     centres, radii = [], []
-    for k, (c, r) in enumerate(spheres):
+    for k, body in enumerate(robot.bodies_info):
+        c, r = body.bounding_sphere
         C = T[:, k, :3, :3] @ np.asarray(c, dtype=float) + T[:, k, :3, 3]  # (B, 3)
         last = C[0]
         kept = [last]
@@ -343,6 +344,6 @@ def near_path(
                 kept.append(x)
                 last = x
         centres.extend(kept)
-        radii.extend([r + within + 2.0 * step] * len(kept))  # step: the motion between samples, and to the next kept
+        radii.extend([r + within + 2.0 * step] * len(kept))  # step: the motion between samples, and to the last kept
     found = tree.query_ball_point(np.array(centres), np.array(radii))
     return np.unique(np.concatenate([np.asarray(f, dtype=np.int64) for f in found]))
