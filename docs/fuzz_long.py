@@ -17,6 +17,8 @@ import time
 import traceback
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -51,7 +53,7 @@ def run(minutes: float, scale: float) -> dict:
                 break
             try:
                 fn()
-            except Exception as exc:  # an escape hypothesis found and shrank: record it, go on
+            except (Exception, pytest.fail.Exception) as exc:  # an escape hypothesis found and shrank: go on
                 entry = {
                     "test": name,
                     "round": rounds,

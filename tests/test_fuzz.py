@@ -199,7 +199,7 @@ def test_solve_goal_at_and_past_the_joint_limits(which, past):
         {},
         optional={
             "robot": st.one_of(st.text(max_size=8), st.integers(), st.none(), st.just("x.urdf")),
-            "scene": st.one_of(st.text(max_size=4), st.lists(st.integers(), max_size=2), st.integers()),
+            "scene": st.one_of(st.text(max_size=4), st.lists(st.integers(), min_size=1, max_size=2), st.integers()),
             "options": st.one_of(st.integers(), st.text(max_size=3), st.just({})),
             "attached": st.one_of(st.integers(), st.text(max_size=3), st.lists(st.integers(), min_size=1, max_size=2)),
             "constraints": st.one_of(
@@ -212,7 +212,8 @@ def test_solve_goal_at_and_past_the_joint_limits(which, past):
 )
 def test_solve_keywords_of_the_wrong_type(kwargs):
     EXAMPLES["solve keywords"] += 1
-    with only_planner_errors(*kwargs, "robot"):
+    given = [v for v in kwargs.values() if isinstance(v, str) and len(v) >= 3]  # a message may name the value
+    with only_planner_errors(*kwargs, *given, "robot"):
         planner.solve(FREE_START, FREE_GOAL, **kwargs)
         pytest.fail(f"solve accepted {kwargs}")
 

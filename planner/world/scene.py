@@ -51,7 +51,8 @@ if TYPE_CHECKING:
     from ..robot.arm import Robot
 
 DEFAULT_DENSITY = 2000.0  # points per m^2 of obstacle surface
-SAMPLES_KEPT = 4  # clouds a Scene keeps by arguments: solve asks for one, each new seed would add one for good
+SAMPLES_KEPT = 1  # clouds a Scene keeps: the last one asked for (solve asks for the same one on every call; a
+# caller's new seeds replace it, where keeping each grew a long run by 0.5 MB per cloud: docs/soak.md)
 SIZE_FIELDS = {
     "box": (3, "[x, y, z] (full side lengths)"),
     "sphere": (1, "[radius]"),
