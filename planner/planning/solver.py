@@ -220,7 +220,8 @@ def _endpoint_failure(
         if bad.size:
             j = int(bad[0])
             limits = f"[{robot.lower[j]:.4f}, {robot.upper[j]:.4f}]"
-            return f"invalid_{name}", f"{name}[{j}] = {q[j]:.4f} is outside the joint limits {limits}"
+            past = max(robot.limit_lower[j] - q[j], q[j] - robot.limit_upper[j])  # rad or m: 1e-12 shows as 0.0000
+            return f"invalid_{name}", f"{name}[{j}] = {q[j]:.4f} is outside the joint limits {limits} by {past:.3g}"
         if robot.in_self_collision(q):
             pair = f": {touching_pair(robot, q, checker)}" if robot.held_count else ""
             return f"invalid_{name}", f"{name} is in self-collision{pair} (exact check)"
