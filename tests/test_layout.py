@@ -139,10 +139,7 @@ def test_the_cycle_finder_finds_a_cycle():
 
 
 # private names imported across modules, to be made public (issue 34, item 4); a new one fails the test
-KNOWN_PRIVATE_IMPORTS = {
-    "planning/cartesian.py imports planner.planning.solver._endpoint_failure",
-    "planning/cartesian.py imports planner.planning.solver._prepare_cloud",
-}
+KNOWN_PRIVATE_IMPORTS: set[str] = set()
 
 
 def _private_imports(path: Path) -> list[str]:

@@ -236,7 +236,7 @@ def judged_world(arm, attached: tuple, constraints: tuple, scene, pointcloud, st
     """(the exact checker of the arm holding ``attached`` among the scene and the prepared cloud, the info dict
     begun, the endpoints' (status, message) failure or None): what both straight-move entry points start from."""
     from ..world.scene import as_scene
-    from .solver import _endpoint_failure, _prepare_cloud, holding
+    from .solver import endpoint_failure, holding, prepare_cloud
 
     scene = as_scene(scene)
     rob = holding(arm, attached)
@@ -245,10 +245,10 @@ def judged_world(arm, attached: tuple, constraints: tuple, scene, pointcloud, st
         info["attached"] = [a.describe(arm) for a in attached]
     if constraints:
         info["constraints"] = [c.describe() for c in constraints]
-    cloud, radius, _, tree = _prepare_cloud(rob, validate.cloud(pointcloud, "pointcloud"), start, options, info)
+    cloud, radius, _, tree = prepare_cloud(rob, validate.cloud(pointcloud, "pointcloud"), start, options, info)
     obstacles = scene.obstacles if scene is not None else None
     checker = PathChecker(rob, obstacles, cloud, cloud_radius=radius, cloud_tree=tree, surface=options.cloud.surface)
-    return checker, info, _endpoint_failure(rob, checker, start, goal, radius, info, constraints)
+    return checker, info, endpoint_failure(rob, checker, start, goal, radius, info, constraints)
 
 
 def solve_cartesian(

@@ -178,7 +178,7 @@ def _solve_joint(
     goal = rob.unwrap_goal(start, validate.configuration(goal, rob.n, "goal"))  # continuous joints: the short way
     cloud = validate.cloud(pointcloud, "pointcloud")
     info: dict = {"seeds": 0, "solves": 0, "iterations": 0, "exact_checks": 0}
-    cloud, radius, learned_cloud, tree = _prepare_cloud(rob, cloud, start, options, info)
+    cloud, radius, learned_cloud, tree = prepare_cloud(rob, cloud, start, options, info)
     if scene is not None and len(scene.obstacles):
         samples = scene.pointcloud(options.cloud.scene_density, seed=options.seed.seed, method="grid")
         learned_cloud = np.vstack([learned_cloud, samples])
@@ -191,7 +191,7 @@ def _solve_joint(
         info["attached"] = [a.describe(model.robot) for a in task.attached]
     if task.constraints:
         info["constraints"] = [c.describe() for c in task.constraints]
-    failure = _endpoint_failure(rob, checker, start, goal, radius, info, task.constraints)
+    failure = endpoint_failure(rob, checker, start, goal, radius, info, task.constraints)
     return attempts.fail(*failure) if failure else attempts.run()
 
 
@@ -205,7 +205,7 @@ def cloud_ipopt(options: PlanOptions, radius: float) -> dict:
     return {"max_iter": max_iter, "barrier": options.trajopt.barrier if dense else "adaptive"}
 
 
-def _endpoint_failure(
+def endpoint_failure(
     robot, checker: PathChecker, start, goal, radius: float, info: dict, constraints: tuple = ()
 ) -> tuple[str, str] | None:
     """(status, message) when start or goal is outside the limits, in self-collision, touching an obstacle or
@@ -555,7 +555,7 @@ class _Attempts:
         return _success(self.robot, q, check, self.timings, self.t_start, self.info, trajectory, cost)
 
 
-def _prepare_cloud(robot, cloud: np.ndarray, start: np.ndarray, options: PlanOptions, info: dict):
+def prepare_cloud(robot, cloud: np.ndarray, start: np.ndarray, options: PlanOptions, info: dict):
     """(cloud the exact check judges, its radius r, cloud the learned rows see, a k-d tree over the first):
     the self filter at the start, r given or estimated, voxel means for the rows. Counts go into ``info``."""
     if len(cloud) == 0:
