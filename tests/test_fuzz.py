@@ -345,6 +345,7 @@ URDF_VALUES = st.sampled_from(
 @st.composite
 def mangled_urdf(draw) -> str:
     """The small robot's URDF with elements removed or duplicated, attributes set to odd values, or cut short."""
+    import copy
     import xml.etree.ElementTree as ET
 
     root = ET.fromstring(ROBOT_URDF)
@@ -359,7 +360,7 @@ def mangled_urdf(draw) -> str:
             key = draw(st.sampled_from(sorted(element.attrib)))
             element.set(key, draw(URDF_VALUES))
         elif how == "duplicate" and parent is not None:
-            parent.append(ET.fromstring(ET.tostring(element)))
+            parent.append(copy.deepcopy(element))
         elif how == "rename":
             element.tag = draw(st.sampled_from(["link", "joint", "robot", "geometry", "mesh", "limit", "x"]))
     text = ET.tostring(root, encoding="unicode")
