@@ -28,6 +28,7 @@ from .world.cloudio import load_cloud, save_cloud
 from .world.depth import cloud_from_depth, fuse_clouds
 from .world.obstacle import Obstacle
 from .world.scene import Problem, Scene, load_mbm_problem, load_problems, load_scene
+from .world.surface import SurfaceSettings
 
 # public names whose modules import torch (training) or matplotlib (rendering): loaded on first use, so that
 # ``import planner`` and planning stay free of both
@@ -92,6 +93,7 @@ __all__ = [
     "SdfDataSettings",
     "SdfTrainSettings",
     "SeedSettings",
+    "SurfaceSettings",
     "TrajOptSettings",
     "TrajectoryOptimiser",
     "attach_from_scene",

@@ -601,3 +601,16 @@ def test_cli_with_random_arguments(data):
             assert not written, f"{argv}: exit {code} but wrote {written}\n{text}"
         if code == 1 and outputs and "plan" in argv and "--bag" not in argv:
             assert outputs[0] not in written, f"{argv}: the plan failed but wrote {outputs[0]}\n{text}"
+
+
+def test_cli_plan_with_a_corrupted_bag_is_an_input_error(tmp_path):
+    """Found by docs/fuzz_long.py: a bag rosbags cannot open was exit 70 (AnyReaderError), not an input error."""
+    from planner.tools.cli import main
+
+    _cli_files(str(tmp_path))
+    argv = ["plan", str(tmp_path / "ok.yaml"), "--out", str(tmp_path / "out.json"), "--bag", str(tmp_path / "bad.bag")]
+    stderr = io.StringIO()
+    with contextlib.redirect_stderr(stderr), contextlib.redirect_stdout(io.StringIO()):
+        code = main([*argv, "--cloud-topic", "/points", "--base-frame", "base"])
+    assert code == 2, stderr.getvalue()
+    assert "bad.bag" in stderr.getvalue() and not (tmp_path / "out.json").exists()

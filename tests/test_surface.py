@@ -105,7 +105,7 @@ def test_surface_certificate_fails_a_path_through_a_hole_the_point_certificate_p
 
 def test_triangles_through_the_robot_at_an_endpoint_are_dropped():
     robot = shared_model("panda").robot
-    cloud, path, _ = _hole_scene(robot)
+    cloud, _path, _ = _hole_scene(robot)
     surface = cloud_surface(cloud, 0.05)
     kept = drop_crossing(surface, robot, [READY])
     assert 0 < len(kept) < len(surface)

@@ -19,23 +19,8 @@ from .configuration import ArmConfiguration
 from .controller import ControllerSettings, ReactiveController
 from .limits import Constraint, DamperSettings, JointLimitDamper, Limit, damper_constraint
 from .neoss import BodyParts, CloudRadius, LearnedObstacles
+from .selfrows import geometry_bodies
 from .world import Observation
-
-
-def geometry_bodies(robot: Robot) -> np.ndarray:
-    """(G,) index in ``robot.bodies`` of each collision object: its URDF link, or the link it was merged into.
-
-    Links behind a locked joint (the Panda's fingers) belong to their parent link's body, as in
-    ``Robot``'s own grouping; the reduced model loses that tree, so it is read from the full model.
-    """
-    full = robot.full_model
-    index = []
-    for geom in robot.collision_model.geometryObjects:
-        fid = full.getFrameId(robot.model.frames[geom.parentFrame].name)
-        while full.frames[full.frames[fid].parentFrame].name in robot.locked:
-            fid = full.frames[full.frames[fid].parentFrame].parentFrame
-        index.append(robot.bodies.index(full.frames[fid].name))
-    return np.array(index)
 
 
 def bounding_radius(shape: coal.ShapeBase) -> float:

@@ -25,6 +25,22 @@ from .limits import Constraint, DamperSettings, damper_constraint
 from .world import Observation
 
 
+def geometry_bodies(robot: Robot) -> np.ndarray:
+    """(G,) index in ``robot.bodies`` of each collision object: its URDF link, or the link it was merged into.
+
+    Links behind a locked joint (the Panda's fingers) belong to their parent link's body, as in
+    ``Robot``'s own grouping; the reduced model loses that tree, so it is read from the full model.
+    """
+    full = robot.full_model
+    index = []
+    for geom in robot.collision_model.geometryObjects:
+        fid = full.getFrameId(robot.model.frames[geom.parentFrame].name)
+        while full.frames[full.frames[fid].parentFrame].name in robot.locked:
+            fid = full.frames[full.frames[fid].parentFrame].parentFrame
+        index.append(robot.bodies.index(full.frames[fid].name))
+    return np.array(index)
+
+
 class ExactSelfDamper:
     """Damper rows on the convex-hull distances of the robot's self pairs (see the module docstring).
 
@@ -40,8 +56,6 @@ class ExactSelfDamper:
             raise InputError(f"max_rows must be >= 1; got {max_rows}")
         if gate < np.inf and score is None:
             raise InputError("a finite gate needs the SVM score (a SelfPenalty); give score= or gate=inf")
-        from .neo import geometry_bodies  # neo imports neoss, which imports this module
-
         self.robot = robot
         self.settings = settings
         self.max_rows = max_rows

@@ -219,6 +219,7 @@ def cmd_plan(args) -> int:
     from ..planning.cloudsettings import CloudSettings
     from ..planning.solver import PlanOptions
     from ..world.scene import Problem, Scene, load_any, load_mbm_problem, load_mbm_request, pick_index
+    from ..world.surface import SurfaceSettings
 
     # every output path is checked before anything is loaded or planned
     out = _check_output(args.out, "--out", PLAN_SUFFIXES)
@@ -265,7 +266,8 @@ def cmd_plan(args) -> int:
     timing = TimingOptions(
         rate=args.rate, vel_scale=args.vel_scale, acc_scale=args.acc_scale, smooth=not args.stop_at_waypoints
     )
-    cloud_settings = CloudSettings(radius=args.cloud_radius, self_filter=not args.no_self_filter)
+    surface = None if args.certificate == "points" else SurfaceSettings(edge=args.surface_edge)
+    cloud_settings = CloudSettings(radius=args.cloud_radius, self_filter=not args.no_self_filter, surface=surface)
     options = PlanOptions(cloud=cloud_settings, timing=timing)
     robot = args.robot or "panda"  # our problem files name their own robot; --robot given must match it
     if cloud is not None and not args.scene and (args.request or args.start or args.goal):
@@ -694,6 +696,13 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--goal", type=float, nargs="+", help="goal configuration, rad (with --cloud)")
     pl.add_argument("--cloud-radius", type=float, help="m, the cloud certificate's r (default: from the spacing)")
     pl.add_argument("--no-self-filter", action="store_true", help="keep cloud points on the robot at the start")
+    pl.add_argument(
+        "--certificate",
+        choices=("surface", "points"),
+        default="surface",
+        help="a cloud's certificate: the points and their estimated surface (default), or the points alone",
+    )
+    pl.add_argument("--surface-edge", type=float, help="m, the surface's longest triangle edge h (default: 4 r)")
     pl.add_argument("--rate", type=float, default=100.0, help="Hz: the exported trajectory's sampling rate")
     pl.add_argument("--vel-scale", type=float, default=1.0, help="fraction of the velocity limits, (0, 1]")
     pl.add_argument("--acc-scale", type=float, default=1.0, help="fraction of the acceleration limits, (0, 1]")

@@ -11,12 +11,13 @@ folder (MCAP storage by default, or SQLite).
 
 from __future__ import annotations
 
+import contextlib
 from collections import deque
 from pathlib import Path
 
 import numpy as np
 
-from ..errors import InputError
+from ..errors import InputError, ProblemError
 
 # sensor_msgs/PointField datatypes -> NumPy
 _FIELD_TYPES = {1: "i1", 2: "u1", 3: "i2", 4: "u2", 5: "i4", 6: "u4", 7: "f4", 8: "f8"}
@@ -29,13 +30,24 @@ def _typestore():
     return get_typestore(Stores.ROS2_HUMBLE)
 
 
+@contextlib.contextmanager
 def _reader(path: str | Path):
-    from rosbags.highlevel import AnyReader
+    """The open ``AnyReader`` of the bag at ``path``; a file that is no bag (a header rosbags cannot read, a
+    truncated file) is a ``ProblemError`` naming it."""
+    from rosbags.highlevel import AnyReader, AnyReaderError
 
     path = Path(path)
     if not path.exists():
         raise InputError(f"bag not found: {path}")
-    return AnyReader([path], default_typestore=_typestore())
+    try:
+        reader = AnyReader([path], default_typestore=_typestore())
+        reader.open()
+    except AnyReaderError as exc:
+        raise ProblemError(f"bag '{path}' cannot be read: {exc}") from exc
+    try:
+        yield reader
+    finally:
+        reader.close()
 
 
 def _points(msg) -> np.ndarray:
