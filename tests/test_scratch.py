@@ -77,3 +77,22 @@ def test_collision_checkers_are_freed_by_reference_counting(panda, kind):
         return checker
 
     assert _freed_without_the_collector(make)
+
+
+def test_numeric_rows_are_freed_by_reference_counting():
+    """The optimiser's rows and their Jacobian callback: a strong reference back from the Jacobian kept every
+    solve's rows for the collector."""
+    import casadi as ca
+
+    from planner.planning.rows import NumericRows
+
+    sparsity = ca.Sparsity.dense(2, 3)
+
+    def make():
+        rows = NumericRows("r", 3, sparsity, lambda x: (np.array([x.sum(), x[0]]), ca.DM(sparsity, 1.0)))
+        x = ca.MX.sym("x", 3)
+        jac = ca.Function("j", [x], [ca.jacobian(rows(x), x)])
+        assert np.allclose(np.array(jac(np.ones(3))), 1.0)
+        return rows
+
+    assert _freed_without_the_collector(make)

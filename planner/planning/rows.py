@@ -9,6 +9,7 @@ cost 5 ms per evaluation and 16 ms per Jacobian, and 0.2-0.7 s to build per NLP 
 from __future__ import annotations
 
 import itertools
+import weakref
 from collections.abc import Callable
 
 import casadi as ca
@@ -309,7 +310,9 @@ class _Jacobian(ca.Callback):
 
     def __init__(self, name: str, rows: NumericRows):
         ca.Callback.__init__(self)
-        self._rows = rows
+        # weakly: the rows own this callback, and a strong reference back made a cycle that kept every solve's
+        # rows (their points and Jacobians) until the cyclic collector ran; CasADi calls it only while they live
+        self._rows = weakref.proxy(rows)
         self.construct(name, {})
 
     def get_n_in(self) -> int:
