@@ -615,7 +615,8 @@ def test_bench_keeps_scenarios_and_reports_held_out_seeds(panda, sphere_model, t
     ci = out["rows"]["NEO"]["intervals"]["collision_free"]
     assert ci["of"] == 2 and ci["ci95"][0] <= ci["rate"] <= ci["ci95"][1]
     assert set(out["failing"]["spheres"]) == {"NEO", "NEO-SS"}
-    assert len(list((tmp_path / "kept").iterdir())) == 2
+    kept = list((tmp_path / "kept").iterdir())
+    assert len(kept) == 2 and all(p.suffix == ".npz" for p in kept)  # plain arrays: read back without pickle
 
     def fail(*args):
         raise AssertionError("a kept scenario was run again")

@@ -19,10 +19,8 @@ from __future__ import annotations
 import functools
 import json
 import os
-import pickle
-import tempfile
 import threading
-from dataclasses import asdict
+from dataclasses import asdict, fields, is_dataclass
 from enum import Enum
 from pathlib import Path
 
@@ -31,12 +29,13 @@ import torch
 
 from .. import parallel
 from ..errors import InputError
-from ..files import save_figure, write_json
+from ..files import save_figure, save_npz, write_json
 from ..learned.model import CollisionModel, load_model
 from ..reactive.controller import ControllerSettings, ReactiveController, build_servo
 from ..reactive.neo import build_neo
 from ..reactive.neoss import build_neoss
 from ..reactive.sim import (
+    MovingSphere,
     ObservationStream,
     RunResult,
     Scenario,
@@ -273,27 +272,73 @@ def _scenario_task(
     return scenario, exists, runs, free
 
 
+# what a kept scenario may hold: these dataclasses, arrays, Sensing, tuples, lists, dicts and plain scalars. Read
+# back by name from this table, never by a name the file gives (loading a cache never runs code from it)
+_KEPT_TYPES = {cls.__name__: cls for cls in (Scenario, MovingSphere, RunResult)}
+
+
+def _encode(value, arrays: dict):
+    """``value`` as JSON-able data, its arrays moved into ``arrays`` (named a0, a1, ...)."""
+    if isinstance(value, np.ndarray):
+        key = f"a{len(arrays)}"
+        arrays[key] = value
+        return {"array": key}
+    if is_dataclass(value) and type(value).__name__ in _KEPT_TYPES:
+        return {
+            "type": type(value).__name__,
+            "fields": {f.name: _encode(getattr(value, f.name), arrays) for f in fields(value)},
+        }
+    if isinstance(value, Sensing):
+        return {"sensing": value.value}
+    if isinstance(value, tuple | list):
+        return {"tuple" if isinstance(value, tuple) else "list": [_encode(v, arrays) for v in value]}
+    if isinstance(value, dict):
+        return {"dict": [[_encode(k, arrays), _encode(v, arrays)] for k, v in value.items()]}
+    if isinstance(value, np.generic):
+        return value.item()
+    if value is None or isinstance(value, bool | int | float | str):
+        return value
+    raise InputError(f"a kept scenario cannot hold a {type(value).__name__}")
+
+
+def _decode(data, arrays):
+    if not isinstance(data, dict):
+        return data
+    if "array" in data:
+        return arrays[data["array"]]
+    if "type" in data:
+        return _KEPT_TYPES[data["type"]](**{k: _decode(v, arrays) for k, v in data["fields"].items()})
+    if "sensing" in data:
+        return Sensing(data["sensing"])
+    if "tuple" in data or "list" in data:
+        items = [_decode(v, arrays) for v in data.get("tuple", data.get("list"))]
+        return tuple(items) if "tuple" in data else items
+    return {_decode(k, arrays): _decode(v, arrays) for k, v in data["dict"]}
+
+
 def _kept_task(cache: str | None, *args) -> tuple[Scenario, bool, dict, dict]:
-    """``_scenario_task(*args)``, kept in ``cache`` (a folder) and read back from there when it was run before
-    with the same arguments (a long benchmark, stopped, goes on where it was)."""
+    """``_scenario_task(*args)``, kept in ``cache`` (a folder, one ``.npz`` of plain arrays and a JSON layout per
+    scenario) and read back from there when it was run before with the same arguments (a long benchmark,
+    stopped, goes on where it was)."""
     if cache is None:
         return _scenario_task(*args)
     seed, park, model_ref, settings, controller_settings, sensing, free_space = args
     key = repr((model_ref if not isinstance(model_ref, CollisionModel) else "given", settings, controller_settings))
     path = (
         Path(cache) / f"{'parked' if park else 'scenario'}_{seed}_{'-'.join(m.value for m in sensing)}"
-        f"{'_free' if free_space else ''}.pkl"
+        f"{'_free' if free_space else ''}.npz"
     )
     if path.is_file():
-        with open(path, "rb") as f:
-            kept_key, result = pickle.load(f)
-        if kept_key == key:
-            return result
+        with np.load(path, allow_pickle=False) as kept:
+            arrays = {name: kept[name] for name in kept.files}
+        layout = json.loads(str(arrays.pop("layout")))
+        if layout["key"] == key:
+            return _decode(layout["result"], arrays)
     result = _scenario_task(*args)
+    arrays: dict = {}
+    layout = {"key": key, "result": _encode(result, arrays)}
     path.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.NamedTemporaryFile(dir=path.parent, delete=False, suffix=".tmp") as f:
-        pickle.dump((key, result), f)
-    os.replace(f.name, path)
+    save_npz(path, layout=np.array(json.dumps(layout)), **arrays)
     return result
 
 
