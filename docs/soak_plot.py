@@ -1,7 +1,7 @@
 """The soak curve (docs/soak.png) from ``planner bench soak`` JSON: resident memory and its peak against solves,
 with open files and threads below; a second run (``--before``, e.g. before the caches were bounded) dashed.
 
-    .venv/bin/python docs/soak_plot.py out/soak.json --before out/soak_before.json --png docs/soak.png
+    .venv/bin/python docs/soak_plot.py docs/bench_soak.json --before docs/bench_soak_before.json --png docs/soak.png
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ def series(report: dict, key: str) -> tuple[list[int], list[float]]:
 
 def plot(after: dict, before: dict | None, png: str) -> None:
     fig, (mem, counts) = plt.subplots(2, 1, figsize=(8, 6.5), sharex=True, height_ratios=(2, 1))
-    runs = [(after, "-", "bounded caches")] + ([(before, "--", "before")] if before else [])
+    runs = [(after, "-", "after")] + ([(before, "--", "before")] if before else [])
     for report, style, label in runs:
         mem.plot(*series(report, "rss_mb"), style, color="tab:blue", label=f"RSS ({label})")
         mem.plot(*series(report, "peak_rss_mb"), style, color="tab:orange", label=f"peak RSS, VmHWM ({label})")
