@@ -11,8 +11,11 @@ from __future__ import annotations
 
 import argparse
 import importlib.util
+import inspect
 import os
+import resource
 import sys
+import tempfile
 import time
 import traceback
 from pathlib import Path
@@ -52,7 +55,11 @@ def run(minutes: float, scale: float) -> dict:
             if time.monotonic() >= deadline:
                 break
             try:
-                fn()
+                if "tmp_path" in inspect.signature(fn).parameters:  # the one fixture a property may ask for
+                    with tempfile.TemporaryDirectory() as folder:
+                        fn(tmp_path=Path(folder))
+                else:
+                    fn()
             except (Exception, pytest.fail.Exception) as exc:  # an escape hypothesis found and shrank: go on
                 entry = {
                     "test": name,
@@ -82,7 +89,11 @@ def main() -> None:
     parser.add_argument("--minutes", type=float, default=10.0)
     parser.add_argument("--scale", type=float, default=1.0, help="times the CI example count per property and round")
     parser.add_argument("--json", help="write the report here (atomically)")
+    parser.add_argument("--memory-gb", type=float, default=6.0, help="address-space limit: a runaway is a MemoryError")
     args = parser.parse_args()
+    # an input that asks for billions of samples is an escape to report, not a machine brought down (one did: 20 GB)
+    limit = int(args.memory_gb * 2**30)
+    resource.setrlimit(resource.RLIMIT_AS, (limit, resource.getrlimit(resource.RLIMIT_AS)[1]))
     report = run(args.minutes, args.scale)
     from planner.files import write_json
 

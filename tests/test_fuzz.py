@@ -403,13 +403,8 @@ def test_robot_load_of_a_missing_or_odd_path(name, suffix):
             pytest.fail(f"Robot.load loaded {path!r}, which does not exist")
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=OSError,
-    reason="planner/robot (another helper's): Robot.load of a .urdf name longer than the file system takes raises "
-    "OSError (ENAMETOOLONG) from Path.is_file, not a RobotError",
-)
 def test_robot_load_of_a_name_too_long():
+    """Found by docs/fuzz_long.py: Path.is_file raised OSError (ENAMETOOLONG), not a RobotError."""
     with only_planner_errors("URDF", "urdf", "robot"):
         planner.Robot.load("x" * 5000 + ".urdf")
         pytest.fail("Robot.load loaded a file that cannot exist")
@@ -614,3 +609,28 @@ def test_cli_plan_with_a_corrupted_bag_is_an_input_error(tmp_path):
         code = main([*argv, "--cloud-topic", "/points", "--base-frame", "base"])
     assert code == 2, stderr.getvalue()
     assert "bad.bag" in stderr.getvalue() and not (tmp_path / "out.json").exists()
+
+
+@pytest.mark.parametrize(
+    "flag, value",
+    [("--rate", "1e300"), ("--rate", "1e9"), ("--vel-scale", "5e-324"), ("--acc-scale", "1e-300")],
+)
+def test_cli_plan_with_a_rate_or_scale_that_would_fill_memory_is_an_input_error(tmp_path, flag, value):
+    """Found by docs/fuzz_long.py (the process reached 20 GB): a rate of 1e9 Hz or a velocity scale of 5e-324
+    asked for billions of samples (MemoryError, exit 70), an acceleration scale of 1e-300 failed in TOPP-RA."""
+    from planner.tools.cli import main
+
+    _cli_files(str(tmp_path))
+    stderr = io.StringIO()
+    with contextlib.redirect_stderr(stderr), contextlib.redirect_stdout(io.StringIO()):
+        code = main(["plan", str(tmp_path / "ok.yaml"), "--out", str(tmp_path / "out.json"), flag, value])
+    assert code == 2, stderr.getvalue()
+    assert flag.strip("-").replace("-", "_") in stderr.getvalue() and not (tmp_path / "out.json").exists()
+
+
+def test_a_trajectory_past_the_sample_limit_is_an_input_error():
+    from planner.planning import timing
+
+    with pytest.raises(planner.InputError, match="samples"):
+        timing._check_samples(3600.0, 1000.0)
+    timing._check_samples(10.0, 1000.0)

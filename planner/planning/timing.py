@@ -18,6 +18,7 @@ certified polyline itself.
 from __future__ import annotations
 
 import importlib
+import numbers
 import sys
 import threading
 import types
@@ -31,6 +32,10 @@ from ..errors import InputError
 from ..robot.geometry import lever_arms
 from ..robot.limits import JointLimits, joint_limits
 from .verify import Verification
+
+MAX_RATE = 10_000.0  # Hz: arm controllers run at 0.1-1 kHz (Franka 1 kHz, UR 500 Hz); more is a typo
+MIN_SCALE = 1e-3  # of the limits: slower still, a 3 s motion would take an hour
+MAX_SAMPLES = 2_000_000  # per exported trajectory (7 joints x 4 arrays: 450 MB); past it, an input error
 
 
 @dataclass(frozen=True)
@@ -47,6 +52,14 @@ class TimingOptions:
 
     def __post_init__(self):
         validate.positive(self.rate, "TimingOptions.rate", "Hz")
+        if self.rate > MAX_RATE:
+            raise InputError(f"TimingOptions.rate must be at most {MAX_RATE:.0f} Hz; got {self.rate}")
+        for name in ("vel_scale", "acc_scale", "jerk_scale"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, numbers.Real) or not MIN_SCALE <= value <= 1:
+                raise InputError(
+                    f"TimingOptions.{name} must be in [{MIN_SCALE}, 1] (a fraction of the limits); got {value!r}"
+                )
         validate.positive(self.deviation, "TimingOptions.deviation", "m")
         if not (isinstance(self.gridpoints, int) and self.gridpoints >= 10):
             raise InputError(f"TimingOptions.gridpoints must be an integer >= 10; got {self.gridpoints!r}")
@@ -191,9 +204,19 @@ def time_optimal(
     return traj
 
 
+def _check_samples(duration: float, rate: float) -> None:
+    """An ``InputError`` when the trajectory at ``rate`` would hold more than ``MAX_SAMPLES`` samples."""
+    if not duration * rate < MAX_SAMPLES:
+        raise InputError(
+            f"the timed trajectory lasts {duration:.4g} s: at {rate:.4g} Hz that is more than {MAX_SAMPLES:,} samples; "
+            "lower the rate or raise the velocity and acceleration scales"
+        )
+
+
 def _sample(spline, s_of_t, duration, scale, rate, knots, t_grid, grid) -> Trajectory:
     """q(t) = P(s(t / scale)) and its derivatives at ``rate``, the end included."""
     total = duration * scale
+    _check_samples(total, rate)
     t = np.arange(0.0, total, 1.0 / rate)
     t = np.append(t, total) if len(t) == 0 or t[-1] < total - 1e-12 else t
     u = t / scale
@@ -234,6 +257,7 @@ def stop_at_waypoints(Q: np.ndarray, limits: JointLimits, rate: float) -> Trajec
             t0 += traj.duration
         pieces.append((starts[-1], traj))
         starts.append(t0)
+    _check_samples(t0, rate)
     t = np.append(np.arange(0.0, t0, 1.0 / rate), t0)
     n = Q.shape[1]
     q, qd, qdd, qddd = (np.zeros((len(t), n)) for _ in range(4))

@@ -703,9 +703,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="a cloud's certificate: the points and their estimated surface (default), or the points alone",
     )
     pl.add_argument("--surface-edge", type=float, help="m, the surface's longest triangle edge h (default: 4 r)")
-    pl.add_argument("--rate", type=float, default=100.0, help="Hz: the exported trajectory's sampling rate")
-    pl.add_argument("--vel-scale", type=float, default=1.0, help="fraction of the velocity limits, (0, 1]")
-    pl.add_argument("--acc-scale", type=float, default=1.0, help="fraction of the acceleration limits, (0, 1]")
+    pl.add_argument("--rate", type=float, default=100.0, help="Hz: the exported trajectory's sampling rate, <= 10000")
+    pl.add_argument("--vel-scale", type=float, default=1.0, help="fraction of the velocity limits, [0.001, 1]")
+    pl.add_argument("--acc-scale", type=float, default=1.0, help="fraction of the acceleration limits, [0.001, 1]")
     pl.add_argument("--stop-at-waypoints", action="store_true", help="no spline: rest at every waypoint")
     pl.add_argument("--plot", help="PNG of the executed trajectory (positions, velocities, accelerations)")
     pl.add_argument(
