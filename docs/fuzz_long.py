@@ -45,6 +45,17 @@ def expected_failure(fn) -> str | None:
     return None
 
 
+def parameter_sets(fn) -> list[dict]:
+    """The keyword sets of a ``pytest.mark.parametrize`` on ``fn`` (one empty set without one)."""
+    sets: list[dict] = [{}]
+    for mark in getattr(fn, "pytestmark", []):
+        if mark.name == "parametrize":
+            names = [n.strip() for n in mark.args[0].split(",")] if isinstance(mark.args[0], str) else mark.args[0]
+            rows = [v if len(names) > 1 else (v,) for v in mark.args[1]]
+            sets = [{**s, **dict(zip(names, row))} for s in sets for row in rows]
+    return sets
+
+
 def run(minutes: float, scale: float) -> dict:
     module, tests = load_tests(scale)
     deadline = time.monotonic() + 60.0 * minutes
@@ -55,11 +66,12 @@ def run(minutes: float, scale: float) -> dict:
             if time.monotonic() >= deadline:
                 break
             try:
-                if "tmp_path" in inspect.signature(fn).parameters:  # the one fixture a property may ask for
-                    with tempfile.TemporaryDirectory() as folder:
-                        fn(tmp_path=Path(folder))
-                else:
-                    fn()
+                for kwargs in parameter_sets(fn):
+                    if "tmp_path" in inspect.signature(fn).parameters:  # the one fixture a property may ask for
+                        with tempfile.TemporaryDirectory() as folder:
+                            fn(tmp_path=Path(folder), **kwargs)
+                    else:
+                        fn(**kwargs)
             except (Exception, pytest.fail.Exception) as exc:  # an escape hypothesis found and shrank: go on
                 entry = {
                     "test": name,
