@@ -18,7 +18,7 @@ from ..robot.arm import Robot
 from .configuration import ArmConfiguration
 from .controller import ControllerSettings, ReactiveController
 from .limits import Constraint, DamperSettings, JointLimitDamper, Limit, damper_constraint
-from .neoss import BodyParts, CloudRadius, LearnedObstacles
+from .neoss import BodyParts, CloudRadius, LearnedObstacles, cloud_radius
 from .selfrows import geometry_bodies
 from .world import Observation
 
@@ -127,16 +127,7 @@ class ExactCloudObstacles(LearnedObstacles):
         radius: CloudRadius | None = None,
     ):
         self.model = None
-        self.radius = radius
-        self.robot = robot
-        self.settings = settings
-        self.max_rows = max_rows
-        self.penalty = _NoPenalty(robot.n)
-        self.candidates = candidates
-        self._moving = np.flatnonzero([j >= 0 for j in robot.chain.body_joint])
-        self.parts = parts or BodyParts.build(robot)
-        self._centres = self.parts.centres[self._moving]
-        self._radii = self.parts.radii[self._moving]
+        self._setup(robot, settings, max_rows, _NoPenalty(robot.n), parts, candidates, radius)
         self._meshes, self._trees = [], []
         for k in self._moving:
             V, F, offset = [], [], 0
@@ -183,7 +174,7 @@ def build_neo(robot: Robot, settings: ControllerSettings | None = None, cloud: b
             robot,
             settings.obstacles,
             settings.obstacle_rows,
-            radius=CloudRadius(settings.cloud_radius_every) if settings.cloud_radius_every > 0 else None,
+            radius=cloud_radius(settings),
         )
         if cloud
         else ClosestPointObstacles(robot, settings.obstacles, settings.obstacle_rows)

@@ -55,6 +55,11 @@ class CloudRadius:
         return self._r
 
 
+def cloud_radius(settings: ControllerSettings) -> CloudRadius | None:
+    """The controller's cloud radius (re-estimated every ``settings.cloud_radius_every`` steps), None when 0."""
+    return CloudRadius(settings.cloud_radius_every) if settings.cloud_radius_every > 0 else None
+
+
 class SelfPenalty:
     """P(S(q)) and dP/dq (n,) of a model's self-collision SVM, and the score S with dS/dq, cached for the last q
     (the obstacle rows and the self row both need them)."""
@@ -148,17 +153,20 @@ class LearnedObstacles:
         radius: CloudRadius | None = None,
     ):
         self.model = model
-        self.radius = radius
-        self.robot = model.robot
+        self._setup(model.robot, settings, max_rows, penalty, parts, candidates, radius)
+
+    def _setup(self, robot, settings, max_rows, penalty, parts, candidates, radius) -> None:
+        """What every obstacle-row source from points keeps, whatever gives its distance (NEO's exact meshes too)."""
+        self.robot = robot
         self.settings = settings
         self.max_rows = max_rows
         self.penalty = penalty
         self.candidates = candidates
-        self._moving = np.flatnonzero([j >= 0 for j in model.robot.chain.body_joint])
-        self.parts = parts or BodyParts.build(model.robot)
-        parts = self.parts
-        self._centres = parts.centres[self._moving]  # (B, P, 3) m, body frames
-        self._radii = parts.radii[self._moving]  # (B, P) m
+        self.radius = radius
+        self._moving = np.flatnonzero([j >= 0 for j in robot.chain.body_joint])
+        self.parts = parts or BodyParts.build(robot)
+        self._centres = self.parts.centres[self._moving]  # (B, P, 3) m, body frames
+        self._radii = self.parts.radii[self._moving]  # (B, P) m
 
     def _tensor(self, x: np.ndarray) -> torch.Tensor:
         """Body-frame points of the moving bodies (B, M, 3) as the networks' (K, M, 3) input (fixed bodies: 0)."""
@@ -268,10 +276,9 @@ def build_neoss(model: CollisionModel, settings: ControllerSettings | None = Non
     settings = settings or ControllerSettings()
     robot = model.robot
     penalty = SelfPenalty(model)
-    radius = CloudRadius(settings.cloud_radius_every) if settings.cloud_radius_every > 0 else None
     limits: list[Limit] = [
         JointLimitDamper(robot.limit_lower, robot.limit_upper, settings.joints),
-        LearnedObstacles(model, settings.obstacles, settings.obstacle_rows, penalty, radius=radius),
+        LearnedObstacles(model, settings.obstacles, settings.obstacle_rows, penalty, radius=cloud_radius(settings)),
     ]
     if model.selfcollision is not None:
         limits.append(SelfCollisionDamper(penalty, settings.self_collision))
