@@ -63,8 +63,8 @@ def bvh_of(vertices: np.ndarray, faces: np.ndarray, kind=coal.BVHModelOBBRSS):
     """A coal BVH of ``kind`` over the triangles (vertices (V, 3), faces (F, 3))."""
     tree = kind()
     tree.beginModel(len(faces), len(vertices))
-    tree.addVertices(np.asarray(vertices, dtype=np.float64))
-    tree.addTriangles(np.asarray(faces, dtype=np.int64))
+    tree.addVertices(np.ascontiguousarray(vertices, dtype=np.float64))
+    tree.addTriangles(np.ascontiguousarray(faces, dtype=np.int64))
     tree.endModel()
     return tree
 

@@ -36,7 +36,7 @@ from scipy.spatial import cKDTree
 
 from ..errors import InputError
 from ..robot.arm import Robot
-from ..robot.geometry import lever_arms
+from ..robot.geometry import bvh_of, lever_arms
 from ..scratch import PerThread
 
 MAX_EXACT_POINTS = 600_000  # above this the BVHs hold one point per voxel cell (slack > 0)
@@ -178,16 +178,6 @@ def winding_number(V: np.ndarray, F: np.ndarray, p: np.ndarray) -> float:
     return float(np.arctan2(det, dot).sum() / (2.0 * np.pi))
 
 
-def _cloud_bvh(points: np.ndarray, triangles: np.ndarray) -> coal.BVHModelOBB:
-    """The cloud as a coal OBB tree of the given triangles (point indices (M, 3)): margin queries from any shape."""
-    bvh = coal.BVHModelOBB()
-    bvh.beginModel(len(triangles), len(points))
-    bvh.addVertices(np.ascontiguousarray(points, dtype=np.float64))
-    bvh.addTriangles(np.ascontiguousarray(triangles, dtype=np.int64))
-    bvh.endModel()
-    return bvh
-
-
 def point_triangles(points: np.ndarray, cell: float | None = None) -> np.ndarray:
     """(M, 3) point indices: with ``cell`` None, one degenerate triangle (i, i, i) per point (exact margin
     queries); else the points of each cubic cell of side ``cell`` (m) in triangles of three (the last of a cell
@@ -280,7 +270,7 @@ class CloudCollision:
             self._triangles = np.vstack([self._triangles, faces]) if points_in_tree else faces
         # a tree hit is a point within the query's margin
         self.exact_hits = slack == 0.0 and cell is None and not self.surface_faces
-        self._shape = _cloud_bvh(self._vertices, self._triangles)
+        self._shape = bvh_of(self._vertices, self._triangles, coal.BVHModelOBB)  # margin queries from any shape
         self._identity = coal.Transform3s()
         objects = robot.collision_model.geometryObjects
         self._meshes = robot.geometry.obb_trees

@@ -41,6 +41,7 @@ from scipy.spatial import cKDTree
 
 from ..errors import InputError
 from ..robot.arm import Robot
+from ..robot.geometry import bvh_of
 from .cloud import estimate_radius, near_bodies, point_tree, voxel_representatives
 
 EDGE_PER_SPACING = 3.0  # h = this x the 90th percentile of nearest-neighbour spacing (of the triangulated samples)
@@ -245,28 +246,6 @@ def _pixel_pitch(G: np.ndarray, rng: np.ndarray, origin: np.ndarray) -> float:
     return float(np.median(np.arccos(np.clip(cos, -1.0, 1.0))))
 
 
-def join_surfaces(surfaces: list[Surface]) -> Surface:
-    """One surface of several (views of a rig), vertices stacked, faces re-indexed."""
-    surfaces = [s for s in surfaces if len(s)]
-    if not surfaces:
-        return empty_surface()
-    offsets = np.cumsum([0] + [len(s.vertices) for s in surfaces[:-1]])
-    return Surface(
-        np.vstack([s.vertices for s in surfaces]),
-        np.vstack([s.faces + o for s, o in zip(surfaces, offsets)]),
-        max(s.edge for s in surfaces),
-    )
-
-
-def surface_bvh(surface: Surface) -> coal.BVHModelOBB:
-    bvh = coal.BVHModelOBB()
-    bvh.beginModel(len(surface.faces), len(surface.vertices))
-    bvh.addVertices(np.ascontiguousarray(surface.vertices, dtype=np.float64))
-    bvh.addTriangles(np.ascontiguousarray(surface.faces, dtype=np.int64))
-    bvh.endModel()
-    return bvh
-
-
 def drop_crossing(surface: Surface, robot: Robot, configurations, margin: float = 0.0) -> Surface:
     """The surface without the triangles the robot's bodies meet (within ``margin``) at any of the configurations:
     where the robot stands is free space, so a triangle through it spans a gap, not a surface."""
@@ -278,7 +257,7 @@ def drop_crossing(surface: Surface, robot: Robot, configurations, margin: float 
     candidates = np.flatnonzero(near[surface.faces].all(axis=1))  # a face the robot meets: corners within h of it
     if not len(candidates):
         return surface
-    bvh = surface_bvh(Surface(surface.vertices, surface.faces[candidates], surface.edge))
+    bvh = bvh_of(surface.vertices, surface.faces[candidates], coal.BVHModelOBB)
     identity = coal.Transform3s()
     request = coal.CollisionRequest()
     request.num_max_contacts = len(surface.faces)
