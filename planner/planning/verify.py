@@ -235,7 +235,7 @@ class PathChecker:
         if not spans:  # the point pass showed every point h / sqrt 3 past its requirement: no triangle is nearer
             return
         out.surface_span = float(sum(b - a for _, a, b in spans) / (len(path) - 1))
-        pieces = [np.array([q(path, seg, a), q(path, seg, b)]) for seg, a, b in spans]
+        pieces = [np.array([_path_at(path, seg, a), _path_at(path, seg, b)]) for seg, a, b in spans]
         surface, judge = self._surface_judge(path, pieces, margin, certify_below)
         out.surface_faces, out.surface_edge = len(surface), surface.edge
         if judge is None:
@@ -404,7 +404,7 @@ class PathChecker:
             s = min(1.0, s + step)
 
 
-def q(path: np.ndarray, seg: int, s: float) -> np.ndarray:
+def _path_at(path: np.ndarray, seg: int, s: float) -> np.ndarray:
     """The configuration at s on segment seg of the polyline."""
     return path[seg] + s * (path[seg + 1] - path[seg])
 
