@@ -173,9 +173,9 @@ def as_path(value, what: str) -> Path:
 
 
 def is_file(path: Path, what: str) -> bool:
-    """``path.is_file()``, with a name the system refuses (too long, say) a ``ProblemError`` naming it."""
+    """``path.is_file()``, with a name the system refuses (too long, a NUL byte) a ``ProblemError`` naming it."""
     try:
         return path.is_file()
-    except OSError as exc:
+    except (OSError, ValueError) as exc:
         text = str(path) if len(str(path)) <= 120 else str(path)[:117] + "..."
-        raise ProblemError(f"{what} '{text}' cannot be opened: {exc.strerror or exc}") from exc
+        raise ProblemError(f"{what} '{text}' cannot be opened: {getattr(exc, 'strerror', None) or exc}") from exc

@@ -75,23 +75,14 @@ ROBOTS: dict[str, RobotSpec] = {
 }
 
 
-def _is_file(path: Path) -> bool:
-    """Whether ``path`` is a file; a name the file system cannot hold (too long, a NUL byte) is no file either,
-    not an ``OSError`` or ``ValueError``."""
-    try:
-        return path.is_file()
-    except (OSError, ValueError):
-        return False
-
-
 class Robot:
     """A robot arm: joints, limits, collision bodies, FK, and the exact geometry that judges plans."""
 
     def __init__(self, name: str, urdf: Path, srdf: Path | None, tool_frame: str | None, locked: dict[str, float]):
         urdf, srdf = Path(urdf), None if srdf is None else Path(srdf)
-        if not _is_file(urdf):
+        if not validate.is_file(urdf, "URDF file"):
             raise RobotError(f"URDF file not found: {str(urdf)[:200]}")
-        if srdf is not None and not _is_file(srdf):
+        if srdf is not None and not validate.is_file(srdf, "SRDF file"):
             raise RobotError(f"SRDF file not found: {str(srdf)[:200]}")
         if srdf is not None:
             _check_srdf(srdf)
