@@ -28,6 +28,7 @@ carried (no ``attached``, no constraint), judged the same way, and the carry wit
 
 from __future__ import annotations
 
+import itertools
 import time
 from dataclasses import replace
 
@@ -55,12 +56,12 @@ LIFT_ENOUGH = 0.002  # m: a lift cut short (a joint limit, a shelf above) still 
 UPRIGHT = np.radians(10.0)  # rad: the carry's orientation tolerance
 PLACE_GAP = 0.001  # m: the placed object's bottom above its support
 PLACE_SHIFTS = (0.20, 0.15, 0.25, 0.175, 0.225)  # m from the object's start, in this order
-REACH = 0.8  # m from the shoulder (the Panda's second joint): place tool points farther are not tried
+REACH = 0.95  # m from the shoulder (the Panda's second joint): place tool points farther are not tried
 PLACE_ROOM = 0.1  # m: candidates with at least this much room around the object rank equal (then in the order above)
 PLACE_ANGLES = np.radians([0, 90, 180, 270, 45, 135, 225, 315, 22.5, 112.5, 202.5, 292.5, 67.5, 157.5, 247.5, 337.5])
 PLACE_YAWS = np.radians([0.0, 30.0, -30.0, 60.0, -60.0, 90.0, -90.0])  # the object turned about its vertical axis
 LINE_CANDIDATES = 40  # place candidates tried with a straight tool line from where the carry starts
-IK_CANDIDATES = 12  # place candidates that may ask collision-aware IK when no straight tool line reaches one
+IK_CANDIDATES = 21  # place candidates that may ask collision-aware IK when no straight tool line reaches one
 SOURCES = ("primitives", "rig")
 TARGET_POINTS = 0.005  # m: cloud points this close to the target (or inside it) are its own, removed at the attach,
 TARGET_BEYOND_RADIUS = 0.002  # and those within the cloud's certificate radius r + this: the lift out of a board starts
@@ -230,8 +231,13 @@ def place_pose(
                 if (
                     room >= 0.005 + gap - PLACE_GAP and np.linalg.norm(tool - shoulder) <= REACH
                 ):  # beyond reach: no IK anyway
-                    free.append((-min(room, PLACE_ROOM), abs(yaw), T_obj, Rz @ direction))
-    free = [(T, d) for *_, T, d in sorted(free, key=lambda c: (c[0], c[1]))]  # roomiest, least turned first
+                    free.append((-min(room, PLACE_ROOM), abs(yaw), yaw, T_obj, Rz @ direction))
+    free.sort(key=lambda c: (c[0], c[1]))  # roomiest, least turned first
+    # IK takes the turns in rotation: a grasp at a wrist limit (the generator's cage grasps) reaches no place unturned
+    by_yaw = {yaw: [c for c in free if c[2] == yaw] for yaw in PLACE_YAWS}
+    turns = [c for group in itertools.zip_longest(*by_yaw.values()) for c in group if c is not None]
+    free = [(T, d) for *_, T, d in free]
+    turns = [(T, d) for *_, T, d in turns]
 
     def released(T_obj, q_place, into) -> bool:
         """Whether the empty hand backs straight out of the placed object (the release's line) free and certified,
@@ -257,13 +263,9 @@ def place_pose(
                 no("the release line")
             else:
                 return T_obj, down, Q[-1], into
-    for T_obj, into in free[:IK_CANDIDATES]:  # else collision-aware IK at the place, and the lines up and out of it
+    for T_obj, into in turns[:IK_CANDIDATES]:  # else collision-aware IK at the place, and the lines up and out of it
         T_tool = T_obj @ np.linalg.inv(T_tool_object)
-        found = ik(model, T_tool, scene=Scene(world), start=q_from, settings=IKSettings(solutions=4))
-        if not found.success:
-            no("IK")
-        nearest_first = sorted(found.solutions, key=lambda q: float(np.abs(q - q_from).sum()))
-        for q in nearest_first if found.success else []:
+        for q in _place_configurations(model, T_tool, world, q_grasp, q_from, no):
             if not checker.valid(q):
                 continue
             up = _free_line(arm, checker, q, T_tool, np.array([0, 0, lift]), settings)
@@ -272,9 +274,30 @@ def place_pose(
                 if up is None
                 else _free_line(arm, checker, up[-1], arm.frame_pose(up[-1]), -distance * into, settings)
             )
-            if out is not None and released(T_obj, q, into):
-                return T_obj, q, out[-1], into
+            # the place stage tracks forward from above: that line, not only the one tracked back out, must be free
+            down = None if out is None else _lines_in(arm, lines, out[-1], distance * into, lift, settings)
+            if down is None:
+                no("lines in and down (after IK)")
+            elif released(T_obj, down, into):
+                return T_obj, down, out[-1], into
+            else:
+                no("the release line")
     return None
+
+
+def _place_configurations(model, T_tool, world, q_grasp, q_from, no):
+    """Configurations with the tool at ``T_tool`` (4, 4), first choice first: where the grasp's configuration
+    goes when its tool slides over to the place (joint-continuous with a known solution; in a cage the IK's
+    seeds rarely thread the bars), then collision-aware IK's, nearest ``q_from`` first. A generator: the
+    IK runs only when the slid configuration is turned down."""
+    arm = model.robot
+    Q, complete, _ = track_line(arm, q_grasp, arm.frame_pose(q_grasp), T_tool, lambda q: True, CartesianSettings())
+    if complete:
+        yield Q[-1]
+    found = ik(model, T_tool, scene=Scene(world), start=q_from, settings=IKSettings(solutions=4))
+    if not found.success:
+        no("IK")
+    yield from sorted(found.solutions, key=lambda q: float(np.abs(q - q_from).sum()))
 
 
 class _CloudMargin:
