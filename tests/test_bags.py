@@ -1,6 +1,8 @@
 """ROS bags (``planner.world.bags``): a PointCloud2 in a camera frame, written with its tf into a bag by rosbags,
 reads back in the base frame as the cloud the simulated camera captured; a plan's JointTrajectory round-trips."""
 
+import re
+
 import numpy as np
 import pytest
 
@@ -139,8 +141,9 @@ def test_plan_from_a_bag_writes_a_trajectory_bag(tmp_path):
     assert again.returncode != 0 and "never overwritten" in again.stderr
 
 
-def _write_depth_bag(path, depth, camera, encoding):
-    """A bag with /depth (one Image), /camera_info and /tf_static world -> camera_optical (the camera's pose)."""
+def _write_depth_bag(path, depth, camera, encoding, compressed=None):
+    """A bag with /depth (one Image, or with ``compressed`` = (format, data) one CompressedImage), /camera_info and
+    /tf_static world -> camera_optical (the camera's pose)."""
     from rosbags.rosbag2 import Writer
 
     store = bags._typestore()
@@ -161,6 +164,9 @@ def _write_depth_bag(path, depth, camera, encoding):
         step=w * pixels.itemsize,
         data=pixels.view(np.uint8).ravel(),
     )
+    if compressed is not None:
+        fmt, data = compressed
+        image = T["sensor_msgs/msg/CompressedImage"](header=header, format=fmt, data=np.frombuffer(data, np.uint8))
     roi = T["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0, do_rectify=False)
     info = T["sensor_msgs/msg/CameraInfo"](
         header=header,
@@ -206,6 +212,130 @@ def test_depth_image_and_camera_info_from_a_bag(tmp_path, encoding):
     np.testing.assert_allclose(cloud[hit], camera.capture([BOX]), atol=2e-3)  # the true hits, within mm rounding
     with pytest.raises(planner.InputError, match="carries sensor_msgs/msg/CameraInfo, not sensor_msgs/msg/Image"):
         bags.read_bag_depth(tmp_path / "bag", "/camera_info", "/camera_info", base_frame="world")
+
+
+def _png(values, bits=16):
+    """A grayscale PNG (8 or 16 bit, filter 0) of ``values`` (H, W), written by hand: independent of Pillow, which
+    reads it."""
+    import struct
+    import zlib
+
+    def chunk(kind, body):
+        return struct.pack(">I", len(body)) + kind + body + struct.pack(">I", zlib.crc32(kind + body))
+
+    h, w = values.shape
+    rows = np.asarray(values, dtype=">u2" if bits == 16 else "u1").view(np.uint8).reshape(h, -1)
+    raw = np.c_[np.zeros((h, 1), np.uint8), rows].tobytes()  # each row: filter type 0 (None), then its samples
+    ihdr = struct.pack(">IIBBBBB", w, h, bits, 0, 0, 0, 0)
+    return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", zlib.compress(raw)) + chunk(b"IEND", b"")
+
+
+# compressed_depth_image_transport's defaults: depth_quantization Z0 = 100, depth_max = 10 m give
+# depthQuantA = Z0 (Z0 + 1), depthQuantB = 1 - depthQuantA / depth_max
+QUANT_A = 100.0 * 101.0
+QUANT_B = 1.0 - QUANT_A / 10.0
+DEPTH_MAX = 10.0
+
+
+def _compressed_depth(depth, encoding, *, fmt=None, png=None):
+    """(format, data) of a compressedDepth CompressedImage of ``depth`` (m, NaN = no return), as its ROS encoder
+    writes it: the 12-byte ConfigHeader, then a 16-bit PNG of mm (16UC1) or of the truncated inverse depth
+    v = depthQuantA / depth + depthQuantB (32FC1; 0 for no return and from depth_max on)."""
+    import struct
+
+    if encoding == "16UC1":
+        values = np.where(np.isfinite(depth), np.round(depth * 1000.0), 0).astype(np.uint16)
+    else:
+        hit = np.isfinite(depth) & (depth > 0) & (depth < DEPTH_MAX)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            values = np.where(hit, np.floor(QUANT_A / depth + QUANT_B), 0).astype(np.uint16)
+    header = struct.pack("<iff", 0, QUANT_A, QUANT_B)
+    return fmt or f"{encoding}; compressedDepth png", header + (_png(values) if png is None else png)
+
+
+def _camera(width=40, height=30):
+    return planner.DepthCamera(position=[0.0, 0.0, 1.0], target=[1.0, 0.0, 0.3], width=width, height=height, noise=0)
+
+
+@pytest.mark.parametrize("fmt", ["16UC1; compressedDepth png", "16UC1; compressedDepth"])
+def test_compressed_depth_16uc1_reads_as_the_raw_image(tmp_path, fmt):
+    """A 16UC1 compressedDepth image (ROS 2 format string, or the older one without "png") gives exactly the cloud
+    of the same millimetres written as a raw Image."""
+    camera = _camera()
+    depth = camera.depth_image([BOX])
+    depth[3, :5] = 0.0  # no return written as 0 too
+    _write_depth_bag(tmp_path / "raw", depth, camera, "16UC1")
+    _write_depth_bag(tmp_path / "png", depth, camera, "16UC1", compressed=_compressed_depth(depth, "16UC1", fmt=fmt))
+    raw = bags.read_bag_depth(tmp_path / "raw", "/depth", "/camera_info", base_frame="world")
+    png = bags.read_bag_depth(tmp_path / "png", "/depth", "/camera_info", base_frame="world")
+    assert png.shape == (30, 40, 3) and png.dtype == raw.dtype
+    assert np.isfinite(png).all(axis=2).sum() > 100
+    np.testing.assert_array_equal(png, raw)  # NaN at the same pixels, every other value bit for bit
+
+
+def test_compressed_depth_32fc1_within_its_quantization(tmp_path):
+    """A 32FC1 compressedDepth image (quantized inverse depth) gives the true depth within the quantization step:
+    v = floor(A / d + B) decodes to d' = A / (v - B), so 0 <= d' - d < d'^2 / (A + d'); no return (NaN, 0) is NaN."""
+    camera = _camera()
+    depth = camera.depth_image([BOX]).astype(np.float32).astype(np.float64)
+    depth[3, :5] = 0.0
+    hit = np.isfinite(depth) & (depth > 0)
+    assert hit.sum() > 100 and (~hit).sum() > 100
+    _write_depth_bag(tmp_path / "bag", depth, camera, "32FC1", compressed=_compressed_depth(depth, "32FC1"))
+    cloud = bags.read_bag_depth(tmp_path / "bag", "/depth", "/camera_info", base_frame="world")
+    assert cloud.shape == (30, 40, 3)
+    np.testing.assert_array_equal(np.isfinite(cloud).all(axis=2), hit)
+    np.testing.assert_array_equal(np.isnan(cloud).all(axis=2), ~hit)
+    R, t = camera.pose[:3, :3], camera.pose[:3, 3]
+    z = ((cloud[hit] - t) @ R)[:, 2]  # the depth read back: along the optical axis
+    error = z - depth[hit]
+    bound = z**2 / (QUANT_A + z)
+    assert bound.max() < 2e-4  # ~0.15 mm at 1.26 m: the quantization is fine, and the test can see a wrong decode
+    assert np.all(error >= -1e-6) and np.all(error <= bound + 1e-6), (error.min(), (error - bound).max())
+    assert error.max() > 1e-5  # the depth did go through the quantization
+    # and the points are those of the true depth, moved along their rays by at most that error
+    exact = planner.cloud_from_depth(np.where(hit, depth, np.nan).astype(np.float32), camera.intrinsics, camera.pose)
+    np.testing.assert_allclose(cloud[hit], exact[hit], atol=2 * bound.max() + 1e-6)
+
+
+def test_compressed_depth_that_is_not_read_names_why(tmp_path):
+    camera = _camera(8, 6)
+    depth = camera.depth_image([BOX])
+    depth[np.isnan(depth)] = 1.0
+    values = np.round(depth * 1000).astype(np.uint16)
+    good = _compressed_depth(depth, "16UC1")[1]
+    cases = {
+        "rvl": (planner.InputError, ("16UC1; compressedDepth rvl", good), r"format '16UC1; compressedDepth rvl'"),
+        "plain": (planner.InputError, ("16UC1; png compressed", good), r"format '16UC1; png compressed'"),
+        "bare": (planner.InputError, ("png", good), r"format 'png', which is not read; valid: '<encoding>; comp"),
+        "8bit": (planner.InputError, ("8UC1; compressedDepth png", good), r"encoding '8UC1' is not read; valid:"),
+        "short": (planner.ProblemError, ("16UC1; compressedDepth png", good[:8]), "message of 8 bytes"),
+        "cut": (planner.ProblemError, ("16UC1; compressedDepth png", good[: len(good) // 2]), "PNG cannot be decoded"),
+        "junk": (
+            planner.ProblemError,
+            ("16UC1; compressedDepth png", good[:12] + b"\x00" * 64),
+            "PNG cannot be decoded: it is no PNG",
+        ),
+        "L": (
+            planner.ProblemError,
+            _compressed_depth(depth, "16UC1", png=_png(values % 256, 8)),
+            "PNG is mode 'L', not 16-bit",
+        ),
+        "size": (
+            planner.InputError,
+            _compressed_depth(depth[:, :7], "16UC1"),
+            "CameraInfo is 8x6, the depth image 7x6",
+        ),
+    }
+    for name, (error, compressed, message) in cases.items():
+        path = tmp_path / name
+        _write_depth_bag(path, depth, camera, "16UC1", compressed=compressed)
+        if error is planner.ProblemError:
+            message = rf"bag '{re.escape(str(path))}': '/depth' compressedDepth {message}"
+        with pytest.raises(error, match=message):
+            bags.read_bag_depth(path, "/depth", "/camera_info", base_frame="world")
+    with pytest.raises(planner.InputError, match="carries sensor_msgs/msg/CameraInfo, not sensor_msgs/msg/Image or s"):
+        bags.read_bag_depth(tmp_path / "rvl", "/camera_info", "/camera_info", base_frame="world")
 
 
 def test_plan_from_a_bag_needs_its_topics(tmp_path):

@@ -237,7 +237,8 @@ def cmd_plan(args) -> int:
     if args.bag and not (args.base_frame and (from_cloud or (from_depth and not args.cloud_topic))):
         raise InputError(
             "--bag needs --base-frame (the robot's) and either --cloud-topic (sensor_msgs/PointCloud2) or "
-            "--depth-topic (sensor_msgs/Image) with --info-topic (sensor_msgs/CameraInfo)"
+            "--depth-topic (sensor_msgs/Image, or a compressedDepth CompressedImage) with --info-topic "
+            "(sensor_msgs/CameraInfo)"
         )
     cloud = None
     if args.bag:
@@ -687,7 +688,10 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--cloud", help="point cloud (.ply, .pcd, .npy, .npz) in the robot base frame, m")
     pl.add_argument("--bag", help="a ROS 1 .bag or ROS 2 bag folder (.db3 / .mcap): the cloud from --cloud-topic")
     pl.add_argument("--cloud-topic", help="with --bag: the sensor_msgs/PointCloud2 topic")
-    pl.add_argument("--depth-topic", help="with --bag: a depth sensor_msgs/Image topic (16UC1 mm or 32FC1 m)")
+    pl.add_argument(
+        "--depth-topic",
+        help="with --bag: a depth sensor_msgs/Image (16UC1 mm or 32FC1 m) or CompressedImage (compressedDepth png)",
+    )
     pl.add_argument("--info-topic", help="with --depth-topic: its sensor_msgs/CameraInfo topic (the intrinsics)")
     pl.add_argument("--base-frame", help="with --bag: the robot's base frame; the bag's tf brings the cloud there")
     pl.add_argument("--bag-message", type=int, default=0, help="with --bag: which message of the topic (default 0)")

@@ -5,13 +5,17 @@ Reading takes ROS 2 bags (a folder with ``metadata.yaml``, SQLite ``.db3`` or ``
 files (``rosbags.highlevel.AnyReader``; the tests write ROS 2 bags, ROS 1 reading is not tested here). A cloud's
 x / y / z fields may sit at any offset with any numeric type, in either byte order; organized or not; NaN points (no
 return) are dropped. Its ``header.frame_id`` is brought into ``base_frame`` by the chain of transforms the bag holds:
-every ``tf_static`` transform, and of ``tf`` the latest at or before the cloud's stamp. Writing makes a ROS 2 bag
-folder (MCAP storage by default, or SQLite).
+every ``tf_static`` transform, and of ``tf`` the latest at or before the cloud's stamp. A depth image is read raw
+(``sensor_msgs/Image``) or as a ``sensor_msgs/CompressedImage`` of ``compressed_depth_image_transport``'s
+"compressedDepth" PNG format, what robots usually record (decoded with Pillow; its RVL variant is not read). Writing
+makes a ROS 2 bag folder (MCAP storage by default, or SQLite).
 """
 
 from __future__ import annotations
 
 import contextlib
+import io
+import struct
 from collections import deque
 from pathlib import Path
 
@@ -112,13 +116,15 @@ def _chain(edges: dict[tuple[str, str], np.ndarray], base: str, frame: str) -> n
     return found[frame]
 
 
-def _message(reader, path, topic: str, msgtype: str, index: int):
-    """The ``index``-th message on ``topic`` (of ``msgtype``), or an ``InputError`` naming what the bag has."""
+def _message(reader, path, topic: str, msgtypes: str | tuple[str, ...], index: int):
+    """The ``index``-th message on ``topic`` (of ``msgtypes``: one or a tuple of accepted types), or an ``InputError``
+    naming what the bag has."""
+    accepted = (msgtypes,) if isinstance(msgtypes, str) else tuple(msgtypes)
     conns = [c for c in reader.connections if c.topic == topic]
     if not conns:
         raise InputError(f"{path}: no topic '{topic}'; its topics: {sorted({c.topic for c in reader.connections})}")
-    if conns[0].msgtype != msgtype:
-        raise InputError(f"{path}: '{topic}' carries {conns[0].msgtype}, not {msgtype}")
+    if conns[0].msgtype not in accepted:
+        raise InputError(f"{path}: '{topic}' carries {conns[0].msgtype}, not {' or '.join(accepted)}")
     for k, (conn, _, raw) in enumerate(reader.messages(connections=conns)):
         if k == index:
             return reader.deserialize(raw, conn.msgtype)
@@ -148,29 +154,96 @@ def read_bag_cloud(path: str | Path, topic: str, *, base_frame: str, index: int 
 
 
 DEPTH_ENCODINGS = {"16UC1": "u2", "mono16": "u2", "32FC1": "f4"}  # uint16 mm, float32 m (REP 118)
+DEPTH_MSGTYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
+# compressed_depth_image_transport: "<encoding>; compressedDepth png" (ROS 2) or "<encoding>; compressedDepth" (older)
+COMPRESSED_DEPTH_FORMATS = (["compressedDepth", "png"], ["compressedDepth"])
+_DEPTH_HEADER = struct.Struct("<iff")  # ConfigHeader {int32 format; float depthQuantA; float depthQuantB;}
+
+
+def _raw_depth(image) -> np.ndarray:
+    """(H, W) uint16 mm or float32 m of a sensor_msgs/Image (REP 118 encodings, either byte order, any step)."""
+    if image.encoding not in DEPTH_ENCODINGS:
+        raise InputError(f"depth image encoding '{image.encoding}' is not read; valid: {sorted(DEPTH_ENCODINGS)}")
+    dtype = np.dtype(DEPTH_ENCODINGS[image.encoding]).newbyteorder(">" if image.is_bigendian else "<")
+    rows = np.frombuffer(bytes(image.data), dtype=np.uint8).reshape(image.height, image.step)
+    return np.ascontiguousarray(rows[:, : image.width * dtype.itemsize]).view(dtype).astype(dtype.newbyteorder("="))
+
+
+def _compressed_depth(msg, path, topic: str) -> np.ndarray:
+    """(H, W) uint16 mm or float32 m (NaN: no return) of a compressedDepth CompressedImage: a 12-byte header, then a
+    16-bit grayscale PNG of the depth in mm (16UC1 / mono16) or, for 32FC1, of the quantized inverse depth v
+    (depth = depthQuantA / (v - depthQuantB), v = 0: no return), as compressed_depth_image_transport decodes it."""
+    from PIL import Image, UnidentifiedImageError
+
+    encoding, sep, kind = msg.format.partition(";")
+    encoding = encoding.strip()
+    if not sep or kind.split() not in COMPRESSED_DEPTH_FORMATS:
+        raise InputError(
+            f"{path}: '{topic}' is a CompressedImage of format '{msg.format}', which is not read; valid: "
+            "'<encoding>; compressedDepth png' or '<encoding>; compressedDepth' (compressed_depth_image_transport, "
+            "PNG)"
+        )
+    if encoding not in DEPTH_ENCODINGS:
+        raise InputError(
+            f"{path}: '{topic}' compressedDepth encoding '{encoding}' is not read; valid: {sorted(DEPTH_ENCODINGS)}"
+        )
+    data = bytes(msg.data)
+    if len(data) <= _DEPTH_HEADER.size:
+        raise ProblemError(
+            f"bag '{path}': '{topic}' compressedDepth message of {len(data)} bytes: no room for its "
+            f"{_DEPTH_HEADER.size}-byte header and a PNG"
+        )
+    _, quant_a, quant_b = _DEPTH_HEADER.unpack_from(data)
+    try:  # a corrupt PNG may fail in Pillow in many ways (OSError, SyntaxError, ValueError, zlib.error...)
+        with Image.open(io.BytesIO(data[_DEPTH_HEADER.size :]), formats=["PNG"]) as img:
+            img.load()
+            mode, values = img.mode, np.asarray(img)
+    except UnidentifiedImageError as exc:
+        raise ProblemError(f"bag '{path}': '{topic}' compressedDepth PNG cannot be decoded: it is no PNG") from exc
+    except Exception as exc:
+        raise ProblemError(f"bag '{path}': '{topic}' compressedDepth PNG cannot be decoded: {exc}") from exc
+    # 16-bit grayscale: mode 'I;16' (recent Pillow, uint16) or 'I' (older Pillow, int32 holding 0..65535)
+    sixteen = mode in ("I;16", "I;16B") or (
+        mode == "I" and values.min(initial=0) >= 0 and values.max(initial=0) < 65536
+    )
+    if not sixteen or values.ndim != 2:
+        raise ProblemError(
+            f"bag '{path}': '{topic}' compressedDepth PNG is mode '{mode}', not 16-bit grayscale ('I;16' or 'I')"
+        )
+    values = values.astype(np.uint16)
+    if DEPTH_ENCODINGS[encoding] == "u2":
+        return values
+    if not (np.isfinite(quant_a) and np.isfinite(quant_b)):
+        raise ProblemError(f"bag '{path}': '{topic}' compressedDepth header: depthQuantA/B {quant_a}, {quant_b}")
+    with np.errstate(divide="ignore", invalid="ignore"):  # in float32, as the ROS decoder
+        depth = np.float32(quant_a) / (values.astype(np.float32) - np.float32(quant_b))
+    depth[values == 0] = np.nan
+    return depth
 
 
 def read_bag_depth(
     path: str | Path, depth_topic: str, info_topic: str, *, base_frame: str, index: int = 0
 ) -> np.ndarray:
-    """The organized cloud (H, W, 3) m in ``base_frame`` (NaN: no return) of the ``index``-th depth ``Image`` on
-    ``depth_topic`` (16UC1 / mono16 millimetres or 32FC1 metres, REP 118) with the intrinsics of the first
-    ``CameraInfo`` on ``info_topic``, its optical frame brought to the base by the bag's tf (``cloud_from_depth``)."""
+    """The organized cloud (H, W, 3) m in ``base_frame`` (NaN: no return) of the ``index``-th depth image on
+    ``depth_topic`` with the intrinsics of the first ``CameraInfo`` on ``info_topic``, its optical frame brought to the
+    base by the bag's tf (``cloud_from_depth``). The image is a raw ``Image`` (16UC1 / mono16 millimetres or 32FC1
+    metres, REP 118) or, as robots usually record it, a ``CompressedImage`` in compressed_depth_image_transport's
+    "compressedDepth" PNG format (16UC1 mm, or 32FC1 as quantized inverse depth)."""
     from .depth import cloud_from_depth
 
     with _reader(path) as reader:
-        image = _message(reader, path, depth_topic, "sensor_msgs/msg/Image", index)
+        image = _message(reader, path, depth_topic, DEPTH_MSGTYPES, index)
         info = _message(reader, path, info_topic, "sensor_msgs/msg/CameraInfo", 0)
         T = _base_from(reader, base_frame, image.header)
-    if image.encoding not in DEPTH_ENCODINGS:
-        raise InputError(f"depth image encoding '{image.encoding}' is not read; valid: {sorted(DEPTH_ENCODINGS)}")
-    dtype = np.dtype(DEPTH_ENCODINGS[image.encoding]).newbyteorder(">" if image.is_bigendian else "<")
-    rows = np.frombuffer(bytes(image.data), dtype=np.uint8).reshape(image.height, image.step)
-    depth = np.ascontiguousarray(rows[:, : image.width * dtype.itemsize]).view(dtype).astype(dtype.newbyteorder("="))
+    if image.__msgtype__ == "sensor_msgs/msg/CompressedImage":
+        depth = _compressed_depth(image, path, depth_topic)
+    else:
+        depth = _raw_depth(image)
     K = np.asarray(info.k, dtype=float).reshape(3, 3)
-    if (info.width, info.height) != (image.width, image.height):
+    height, width = depth.shape
+    if (info.width, info.height) != (width, height):
         raise InputError(
-            f"CameraInfo is {info.width}x{info.height}, the depth image {image.width}x{image.height}: they do not match"
+            f"CameraInfo is {info.width}x{info.height}, the depth image {width}x{height}: they do not match"
         )
     return cloud_from_depth(depth, K, T)
 
