@@ -56,6 +56,7 @@ LIFT_ENOUGH = 0.002  # m: a lift cut short (a joint limit, a shelf above) still 
 UPRIGHT = np.radians(10.0)  # rad: the carry's orientation tolerance
 PLACE_GAP = 0.001  # m: the placed object's bottom above its support
 PLACE_SHIFTS = (0.20, 0.15, 0.25, 0.175, 0.225)  # m from the object's start, in this order
+PLACE_SHIFTS_NEAR = (0.10, 0.125)  # m: tried only where none of those has a place (a cage leaves little room)
 REACH = 0.95  # m from the shoulder (the Panda's second joint): place tool points farther are not tried
 PLACE_ROOM = 0.1  # m: candidates with at least this much room around the object rank equal (then in the order above)
 PLACE_ANGLES = np.radians([0, 90, 180, 270, 45, 135, 225, 315, 22.5, 112.5, 202.5, 292.5, 67.5, 157.5, 247.5, 337.5])
@@ -104,18 +105,27 @@ def _free_line(arm, checker, q, T, offset, settings) -> np.ndarray | None:
     return Q if complete and checker.verify(Q).ok else None
 
 
-def approach_axis(arm, checker, q_grasp) -> tuple[Approach, np.ndarray] | None:
-    """The approach (``Approach``) by the rule of the module docstring and its world direction (3,), or None."""
+def approach_axis(arm, checker, q_grasp, certifier=None) -> tuple[Approach, np.ndarray] | None:
+    """The approach (``Approach``) by the rule of the module docstring and its world direction (3,), or None.
+    ``certifier``: from a cloud, the cloud's certificate (``_CloudMargin``): the first free line it passes too is
+    taken (the rig's approaches failed the stage's certificate by hundredths of a millimetre beside boards), else the
+    first free one (the stage's certificate, with its endpoint allowances, passes lines this one refuses)."""
     T = arm.frame_pose(q_grasp)
     settings = CartesianSettings()
     candidates = [((0, 0, 1), "tool"), ((0, 0, -1), "world")]
     candidates += [(tuple(s * e), "tool") for e in np.eye(3)[:2] for s in (1, -1)]
+    first = None
     for distance in APPROACHES:
         for axis, frame in candidates:
             move = Approach(distance, axis, frame)
-            if _free_line(arm, checker, q_grasp, T, -move.offset(T), settings) is not None:
-                return move, move.offset(T) / distance
-    return None
+            Q = _free_line(arm, checker, q_grasp, T, -move.offset(T), settings)
+            if Q is None:
+                continue
+            found = move, move.offset(T) / distance
+            if certifier is None or certifier.verify(Q[::-1]).ok:
+                return found
+            first = first or found
+    return first
 
 
 def lift_height(arm, lifting, carrying, q_grasp, sink: float, back: np.ndarray) -> float:
@@ -185,6 +195,7 @@ def place_pose(
     tally=None,
     lines=None,
     cloud=None,
+    shifts=PLACE_SHIFTS,
 ):
     """(object pose (4, 4), q at the place, q above and out of it, in-direction (3,)) by the rule of the module
     docstring, or None. ``q_from``: where the carry starts; a place the tool reaches from it on a straight line is
@@ -212,7 +223,7 @@ def place_pose(
     V = _vertices(support)
     shoulder = arm.frame_pose(np.zeros(arm.n), arm.bodies[2])[:3, 3]
     free = []  # (room, |yaw|, object pose, in-direction): over the support, clear of everything else
-    for shift in PLACE_SHIFTS:
+    for shift in shifts:
         for angle in PLACE_ANGLES:
             for yaw in PLACE_YAWS:
                 c, s_ = np.cos(yaw), np.sin(yaw)
@@ -306,7 +317,8 @@ class _CloudMargin:
 
     def __init__(self, robot, cloud, radius: float | None = None):
         self.radius = estimate_radius(cloud) if radius is None else radius
-        self.checker = PathChecker(robot, None, cloud, cloud_radius=self.radius)
+        # with the sensed surface, as the stages certify (``CloudSettings.surface``, on by default)
+        self.checker = PathChecker(robot, None, cloud, cloud_radius=self.radius, surface=PlanOptions().cloud.surface)
 
     def valid(self, q) -> bool:  # half of r: the certificate asks half an endpoint's clearance near it
         return self.checker.valid(q, 0.5 * self.radius)
@@ -411,7 +423,7 @@ def pick_and_place(
     t_all = time.perf_counter()
     # 1. approach, the target still in the world
     chooser = PathChecker(arm, world)
-    found = approach_axis(arm, chooser, problem.goal)
+    found = approach_axis(arm, chooser, problem.goal, None if cloud is None else _CloudMargin(arm, cloud))
     if found is None:
         out["failed_at"], out["why"] = "approach", "no free straight approach into the grasp"
         return _done(out, t_all)
@@ -486,7 +498,8 @@ def pick_and_place(
     out["place_gap_mm"] = gap * 1e3
     tally = out["place_refused"] = {}
     placed = None
-    for length in sorted({out_len, move.distance}, reverse=True):  # in as far as the pick came out, else the approach
+    lengths = sorted({out_len, move.distance}, reverse=True)  # in as far as the pick came out, else the approach
+    for shifts, length in itertools.product((PLACE_SHIFTS, PLACE_SHIFTS_NEAR), lengths):
         placed = place_pose(
             model,
             clean,
@@ -501,6 +514,7 @@ def pick_and_place(
             tally,
             carrying_check,
             cloud_rest,
+            shifts,
         )
         if placed is not None:
             out["place_line_m"] = length

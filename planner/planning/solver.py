@@ -250,6 +250,8 @@ class _Attempts:
         self.curves: dict[bytes, Curve | None] = {}  # the certified spline of each checked Q (None: stops)
         self.best_seed: np.ndarray | None = None
         self.retreats: tuple[np.ndarray, np.ndarray] | None = None  # (start, goal) backed out (``seed.retreat``)
+        self.task_seed = False  # OMPL's states must meet the task constraints too (``ompl_valid``)
+        self.task_rows: list | None = None  # the constraints' (row Function, lower, upper), built on first use
 
     def out_of_time(self) -> bool:
         return time.perf_counter() - self.t_start > self.options.time_limit
@@ -287,9 +289,28 @@ class _Attempts:
             return len(cloud) == 0 or float(self.model.distance(q, cloud).min()) > options.seed_clearance
         return self.checker.seed_valid(q)
 
+    def ompl_valid(self, q: np.ndarray) -> bool:
+        """OMPL's state check: ``valid``, and (``task_seed``) every task constraint within its bounds too. A free
+        path projected onto the constraints ignores the obstacles: a carry's projected seed ran 3 cm into a table
+        and no repair round pulled it out (10.6 s, then a second seed); constrained from the start, 3.8 s
+        (table_under_pick, generated seed 0)."""
+        if not self.valid(q):
+            return False
+        if not self.task_seed:
+            return True
+        if self.task_rows is None:  # the optimiser's bands (``rows``), tighter than the bounds: the spline has room
+            self.task_rows = [c.rows(self.robot) for c in self.task.constraints]
+        for fn, lower, upper in self.task_rows:
+            v = np.asarray(fn(q)).ravel()
+            if np.any(v < lower) or np.any(v > upper):
+                return False
+        return True
+
     def seed(self, attempt: int) -> np.ndarray | None:
         """The straight line if it verifies (first attempt), else an OMPL path; None when OMPL found none."""
         options, t0 = self.options, time.perf_counter()
+        # OMPL's states meet the task constraints, but for the second try: OMPL's free path projected onto them
+        self.task_seed = bool(self.task.constraints) and attempt != 1
         straight = np.vstack([self.start, self.goal])
         tool_line = (
             self.tool_line() if attempt == 0 and options.tool_line_seed and self.task.held_or_constrained else None
@@ -312,13 +333,13 @@ class _Attempts:
                 out_of_start, out_of_goal = self.retreated()
                 if len(out_of_start) > 1 or len(out_of_goal) > 1:
                     raw = self.through_retreats(
-                        plan_joint_path(self.robot, out_of_start[-1], out_of_goal[-1], self.valid, quick)
+                        plan_joint_path(self.robot, out_of_start[-1], out_of_goal[-1], self.ompl_valid, quick)
                     )
                     tried = raw is None
                     if raw is not None:
                         self.info["seed_from_retreat"] = True
             if raw is None:
-                raw = plan_joint_path(self.robot, self.start, self.goal, self.valid, quick)
+                raw = plan_joint_path(self.robot, self.start, self.goal, self.ompl_valid, quick)
             if raw is None:  # a hard one: back the endpoints out of their tight spots (once per solve), plan between
                 out_of_start, out_of_goal = self.retreated()
                 same = len(out_of_start) == 1 and len(out_of_goal) == 1  # no way out: the quick run was this one
@@ -385,7 +406,7 @@ class _Attempts:
         while left > 1e-3 and not self.out_of_time():
             limit = min(budget, left)
             raw = plan_joint_path(
-                self.robot, a, b, self.valid, replace(settings, time_limit=limit, seed=settings.seed + 7919 * run)
+                self.robot, a, b, self.ompl_valid, replace(settings, time_limit=limit, seed=settings.seed + 7919 * run)
             )
             if raw is not None:
                 return raw
