@@ -21,14 +21,14 @@ from .planning.trajopt import TrajectoryOptimiser, TrajOptSettings
 from .planning.verify import PathChecker
 from .robot.arm import Robot
 from .world.attached import Attached, attach_from_scene
-from .world.bags import read_bag_cloud, read_bag_depth, read_bag_trajectory, write_bag_trajectory
+from .world.bags import read_bag_cloud, read_bag_depth, read_bag_trajectory, read_bag_view, write_bag_trajectory
 from .world.camera import DepthCamera, camera_rig, capture_cloud
 from .world.cloud import CloudCollision, estimate_radius, filter_robot, voxel_downsample
 from .world.cloudio import load_cloud, save_cloud
 from .world.depth import cloud_from_depth, fuse_clouds
 from .world.obstacle import Obstacle
 from .world.scene import Problem, Scene, load_mbm_problem, load_problems, load_scene
-from .world.surface import SurfaceSettings
+from .world.surface import DepthView, SurfaceSettings
 
 # public names whose modules import torch (training) or matplotlib (rendering): loaded on first use, so that
 # ``import planner`` and planning stay free of both
@@ -74,6 +74,7 @@ __all__ = [
     "CloudSettings",
     "CollisionModel",
     "DepthCamera",
+    "DepthView",
     "IKResult",
     "IKSettings",
     "InputError",
@@ -116,6 +117,7 @@ __all__ = [
     "read_bag_cloud",
     "read_bag_depth",
     "read_bag_trajectory",
+    "read_bag_view",
     "reconstruct",
     "render_png",
     "save_cloud",

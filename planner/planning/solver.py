@@ -14,6 +14,7 @@ from ..learned.model import CollisionModel, shared_model, warn_if_no_selfcollisi
 from ..robot.held import with_held
 from ..world.cloud import estimate_radius, filter_robot, point_tree, voxel_downsample, within_reach
 from ..world.scene import Scene, as_scene, surface_area
+from ..world.surface import split_views
 from .cloudsettings import CloudSettings
 from .constraints import as_constraints, check_path, project_path
 from .held import HeldBodies
@@ -69,7 +70,7 @@ def solve(
     approach=None,
     retreat=None,
 ) -> PlanResult:
-    """Plan from start (n,) to goal around ``pointcloud`` (N, 3) and/or the primitives of ``scene``.
+    """Plan from start (n,) to goal around ``pointcloud`` and/or the primitives of ``scene``.
 
     ``attached``: ``planner.Attached`` objects held along the whole path (part of the robot in every check);
     ``constraints``: ``planner.constraints`` that hold along the whole path; ``approach`` / ``retreat``: a
@@ -80,8 +81,12 @@ def solve(
     goals go through collision-aware IK and the solutions are planned to in order until one verifies.
     ``success`` is true only when the exact geometry certified the whole returned path.
     ``scene``: a ``Scene``, or a list of ``Obstacle`` (wrapped in one). ``pointcloud``: finite points within
-    ``validate.WORKSPACE_BOUND_M`` of the base (``load_cloud`` drops sensor sentinels; here they raise).
+    ``validate.WORKSPACE_BOUND_M`` of the base (``load_cloud`` drops sensor sentinels; here they raise), as (N, 3),
+    or one ``planner.DepthView`` or a list of them (with (N, 3) arrays, if any): their valid pixels are the cloud,
+    and the surface certificate uses their pixel grid instead of estimating the surface (``planner.world.surface``;
+    the approach and retreat lines and IK see the points alone).
     """
+    pointcloud, views = split_views(pointcloud)
     if approach is not None or retreat is not None:
         from .cartesian import solve_with_lines
 
@@ -109,7 +114,7 @@ def solve(
     from .ik import Pose, as_pose, ik
 
     if not (isinstance(goal, Pose) or _shape(goal) == (4, 4)):
-        return _solve_joint(model, start, goal, pointcloud, scene, options, task)
+        return _solve_joint(model, start, goal, pointcloud, scene, options, task, views)
     t_start = time.perf_counter()
     start = validate.configuration(start, model.robot.n, "start")
     found = ik(model, as_pose(goal), pointcloud, scene=scene, start=start)
@@ -123,7 +128,7 @@ def solve(
         )
     result = None
     for i, q_goal in enumerate(found.solutions):
-        result = _solve_joint(model, start, q_goal, pointcloud, scene, options, task)
+        result = _solve_joint(model, start, q_goal, pointcloud, scene, options, task, views)
         result.info["ik_solution"] = i
         if result.success:
             break
@@ -168,10 +173,18 @@ def as_attached(value) -> tuple:
 
 
 def _solve_joint(
-    model: CollisionModel, start, goal, pointcloud, scene: Scene | None, options: PlanOptions, task: Task = Task()
+    model: CollisionModel,
+    start,
+    goal,
+    pointcloud,
+    scene: Scene | None,
+    options: PlanOptions,
+    task: Task = Task(),
+    views: tuple = (),
 ):
     """``solve`` for a joint-space goal: inputs checked, the cloud prepared, the endpoints judged, then up to
-    ``seed_attempts`` seeds, each optimised and repaired (``_Attempts``)."""
+    ``seed_attempts`` seeds, each optimised and repaired (``_Attempts``). ``views``: the ``DepthView`` s the
+    cloud's points came from, for the surface certificate."""
     t_start = time.perf_counter()
     rob = holding(model.robot, task.attached)  # the arm with what it holds: every exact check judges both
     start = validate.configuration(start, rob.n, "start")
@@ -183,9 +196,11 @@ def _solve_joint(
         samples = scene.pointcloud(options.cloud.scene_density, seed=options.seed.seed, method="grid")
         learned_cloud = np.vstack([learned_cloud, samples])
     obstacles = scene.obstacles if scene is not None else None
-    checker = PathChecker(rob, obstacles, cloud, cloud_radius=radius, cloud_tree=tree, surface=options.cloud.surface)
+    surface = options.cloud.surface
+    checker = PathChecker(rob, obstacles, cloud, cloud_radius=radius, cloud_tree=tree, surface=surface, views=views)
     if checker.surface_edge:
         info["surface_edge"] = checker.surface_edge
+        info["surface"] = checker.surface_source
     attempts = _Attempts(model, checker, start, goal, learned_cloud, scene, options, radius, info, t_start, task)
     if task.attached:
         info["attached"] = [a.describe(model.robot) for a in task.attached]
@@ -678,8 +693,10 @@ def _success(
         info["cloud_clearance"] = float(check.cloud_clearance)
         message += f"; every robot point kept >= {check.cloud_radius * 1e3:.1f} mm from every cloud point"
         if check.surface_edge:
-            message += f" and from the sensed surface's triangles (edges <= {check.surface_edge * 1e3:.0f} mm)"
+            grid = "the depth views' pixel grid, " if check.surface_source.startswith("grid") else ""
+            message += f" and from the sensed surface's triangles ({grid}edges <= {check.surface_edge * 1e3:.0f} mm)"
             info["surface_faces"] = check.surface_faces
+            info["surface"] = check.surface_source or info.get("surface", "")
         if info.get("endpoints_within_radius"):
             message += f" (less near {' and '.join(info['endpoints_within_radius'])}, accepted at their own clearance)"
     return PlanResult(

@@ -27,7 +27,16 @@ from ..robot.geometry import lever_arms
 from ..world.cloud import CloudCollision
 from ..world.collision import SceneCollision
 from ..world.obstacle import Obstacle
-from ..world.surface import Surface, SurfaceSettings, cloud_surface, drop_crossing, edge_for_radius, near_path
+from ..world.surface import (
+    PixelIndex,
+    Surface,
+    SurfaceSettings,
+    cloud_surface,
+    drop_crossing,
+    edge_for_radius,
+    merge_surfaces,
+    near_path,
+)
 
 SURFACES_KEPT = 4  # surfaces kept per checker, one per pair of path ends (a solve has one; a pick and place a few)
 SURFACE_SAMPLES = 30_000  # the near-path points the surface is triangulated on (more: one per cell, ``cloud_surface``)
@@ -55,6 +64,8 @@ class Verification:
     surface_faces: int = 0  # triangles of the sensed surface near the path the certificate checked
     surface_span: float = 0.0  # the share of the path (in segment units) the surface pass had to look at
     surface_failure: bool = False  # the points certified the path, the sensed surface did not
+    surface_source: str = ""  # the triangles the surface pass checked: "grid" (the depth views' pixel grid),
+    # "estimated" (fans over the points), "grid+estimated" (views and other points); "" where it built none
     surface_patches: list[np.ndarray] = field(default_factory=list)  # samples of the triangles near each surface
     # failure (corners, edge midpoints, centroids), for the repair's rows: a closed hole has no cloud points to show
 
@@ -64,7 +75,9 @@ class PathChecker:
 
     ``cloud_radius`` r: a path is certified when the robot keeps r from every cloud point (see the module
     docstring for endpoints closer than r); ``ramp`` (m/rad): how fast the requirement grows away from them;
-    ``cloud_tree``: a ``scipy.spatial.cKDTree`` over the cloud, if the caller built one."""
+    ``cloud_tree``: a ``scipy.spatial.cKDTree`` over the cloud, if the caller built one. ``views``: the
+    ``DepthView`` s the cloud's points came from (any subset of their valid pixels, bit for bit): with ``surface``,
+    the triangles near a path are their pixel grid's (``grid_surface``), not estimated from the points."""
 
     def __init__(
         self,
@@ -76,6 +89,7 @@ class PathChecker:
         cloud_tree=None,
         surface: SurfaceSettings | None = None,
         cloud_collision: CloudCollision | None = None,
+        views=(),
     ):
         self.robot = robot
         self.obstacles = list(obstacles or [])
@@ -93,9 +107,13 @@ class PathChecker:
         self.surface = surface if self.cloud is not None else None
         self._surfaces: dict[bytes, tuple] = {}  # (ends) -> (near point indices, surface, its checker): the last few
         self._surface_lock = threading.Lock()
+        self.views = tuple(views or ())
+        self._pixels: PixelIndex | None = None  # the views' pixels by their points, built on the first surface pass
         self.surface_edge = 0.0  # m, h of the surface certificate (0: the point certificate alone)
+        self.surface_source = ""  # "grid" (the views' pixel grid; other points' surface estimated) or "estimated"
         if self.surface is not None:
             self.surface_edge = surface.edge if surface.edge is not None else edge_for_radius(self.cloud_radius)
+            self.surface_source = "grid" if self.views else "estimated"
             # the point pass tries margins past twice the triangles' reach, h / sqrt 3 (every point of a triangle with
             # edges <= h lies within it of a corner): where it finds them, no triangle can be near the robot
             self.cloud_step = max(self.cloud_step, 2.2 * self.surface_edge / np.sqrt(3.0))
@@ -182,9 +200,10 @@ class PathChecker:
         return out
 
     def _surface_judge(self, path: np.ndarray, pieces: list[np.ndarray], margin: float, certify_below: float):
-        """(the estimated surface near the path, a checker of its triangles or None when there are none): built from
-        the cloud points near the path, less the triangles the robot meets at its ends, and kept for later paths
-        between the same ends whose points it already holds (a solve checks several: polyline, curve, repairs)."""
+        """(the sensed surface near the path, a checker of its triangles or None when there are none, which surface
+        it is): built from the cloud points near the path, less the triangles the robot meets at its ends, and kept
+        for later paths between the same ends whose points it already holds (a solve checks several: polyline,
+        curve, repairs). The points that are pixels of the views get their grid's triangles, the others fans."""
         h, r = self.surface_edge, self.cloud_radius
         reach = r + margin + self.cloud_step + h  # a triangle within r + margin + step: corners within + h
         tree = self.cloud_collision.tree
@@ -193,18 +212,28 @@ class PathChecker:
         with self._surface_lock:
             kept = self._surfaces.get(key)
             if kept is not None and np.isin(near, kept[0], assume_unique=True).all():
-                return kept[1], kept[2]
+                return kept[1], kept[2], kept[3]
             if kept is not None:  # grow it: the next path of this solve is likely near both
                 near = np.union1d(near, kept[0])
         settings = self.surface
-        surface = cloud_surface(
-            self.cloud[near],
-            h,
-            radius=r,
-            k=settings.neighbours,
-            max_tilt=np.radians(settings.max_tilt),
-            limit=SURFACE_SAMPLES,
-        )
+        points, parts, source = self.cloud[near], [], "estimated"
+        if self.views:
+            grid, rest = self._pixel_index().grid_surface(points, h, radius=r)
+            parts.append(grid)
+            source = "grid" if not rest.any() else "grid+estimated" if not rest.all() else "estimated"
+            points = points[rest]  # the points no view holds: their surface is estimated
+        if len(points):
+            parts.append(
+                cloud_surface(
+                    points,
+                    h,
+                    radius=r,
+                    k=settings.neighbours,
+                    max_tilt=np.radians(settings.max_tilt),
+                    limit=SURFACE_SAMPLES,
+                )
+            )
+        surface = merge_surfaces(parts, h)
         surface = drop_crossing(surface, self.robot, (path[0], path[-1]), margin=2.0 * certify_below)
         judge = None
         if len(surface):
@@ -218,10 +247,17 @@ class PathChecker:
             )
             judge.check_self = False  # the first pass certified the self pairs
         with self._surface_lock:
-            self._surfaces[key] = (near, surface, judge)
+            self._surfaces[key] = (near, surface, judge, source)
             while len(self._surfaces) > SURFACES_KEPT:
                 self._surfaces.pop(next(iter(self._surfaces)))
-        return surface, judge
+        return surface, judge, source
+
+    def _pixel_index(self) -> PixelIndex:
+        """The views' pixels by their points, made once (one sort of every valid pixel) and shared by the threads."""
+        with self._surface_lock:
+            if self._pixels is None:
+                self._pixels = PixelIndex(self.views)
+            return self._pixels
 
     def _surface_verify(
         self, path: np.ndarray, out: Verification, certify_below: float, every_failure, margin, queries, ends
@@ -236,8 +272,8 @@ class PathChecker:
             return
         out.surface_span = float(sum(b - a for _, a, b in spans) / (len(path) - 1))
         pieces = [np.array([_path_at(path, seg, a), _path_at(path, seg, b)]) for seg, a, b in spans]
-        surface, judge = self._surface_judge(path, pieces, margin, certify_below)
-        out.surface_faces, out.surface_edge = len(surface), surface.edge
+        surface, judge, source = self._surface_judge(path, pieces, margin, certify_below)
+        out.surface_faces, out.surface_edge, out.surface_source = len(surface), surface.edge, source
         if judge is None:
             return
         check = judge.verify(path, certify_below=certify_below, every_failure=every_failure, margin=margin, ends=ends)
@@ -247,7 +283,8 @@ class PathChecker:
         if not check.ok:
             out.cloud_witnesses.extend(check.cloud_witnesses)
             for position in check.positions or [check.position]:
-                _fail(out, f"sensed surface (h {h * 1e3:.0f} mm): {check.reason}", check.segment or 0, position)
+                named = {"grid": "pixel grid, ", "grid+estimated": "pixel grid and estimated, "}.get(source, "")
+                _fail(out, f"sensed surface ({named}h {h * 1e3:.0f} mm): {check.reason}", check.segment or 0, position)
             out.surface_failure = True
             out.surface_patches.extend(_patches(surface, check.cloud_witnesses))
 

@@ -242,17 +242,17 @@ def cmd_plan(args) -> int:
         )
     cloud = None
     if args.bag:
-        from ..world.bags import read_bag_cloud, read_bag_depth
-        from ..world.depth import fuse_clouds
+        from ..world.bags import read_bag_cloud, read_bag_view
 
         frame = dict(base_frame=args.base_frame, index=args.bag_message)
-        if depth:
-            organized = read_bag_depth(args.bag, args.depth_topic, args.info_topic, **frame)
-            cloud = fuse_clouds([organized])[0].astype(float)  # the pixels with a return
+        if depth:  # the view: its pixels with a return are the cloud, its pixel grid the certificate's surface
+            cloud = read_bag_view(args.bag, args.depth_topic, args.info_topic, **frame)
+            points = int(cloud.valid.sum())
         else:
             cloud = read_bag_cloud(args.bag, args.cloud_topic, **frame)
+            points = len(cloud)
         topic = args.depth_topic or args.cloud_topic
-        print(f"cloud {args.bag} {topic} [{args.bag_message}]: {len(cloud)} points in {args.base_frame}")
+        print(f"cloud {args.bag} {topic} [{args.bag_message}]: {points} points in {args.base_frame}")
     if args.cloud:
         from ..validate import WORKSPACE_BOUND_M
         from ..world.cloudio import load_cloud_with_stats

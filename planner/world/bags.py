@@ -229,6 +229,20 @@ def read_bag_depth(
     base by the bag's tf (``cloud_from_depth``). The image is a raw ``Image`` (16UC1 / mono16 millimetres or 32FC1
     metres, REP 118) or, as robots usually record it, a ``CompressedImage`` in compressed_depth_image_transport's
     "compressedDepth" PNG format (16UC1 mm, or 32FC1 as quantized inverse depth)."""
+    return _bag_depth(path, depth_topic, info_topic, base_frame, index)[0]
+
+
+def read_bag_view(path: str | Path, depth_topic: str, info_topic: str, *, base_frame: str, index: int = 0):
+    """``read_bag_depth``'s organized cloud as a ``DepthView``, its origin the camera centre (the translation of the
+    optical frame's pose in ``base_frame``): what ``solve`` takes to certify against the image's pixel grid."""
+    from .surface import DepthView
+
+    organized, T = _bag_depth(path, depth_topic, info_topic, base_frame, index)
+    return DepthView(organized, T[:3, 3])
+
+
+def _bag_depth(path, depth_topic: str, info_topic: str, base_frame: str, index: int) -> tuple[np.ndarray, np.ndarray]:
+    """(the organized cloud, the camera's (4, 4) pose in the base frame) of ``read_bag_depth``."""
     from .depth import cloud_from_depth
 
     with _reader(path) as reader:
@@ -245,7 +259,7 @@ def read_bag_depth(
         raise InputError(
             f"CameraInfo is {info.width}x{info.height}, the depth image {width}x{height}: they do not match"
         )
-    return cloud_from_depth(depth, K, T)
+    return cloud_from_depth(depth, K, T), T
 
 
 def write_bag_trajectory(

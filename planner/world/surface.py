@@ -28,17 +28,22 @@ surfaces); and a triangle the robot crosses at a path's endpoint is not surface 
 Dense clouds are triangulated on a subset (one sample per cubic cell, ``triangulation_cell``), so the triangle count
 stays in the tens of thousands: every sample stays in the certificate as a point, and the subset's triangles only
 close the holes.
+
+``solve`` gets the organized estimate from ``DepthView`` s (a depth camera's organized cloud and its centre): the
+certificate looks the cloud points near a path up in their views (``PixelIndex``) and triangulates those pixels'
+grid, so no 640 x 480 image is triangulated whole.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import coal
 import numpy as np
 import pinocchio as pin
 from scipy.spatial import cKDTree
 
+from .. import validate
 from ..errors import InputError
 from ..robot.arm import Robot
 from ..robot.geometry import bvh_of
@@ -48,6 +53,172 @@ EDGE_PER_SPACING = 3.0  # h = this x the 90th percentile of nearest-neighbour sp
 EDGE_BOUNDS = (0.005, 0.06)  # m: h is kept within these
 NORMAL_NEIGHBOURS = 10  # a sample's normal: the smallest principal axis of its nearest this many within h
 MAX_SURFACE_SAMPLES = 15_000  # above this the triangulation takes one sample per cell (``triangulation_cell``)
+
+
+@dataclass(frozen=True, eq=False)
+class DepthView:
+    """One depth camera's view for ``solve``: ``points`` (H, W, 3) m in the robot's base frame, NaN where there was no
+    return (``cloud_from_depth`` gives them), and ``origin`` (3,) the camera centre in the same frame.
+
+    Planning uses its valid pixels as cloud points, as it would the flattened cloud; the surface certificate uses its
+    pixel grid (``grid_surface``: the triangles of neighbouring pixels whose ranges from ``origin`` agree) instead of
+    a surface estimated from the points. Both are kept read-only copies (float64; a pixel with any non-finite
+    coordinate is no return), so the view a plan certified cannot change under it."""
+
+    points: np.ndarray
+    origin: np.ndarray
+    valid: np.ndarray = field(init=False, repr=False)  # (H, W) bool: the pixels with a return
+
+    def __post_init__(self):
+        try:
+            P = np.array(self.points, dtype=float)
+            o = np.array(self.origin, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise InputError(f"DepthView needs points (H, W, 3) and origin (3,) as numbers in m: {exc}") from exc
+        if P.ndim != 3 or P.shape[2] != 3 or P.shape[0] < 2 or P.shape[1] < 2:
+            raise InputError(
+                f"DepthView.points must be an organized cloud (H, W, 3) with H, W >= 2 (NaN: no return); got shape "
+                f"{P.shape}; an unorganized (N, 3) cloud goes to solve as it is"
+            )
+        if o.shape != (3,) or not np.all(np.isfinite(o)):
+            raise InputError(f"DepthView.origin must be the camera centre, 3 finite coordinates in m; got {o.tolist()}")
+        valid = np.isfinite(P).all(axis=2)
+        if not valid.any():
+            raise InputError(f"DepthView.points has no valid pixel: all {P.shape[0]}x{P.shape[1]} are no return")
+        P[~valid] = np.nan
+        far = np.zeros_like(valid)
+        far[valid] = validate.beyond_workspace(P[valid])
+        if far.any():
+            row, col = (int(i[0]) for i in np.nonzero(far))
+            raise InputError(
+                f"DepthView.points has {int(far.sum())} pixel(s) farther than {validate.WORKSPACE_BOUND_M:g} m from "
+                f"the robot base, e.g. pixel (row {row}, column {col}) = {P[row, col].tolist()}: make no-return "
+                "pixels NaN"
+            )
+        for name, value in (("points", P), ("origin", o), ("valid", valid)):
+            value.flags.writeable = False
+            object.__setattr__(self, name, value)
+
+    def __repr__(self) -> str:
+        H, W = self.valid.shape
+        return f"DepthView({W}x{H}, {int(self.valid.sum())} valid pixels, origin {np.round(self.origin, 4).tolist()})"
+
+    def flat(self) -> np.ndarray:
+        """(N, 3) the valid pixels' points, row by row: the cloud ``solve`` plans against."""
+        return self.points[self.valid]
+
+
+def split_views(pointcloud) -> tuple[object, tuple[DepthView, ...]]:
+    """(points, views) of what ``solve`` takes as its cloud: a ``DepthView`` or a list / tuple of them (unorganized
+    (N, 3) arrays may be among them) gives the flattened valid pixels (then the arrays' rows) and the views; anything
+    else is returned as it is, with no views."""
+    if isinstance(pointcloud, DepthView):
+        return pointcloud.flat(), (pointcloud,)
+    if not isinstance(pointcloud, list | tuple) or not any(isinstance(v, DepthView) for v in pointcloud):
+        return pointcloud, ()
+    views = tuple(v for v in pointcloud if isinstance(v, DepthView))
+    rest = []
+    for i, item in enumerate(pointcloud):
+        if isinstance(item, DepthView):
+            continue
+        if np.ndim(item) == 3:
+            raise InputError(
+                f"pointcloud[{i}] is an organized array of shape {np.shape(item)}: give it as "
+                "planner.DepthView(points, origin) (origin: the camera centre), or flatten it to (N, 3)"
+            )
+        rest.append(validate.cloud(item, f"pointcloud[{i}]"))
+    return np.vstack([v.flat() for v in views] + rest), views
+
+
+class PixelIndex:
+    """Which pixel of which ``DepthView`` holds a point: how the surface certificate gets from the cloud points near
+    a path back to the grid they came from (the cloud ``solve`` certifies is the views' valid pixels less the self
+    filter's and those beyond reach, so the points, bit for bit, are the key). One sort of the views' valid pixels;
+    read-only after it, so threads may share it."""
+
+    def __init__(self, views):
+        self.views = tuple(views)
+        pixels = [np.flatnonzero(v.valid.ravel()) for v in self.views]
+        self._points = np.vstack([v.flat() for v in self.views])
+        self._view = np.repeat(np.arange(len(self.views)), [len(p) for p in pixels])
+        self._pixel = np.concatenate(pixels)
+        keys = _point_keys(self._points)
+        self._order = np.argsort(keys)
+        self._keys = keys[self._order]
+        self.pitch = []  # each view's pixel angle (rad), from every k-th row (32 rows at most: the median settles)
+        for v in self.views:
+            rows = v.points[:: max(1, len(v.points) // 32)]
+            self.pitch.append(_pixel_pitch(rows, np.linalg.norm(rows - v.origin, axis=2), v.origin))
+
+    def lookup(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(view, pixel, row): for each pixel whose point is one of ``points`` (M, 3), its view's index, its flat index
+        in that view (row-major) and the row of ``points`` it matched (a point two pixels share matches both)."""
+        points = np.ascontiguousarray(points, dtype=float)
+        q = _point_keys(points)
+        lo = np.searchsorted(self._keys, q, "left")
+        count = np.searchsorted(self._keys, q, "right") - lo
+        row = np.repeat(np.arange(len(points)), count)
+        first = np.repeat(np.cumsum(count) - count, count)
+        found = self._order[np.repeat(lo, count) + np.arange(len(row)) - first]
+        same = (self._points[found] == points[row]).all(axis=1)  # a key two points share: only the equal one
+        found, row = found[same], row[same]
+        return self._view[found], self._pixel[found], row
+
+    def grid_surface(
+        self, points: np.ndarray, edge: float, *, radius: float = 0.0, jump: float = 5.0
+    ) -> tuple[Surface, np.ndarray]:
+        """(the ``grid_surface`` of the pixels whose points are ``points``, every view's in one ``Surface``; (M,) bool:
+        the points no view holds). Each view is triangulated on the bounding box of those pixels, the others NaN, at
+        the pitch of the whole view (a block is a triangle pair only where all four corners are among the points).
+        As in ``cloud_surface``, a triangle whose circumradius is at most ``radius`` (r, m) is left to the points:
+        it lies within r of its corners (on a dense camera, most do)."""
+        view, pixel, row = self.lookup(points)
+        rest = np.ones(len(points), dtype=bool)
+        rest[row] = False
+        parts = []
+        for k, v in enumerate(self.views):
+            mine = pixel[view == k]
+            if not len(mine):
+                continue
+            r, c = np.divmod(mine, v.points.shape[1])
+            r0, c0 = r.min(), c.min()
+            G = np.full((r.max() - r0 + 1, c.max() - c0 + 1, 3), np.nan)
+            G[r - r0, c - c0] = v.points[r, c]
+            if min(G.shape[:2]) >= 2:
+                grid = grid_surface(G, edge, jump=jump, pitch=self.pitch[k], origin=v.origin)
+                T = grid.triangles()
+                ab, ac, bc = T[:, 1] - T[:, 0], T[:, 2] - T[:, 0], T[:, 2] - T[:, 1]
+                area2 = np.linalg.norm(np.cross(ab, ac), axis=1)  # twice the area; circumradius abc / (4 area)
+                lengths = np.linalg.norm(ab, axis=1) * np.linalg.norm(ac, axis=1) * np.linalg.norm(bc, axis=1)
+                parts.append(Surface(grid.vertices, grid.faces[lengths > 2.0 * radius * area2], grid.edge))
+        return merge_surfaces(parts, edge), rest
+
+
+def _point_keys(P: np.ndarray) -> np.ndarray:
+    """(N,) uint64: a hash of each row's float64 bits (splitmix64 rounds over the three coordinates)."""
+    bits = np.ascontiguousarray(P, dtype=np.float64).view(np.uint64).reshape(-1, 3)
+    key = np.zeros(len(bits), dtype=np.uint64)
+    for k in range(3):
+        x = key ^ bits[:, k]
+        x = (x ^ (x >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+        x = (x ^ (x >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+        key = x ^ (x >> np.uint64(31))
+    return key
+
+
+def merge_surfaces(surfaces, edge: float = 0.0) -> Surface:
+    """One ``Surface`` of several (their vertices stacked, the faces renumbered), its edge the largest."""
+    surfaces = [s for s in surfaces if len(s.vertices)]
+    if len(surfaces) == 1:
+        return surfaces[0]
+    if not surfaces:
+        return empty_surface(edge)
+    offsets = np.cumsum([0] + [len(s.vertices) for s in surfaces[:-1]])
+    return Surface(
+        np.vstack([s.vertices for s in surfaces]),
+        np.vstack([s.faces + o for s, o in zip(surfaces, offsets)]),
+        max(s.edge for s in surfaces),
+    )
 
 
 @dataclass(frozen=True)
