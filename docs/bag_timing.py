@@ -1,12 +1,15 @@
 """``planner plan --bag`` from a fresh process: a ROS 2 bag (MCAP) with one 640x480 16UC1 depth image of MBM box_panda
 0002 (the robot at its start in view), its CameraInfo and tf_static; wall time from the command's start to the written
-plan (JSON and trajectory bag), each repeat a new process (imports, model load and all).
+plan (JSON and trajectory bag), each repeat a new process (imports, model load and all). ``--compressed``: the image
+as a compressedDepth ``CompressedImage`` (16UC1 PNG, as compressed_depth_image_transport publishes it).
 
-    OMP_NUM_THREADS=1 .venv/bin/python docs/bag_timing.py [repeats]
+    OMP_NUM_THREADS=1 .venv/bin/python docs/bag_timing.py [repeats] [--compressed]
 """
 
 from __future__ import annotations
 
+import io
+import struct
 import subprocess
 import sys
 import tempfile
@@ -27,8 +30,8 @@ def _quaternion(R: np.ndarray) -> np.ndarray:
     return Rotation.from_matrix(R).as_quat()  # x, y, z, w
 
 
-def write_depth_bag(path: Path, depth: np.ndarray, camera: planner.DepthCamera) -> None:
-    """/depth (16UC1 mm), /camera_info and /tf_static world -> camera_optical."""
+def write_depth_bag(path: Path, depth: np.ndarray, camera: planner.DepthCamera, compressed: bool = False) -> None:
+    """/depth (16UC1 mm; ``compressed``: a compressedDepth PNG), /camera_info and /tf_static world -> camera_optical."""
     store = bags._typestore()
     T = store.types
     pixels = np.where(np.isfinite(depth), np.round(depth * 1000.0), 0).astype("<u2")
@@ -45,6 +48,16 @@ def write_depth_bag(path: Path, depth: np.ndarray, camera: planner.DepthCamera) 
         step=w * 2,
         data=pixels.view(np.uint8).ravel(),
     )
+    if compressed:
+        from PIL import Image
+
+        png = io.BytesIO()
+        Image.fromarray(pixels.astype(np.uint16)).save(png, format="PNG")
+        image = T["sensor_msgs/msg/CompressedImage"](
+            header=header,
+            format="16UC1; compressedDepth png",
+            data=np.frombuffer(struct.pack("<iff", 0, 0.0, 0.0) + png.getvalue(), dtype=np.uint8),
+        )
     roi = T["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0, do_rectify=False)
     K = camera.intrinsics
     info = T["sensor_msgs/msg/CameraInfo"](
@@ -68,14 +81,14 @@ def write_depth_bag(path: Path, depth: np.ndarray, camera: planner.DepthCamera) 
             writer.write(connection, 2_000_000_000, store.serialize_cdr(msg, msg.__msgtype__))
 
 
-def main(repeats: int = 3) -> None:
+def main(repeats: int = 3, compressed: bool = False) -> None:
     problem = load_mbm_family("box_panda")[1]
     camera = planner.DepthCamera(position=[-0.5, 0.6, 1.3], target=[0.6, 0.0, 0.3], width=640, height=480)
     depth = camera.depth_image(problem.scene.obstacles, planner.Robot.load("panda"), problem.start)
     request = mbm_root() / "box_panda" / "request0002.yaml"
     with tempfile.TemporaryDirectory() as tmp:
         bag = Path(tmp) / "scan"
-        write_depth_bag(bag, depth, camera)
+        write_depth_bag(bag, depth, camera, compressed)
         for i in range(repeats):
             out, plan = Path(tmp) / f"plan{i}.json", Path(tmp) / f"plan{i}"
             args = ["plan", "--bag", str(bag), "--depth-topic", "/depth", "--info-topic", "/camera_info"]
@@ -91,4 +104,5 @@ def main(repeats: int = 3) -> None:
 
 
 if __name__ == "__main__":
-    main(int(sys.argv[1]) if len(sys.argv) > 1 else 3)
+    numbers = [a for a in sys.argv[1:] if a.isdigit()]
+    main(int(numbers[0]) if numbers else 3, "--compressed" in sys.argv[1:])
