@@ -222,7 +222,7 @@ def place_pose(
     S = held.surface_samples(200)
     V = _vertices(support)
     shoulder = arm.frame_pose(np.zeros(arm.n), arm.bodies[2])[:3, 3]
-    free = []  # (room, |yaw|, object pose, in-direction): over the support, clear of everything else
+    free = []  # (room, yaw, object pose, in-direction): over the support, clear of everything else
     for shift in shifts:
         for angle in PLACE_ANGLES:
             for yaw in PLACE_YAWS:
@@ -242,10 +242,10 @@ def place_pose(
                 if (
                     room >= 0.005 + gap - PLACE_GAP and np.linalg.norm(tool - shoulder) <= REACH
                 ):  # beyond reach: no IK anyway
-                    free.append((-min(room, PLACE_ROOM), abs(yaw), yaw, T_obj, Rz @ direction))
-    free.sort(key=lambda c: (c[0], c[1]))  # roomiest, least turned first
+                    free.append((-min(room, PLACE_ROOM), yaw, T_obj, Rz @ direction))
+    free.sort(key=lambda c: (c[0], abs(c[1])))  # roomiest, least turned first
     # IK takes the turns in rotation: a grasp at a wrist limit (the generator's cage grasps) reaches no place unturned
-    by_yaw = {yaw: [c for c in free if c[2] == yaw] for yaw in PLACE_YAWS}
+    by_yaw = {yaw: [c for c in free if c[1] == yaw] for yaw in PLACE_YAWS}
     turns = [c for group in itertools.zip_longest(*by_yaw.values()) for c in group if c is not None]
     free = [(T, d) for *_, T, d in free]
     turns = [(T, d) for *_, T, d in turns]

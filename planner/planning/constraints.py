@@ -323,17 +323,24 @@ def check_path(robot, constraints, path: np.ndarray, joint_bounds: np.ndarray | 
     return out
 
 
+def task_function(robot, constraints) -> tuple[ca.Function, np.ndarray, np.ndarray]:
+    """All the constraints' rows as one Function q (n,) -> g (m,) with its bands (lower, upper): what the optimiser
+    asks at each location, the projection moves states into and a constrained seed's states keep."""
+    q = ca.MX.sym("q", robot.n)
+    parts = [c.rows(robot) for c in constraints]
+    fn = ca.Function("task", [q], [ca.vertcat(*[f(q) for f, _, _ in parts])])
+    return fn, np.concatenate([lo for _, lo, _ in parts]), np.concatenate([up for _, _, up in parts])
+
+
 def project_path(robot, constraints, path: np.ndarray, max_step: float = 0.05) -> np.ndarray | None:
     """The path (M, n) densified to ``max_step`` rad and each state moved onto the constraints' rows (least-norm
     Gauss-Newton steps from the previous projected state plus the path's own step); None if a state cannot be
     brought inside (the seed then starts infeasible and the optimiser's rows pull it in)."""
     if not constraints:
         return path
-    rows = [c.rows(robot) for c in constraints]
+    fn, lower, upper = task_function(robot, constraints)
     q = ca.MX.sym("q", robot.n)
-    g = ca.vertcat(*[fn(q) for fn, _, _ in rows])
-    lower = np.concatenate([lo for _, lo, _ in rows])
-    upper = np.concatenate([up for _, _, up in rows])
+    g = fn(q)
     fg = ca.Function("g", [q], [g, ca.jacobian(g, q)])
     steps = np.maximum(1, np.ceil(np.max(np.abs(np.diff(path, axis=0)), axis=1) / max_step)).astype(int)
     dense = [path[0]]

@@ -16,7 +16,7 @@ from ..world.cloud import estimate_radius, filter_robot, point_tree, voxel_downs
 from ..world.scene import Scene, as_scene, surface_area
 from ..world.surface import split_views
 from .cloudsettings import CloudSettings
-from .constraints import as_constraints, check_path, project_path
+from .constraints import as_constraints, check_path, project_path, task_function
 from .held import HeldBodies
 from .result import PlanResult, path_cost
 from .seed import SeedSettings, plan_joint_path, resample, retreat
@@ -266,7 +266,7 @@ class _Attempts:
         self.best_seed: np.ndarray | None = None
         self.retreats: tuple[np.ndarray, np.ndarray] | None = None  # (start, goal) backed out (``seed.retreat``)
         self.task_seed = False  # OMPL's states must meet the task constraints too (``ompl_valid``)
-        self.task_rows: list | None = None  # the constraints' (row Function, lower, upper), built on first use
+        self.task_rows: tuple | None = None  # the constraints' (row Function, lower, upper), built on first use
 
     def out_of_time(self) -> bool:
         return time.perf_counter() - self.t_start > self.options.time_limit
@@ -314,12 +314,10 @@ class _Attempts:
         if not self.task_seed:
             return True
         if self.task_rows is None:  # the optimiser's bands (``rows``), tighter than the bounds: the spline has room
-            self.task_rows = [c.rows(self.robot) for c in self.task.constraints]
-        for fn, lower, upper in self.task_rows:
-            v = np.asarray(fn(q)).ravel()
-            if np.any(v < lower) or np.any(v > upper):
-                return False
-        return True
+            self.task_rows = task_function(self.robot, self.task.constraints)
+        fn, lower, upper = self.task_rows
+        v = np.asarray(fn(q)).ravel()
+        return not (np.any(v < lower) or np.any(v > upper))
 
     def seed(self, attempt: int) -> np.ndarray | None:
         """The straight line if it verifies (first attempt), else an OMPL path; None when OMPL found none."""

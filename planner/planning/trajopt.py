@@ -36,6 +36,7 @@ from .. import validate
 from ..cache import Cache
 from ..errors import InputError
 from ..learned.symbolic import symbolic_model
+from .constraints import task_function
 from .rows import NumericRows, TrajectoryRows, body_networks
 
 TASK_TOLERANCE = 1e-4  # a round is accepted only with the task rows met to this (their units: cos, m, ...)
@@ -268,14 +269,6 @@ def _smooth_terms_of(robot, T: int) -> tuple[ca.Function, ca.Function, ca.Functi
     )
 
 
-def _task_functions(robot, constraints: tuple) -> tuple[ca.Function, np.ndarray, np.ndarray]:
-    """All task constraints' rows as one Function q -> g with its bounds (``planner.constraints``)."""
-    q = ca.MX.sym("q", robot.n)
-    parts = [c.rows(robot) for c in constraints]
-    fn = ca.Function("task", [q], [ca.vertcat(*[f(q) for f, _, _ in parts])])
-    return fn, np.concatenate([lo for _, lo, _ in parts]), np.concatenate([up for _, _, up in parts])
-
-
 def _runs(keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Start and stop indices of the runs of equal consecutive values in ``keys``."""
     if len(keys) == 0:
@@ -320,7 +313,7 @@ class TrajectoryOptimiser:
         if held is not None and settings.rows != "numpy":
             raise InputError("held objects need TrajOptSettings.rows='numpy' (the twin has no rows for them)")
         self.constraints = tuple(constraints)
-        self._task = _task_functions(self.robot, self.constraints) if self.constraints else None
+        self._task = task_function(self.robot, self.constraints) if self.constraints else None
         self.sym = symbolic_model(model)
         self.start, self.goal = np.asarray(start, float), np.asarray(goal, float)
         self.bounds = self.robot.planning_bounds(self.start, self.goal)  # (lower, upper) (n,) of every waypoint

@@ -187,10 +187,8 @@ class PixelIndex:
             if min(G.shape[:2]) >= 2:
                 grid = grid_surface(G, edge, jump=jump, pitch=self.pitch[k], origin=v.origin)
                 T = grid.triangles()
-                ab, ac, bc = T[:, 1] - T[:, 0], T[:, 2] - T[:, 0], T[:, 2] - T[:, 1]
-                area2 = np.linalg.norm(np.cross(ab, ac), axis=1)  # twice the area; circumradius abc / (4 area)
-                lengths = np.linalg.norm(ab, axis=1) * np.linalg.norm(ac, axis=1) * np.linalg.norm(bc, axis=1)
-                parts.append(Surface(grid.vertices, grid.faces[lengths > 2.0 * radius * area2], grid.edge))
+                *_, uncovered = _triangle_terms(T[:, 0], T[:, 1], T[:, 2], radius)
+                parts.append(Surface(grid.vertices, grid.faces[uncovered], grid.edge))
         return merge_surfaces(parts, edge), rest
 
 
@@ -333,17 +331,22 @@ def _fans(P: np.ndarray, h: float, k: int, max_tilt: float, radius: float = 0.0,
         skip = (a >= 0) & (b < 0) & (c >= 0)
         faces.append(np.stack([rows[skip], a[skip], c[skip]], axis=1))
     F = np.concatenate(faces)
-    a, b, c3 = P[F[:, 0]], P[F[:, 1]], P[F[:, 2]]
-    ab, ac, bc = b - a, c3 - a, c3 - b
-    cross = np.cross(ab, ac)
-    area2 = np.linalg.norm(cross, axis=1)  # twice the area
-    lengths = np.linalg.norm(ab, axis=1) * np.linalg.norm(ac, axis=1) * np.linalg.norm(bc, axis=1)
-    uncovered = lengths > 2.0 * radius * area2  # circumradius abc / (4 area) > r
+    cross, area2, bc, uncovered = _triangle_terms(P[F[:, 0]], P[F[:, 1]], P[F[:, 2]], radius)
     tilt_ok = np.ones(len(F), dtype=bool)  # the normal of each corner's own neighbourhood, not only the fan's
     for corner in range(3):
         tilt_ok &= np.abs(np.einsum("ij,ij->i", cross, normal[F[:, corner]])) >= np.cos(max_tilt) * area2
-    keep = (np.linalg.norm(bc, axis=1) <= h) & tilt_ok & (area2 > 1e-12) & uncovered
+    keep = (bc <= h) & tilt_ok & (area2 > 1e-12) & uncovered
     return _unique_faces(F[keep], n)
+
+
+def _triangle_terms(a: np.ndarray, b: np.ndarray, c: np.ndarray, radius: float):
+    """Of the triangles with corners a, b, c (F, 3) each: (the normal ab x ac, twice the area, |bc|, whether the
+    circumradius abc / (4 area) exceeds ``radius``: a triangle within r of its corners is the point certificate's)."""
+    ab, ac, bc = b - a, c - a, c - b
+    cross = np.cross(ab, ac)
+    area2 = np.linalg.norm(cross, axis=1)
+    lengths = np.linalg.norm(ab, axis=1) * np.linalg.norm(ac, axis=1) * np.linalg.norm(bc, axis=1)
+    return cross, area2, np.linalg.norm(bc, axis=1), lengths > 2.0 * radius * area2
 
 
 def _unique_faces(F: np.ndarray, n: int) -> np.ndarray:
