@@ -239,3 +239,20 @@ def test_bad_rig_raises_input_error():
         camera_rig((0.0, 0.0, 0.0), 1.0, 1.0, count=0)
     with pytest.raises(InputError, match="position"):
         camera_rig((0.0, 0.0, 0.0), 1.0, 1.0, position=(1.0, 1.0, 1.0))
+
+
+def test_views_flatten_to_the_captured_cloud():
+    """``capture_views`` gives each camera's organized cloud (NaN for no return) whose valid pixels, stacked, are
+    ``capture_cloud``'s points for the same seed, bit for bit, with the camera centre as the view's origin."""
+    from planner.world.camera import capture_views
+
+    pose = np.eye(4)
+    pose[:3, 3] = [0.5, 0.0, 0.3]
+    box = Obstacle("box", (0.2, 0.3, 0.2), pose)
+    cameras = camera_rig([0.5, 0.0, 0.3], 1.0, 0.8, count=3, width=40, height=30)
+    views = capture_views(cameras, [box], seed=4)
+    cloud = capture_cloud(cameras, [box], seed=4)
+    np.testing.assert_array_equal(np.vstack([v.flat() for v in views]), cloud)
+    for view, camera in zip(views, cameras):
+        assert view.points.shape == (30, 40, 3) and 0 < view.valid.sum() < 30 * 40
+        np.testing.assert_array_equal(view.origin, camera.position)

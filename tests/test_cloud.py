@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 
 import planner
 from planner.world.cloud import (
@@ -9,6 +10,7 @@ from planner.world.cloud import (
     estimate_radius,
     filter_robot,
     point_triangles,
+    robot_points,
     voxel_downsample,
     winding_number,
 )
@@ -181,6 +183,27 @@ def test_self_filter_removes_the_arm_from_a_rig_cloud(robot):
     )
     assert robot.exact_distance(READY, kept).min() > 0.01
     assert np.abs(floor.signed_distance(kept)).max() < 0.01  # what is left is the floor
+    np.testing.assert_array_equal(cloud[~robot_points(cloud, robot, READY, 0.01)], kept)  # the same points, a mask
+
+
+def test_what_depends_on_the_points_alone_is_kept_by_content(robot):
+    """Two checkers of equal clouds (different arrays) share the points' BVH and r; a cloud changed in place after a
+    call is a new cloud: its checker sees the new points, not the kept ones."""
+    from planner.world.cloud import CloudCollision, estimate_radius
+
+    cloud = Scene([planner.Obstacle("box", (0.1, 0.6, 0.1), np.eye(4), "bar")]).pointcloud(3000.0, seed=0) + [
+        0.5,
+        0,
+        0.4,
+    ]
+    a, b = CloudCollision(robot, cloud), CloudCollision(robot, cloud.copy())
+    assert a._shape is b._shape and estimate_radius(cloud) == estimate_radius(cloud.copy())
+    d, _ = cKDTree(cloud).query(cloud, k=2)
+    assert estimate_radius(cloud) == pytest.approx(np.clip(0.75 * np.percentile(d[:, 1], 90), 0.002, 0.03))
+    cloud[:, 2] += 1.0  # moved in place
+    c = CloudCollision(robot, cloud)
+    assert c._shape is not a._shape and c.points[:, 2].min() > a.points[:, 2].max()
+    np.testing.assert_allclose(a.points, cloud - [0, 0, 1.0], atol=1e-12)  # the kept copy did not move with it
 
 
 def test_solve_from_a_cloud_is_certified_and_reports_r(robot):

@@ -133,6 +133,56 @@ def test_upright_violated_between_waypoints_is_caught(panda):
     assert check_path(panda, (Orientation((0, 0, 1), (0, 0, -1), 0.4),), np.vstack([a, b])).ok  # 23 deg: it holds
 
 
+def test_batched_values_equal_the_single_ones(panda):
+    """Each constraint's ``values`` (one CasADi call over a batch) equals its ``value`` at each configuration, and the
+    Line's rows are the tool's distance from the line and its turn, measured here from Pinocchio's FK."""
+    Q = panda.random_configurations(6, np.random.default_rng(3))
+    T0 = panda.frame_pose(Q[0])
+    q = ca.SX.sym("q", panda.n)
+    height = ca.Function("height", [q], [ca.vertcat(panda.tool_fk_casadi(q)[2, 3], ca.sum1(q))])
+    kinds = (
+        Orientation((0, 0, 1), (0, 0, -1), 0.2),
+        PositionBox((-1, -1, 0), (1, 1, 1)),
+        planner.constraints.Custom(height, [0.0, -9.0], [2.0, 9.0], lipschitz_bound=1.0),
+        Line(T0[:3, 3], T0[:3, 2], T0[:3, :3]),
+    )
+    for c in kinds:
+        np.testing.assert_allclose(c.values(panda, Q), [c.value(panda, q) for q in Q], atol=1e-12)
+    line = kinds[-1].values(panda, Q)
+    for q, (across, angle) in zip(Q, line):
+        T = panda.frame_pose(q)
+        off = T[:3, 3] - T0[:3, 3]
+        assert abs(across - np.linalg.norm(off - off @ T0[:3, 2] * T0[:3, 2])) < 1e-12
+        R = T0[:3, :3].T @ T[:3, :3]
+        assert abs(angle - np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1))) < 1e-7  # arccos near 1: 1e-16 -> 1e-8
+
+
+def test_check_path_is_sound_and_not_blind_against_dense_samples(panda):
+    """On random joint paths and Line / Orientation tolerances: whenever ``check_path`` passes, 400 samples per
+    segment all lie within the tolerance (the certificate is sound), and wherever those samples leave it by more
+    than 1 % it fails (it is not blind). Both outcomes occur."""
+    rng = np.random.default_rng(11)
+    outcomes = set()
+    for _ in range(60):
+        q0 = panda.random_configurations(1, rng)[0]
+        path = q0 + np.cumsum(rng.normal(0.0, 0.03, (int(rng.integers(2, 6)), panda.n)), axis=0)
+        T = panda.frame_pose(path[0])
+        tol = float(rng.uniform(0.02, 0.2))
+        for c in (
+            Orientation(T[:3, :3].T @ [0.0, 0.0, 1.0], (0, 0, 1), tol),
+            Line(T[:3, 3], T[:3, 2], T[:3, :3], position_tolerance=tol / 10, angle_tolerance=tol),
+        ):
+            dense = np.vstack([a + s * (b - a) for a, b in zip(path[:-1], path[1:]) for s in np.linspace(0, 1, 400)])
+            ratio = (c.values(panda, dense) / c.bounds()[1]).max()
+            found = check_path(panda, (c,), path)
+            outcomes.add(found.ok)
+            if found.ok:
+                assert ratio < 1.0
+            if ratio > 1.01:
+                assert not found.ok and ("violated" in found.reason or "too close" in found.reason)
+    assert outcomes == {True, False}
+
+
 def test_position_box_and_custom_are_checked_along_the_path(panda):
     tool = panda.frame_pose(READY)[:3, 3]
     box = PositionBox(tool - 0.05, tool + 0.05)

@@ -299,3 +299,43 @@ def test_plan_from_a_depth_bag_uses_the_view(tmp_path):
     assert main([*args, "--out", str(tmp_path / "p.json")]) == 0
     info = json.loads((tmp_path / "p.json").read_text())["info"]
     assert info["surface"] == "grid" and info["cloud_points"] == int(read.valid.sum())
+
+
+def test_keep_drops_pixels_and_checks_its_mask():
+    """``DepthView.keep`` makes the pixels it drops no return, from a mask over the valid pixels or over the image;
+    a mask of another shape or type is an ``InputError`` naming both shapes it takes."""
+    view, *_ = _bar_view(noise=0.0)
+    near = view.flat()[:, 1] > 0.0  # the bar's half on the camera's side of the Panda's x axis
+    assert 0 < near.sum() < len(near)
+    kept = view.keep(~near)
+    np.testing.assert_array_equal(kept.flat(), view.flat()[~near])
+    assert kept.valid.sum() == (~near).sum() and np.all(np.isnan(kept.points[~kept.valid]))
+    rows = np.flatnonzero(view.valid.any(axis=1))
+    top = np.zeros(view.valid.shape, dtype=bool)
+    top[: rows[len(rows) // 2]] = True  # the upper half of the rows with a return
+    np.testing.assert_array_equal(view.keep(top).valid, view.valid & top)
+    with pytest.raises(InputError, match="no valid pixel"):
+        view.keep(np.zeros(view.valid.shape, dtype=bool))
+    for bad in (near[:-1], near.astype(int), np.ones((3, 3), dtype=bool)):
+        with pytest.raises(InputError, match=r"DepthView.keep needs a bool mask of shape \(\d+,\)"):
+            view.keep(bad)
+
+
+def test_straight_moves_certify_against_the_views_grid():
+    """``solve_cartesian`` and ``solve(approach=...)`` take views as ``solve`` does: the line's certificate uses the
+    pixel grid, and gives the same path as the flattened points with the surface off."""
+    view, _, _ = _bar_view(noise=0.0)
+    robot = shared_model("panda").robot
+    T = robot.frame_pose(READY)
+    T[2, 3] += 0.05
+    grid = planner.solve_cartesian(READY, [T], [view])
+    assert grid.success and grid.info["surface"] == "grid"
+    off = planner.PlanOptions(cloud=planner.CloudSettings(surface=None))
+    a, b = (
+        planner.solve_cartesian(READY, [T], view, options=off),
+        planner.solve_cartesian(READY, [T], view.flat(), options=off),
+    )
+    assert a.success and b.success
+    np.testing.assert_array_equal(a.q, b.q)
+    lined = planner.solve(READY, GOAL, [view], approach=planner.Approach(0.03))
+    assert lined.success and lined.info["surface"] == "grid"

@@ -3,7 +3,8 @@
 Sources, side by side in one run on the same MotionBenchMaker problems (fingers at the model's 0.04 m):
 ``primitives`` (the scene itself, the reference), ``surface2k`` / ``surface20k`` (even surface samples at
 2,000 / 20,000 points per m^2), ``rig`` (four simulated depth cameras on the robot's side, 0.5 mm depth
-noise at 1 m growing as depth^2, the robot's own surface in view: the self filter removes it). Every returned
+noise at 1 m growing as depth^2, the robot's own surface in view: the self filter removes it; given to the planner as
+the cameras' ``DepthView`` s, so its surface certificate is their pixel grid). Every returned
 path is judged by the exact check against the scene's primitives, which the cloud planner never saw.
 Problems whose goal is invalid (touching the primitives, outside the joint limits, in self-collision) are
 counted apart; for the rig, goals within 5 mm of the true surfaces too.
@@ -23,10 +24,10 @@ from ..learned.model import shared_model
 from ..planning.cloudsettings import CloudSettings
 from ..planning.solver import PlanOptions, solve
 from ..planning.verify import PathChecker
-from ..world.camera import DepthCamera, capture_cloud
+from ..world.camera import DepthCamera, capture_views
 from ..world.cloud import CloudCollision
 from ..world.scene import Problem, load_mbm_family, mbm_families
-from ..world.surface import SurfaceSettings
+from ..world.surface import DepthView, SurfaceSettings, split_views
 from .common import machine
 from .generate import GENERATED_PREFIX, generated_by_family
 
@@ -47,20 +48,31 @@ def workspace_rig(width: int = 200, height: int = 150, noise: float = 0.0005) ->
     ]
 
 
-def rig_cloud(problem: Problem, seed: int = 0) -> np.ndarray:
-    """The workspace rig's cloud of the problem's scene, the robot at its start in view."""
-    cameras = workspace_rig()
+def rig_views(problem: Problem, seed: int = 0) -> list[DepthView]:
+    """The workspace rig's four ``DepthView`` s of the problem's scene, the robot at its start in view: the organized
+    clouds a real rig delivers, which ``solve`` certifies against their pixel grid."""
     robot = shared_model(problem.robot).robot
-    return capture_cloud(cameras, problem.scene.obstacles, robot, problem.start, seed=seed)
+    return capture_views(workspace_rig(), problem.scene.obstacles, robot, problem.start, seed=seed)
 
 
-def make_cloud(problem: Problem, source: str, seed: int) -> np.ndarray:
+def rig_cloud(problem: Problem, seed: int = 0) -> np.ndarray:
+    """The workspace rig's cloud of the problem's scene, the robot at its start in view: ``rig_views`` flattened."""
+    return flatten(rig_views(problem, seed))
+
+
+def flatten(cloud) -> np.ndarray:
+    """(N, 3) points of a cloud as ``solve`` takes it: an array as it is, ``DepthView`` s' valid pixels stacked."""
+    return split_views(cloud)[0] if isinstance(cloud, list | DepthView) else cloud
+
+
+def make_cloud(problem: Problem, source: str, seed: int) -> np.ndarray | list[DepthView]:
+    """The cloud of ``source``: random surface samples (N, 3), or the rig's views (``rig_views``)."""
     if source == "surface2k":
         return problem.scene.pointcloud(2000.0, seed=seed)
     if source == "surface20k":
         return problem.scene.pointcloud(20000.0, seed=seed)
     if source == "rig":
-        return rig_cloud(problem, seed)
+        return rig_views(problem, seed)
     raise ValueError(source)
 
 
@@ -119,7 +131,7 @@ def _cloud_problem(
             "certificate": certificate,
             "surface_faces": result.info.get("surface_faces"),
             "surface_edge_m": result.info.get("surface_edge"),
-            "points": 0 if cloud is None else len(cloud),
+            "points": 0 if cloud is None else len(flatten(cloud)),
             "success": bool(result.success),
             "status": result.status,
             "time_s": elapsed,
@@ -130,7 +142,7 @@ def _cloud_problem(
             "timings": result.timings,
         }
         if result.success:
-            row.update(_judge(problem, result.q, cloud))
+            row.update(_judge(problem, result.q, None if cloud is None else flatten(cloud)))
         rows.append(row)
     return rows
 

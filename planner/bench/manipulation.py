@@ -19,7 +19,7 @@ Fixed rules: the approach axis is the first of tool +z, world -z, tool +-x, tool
 start pose moved 0.20, 0.15 or 0.25 m (in that order) along world +-x, +-y or a diagonal, standing on the top of the
 obstacle under it 1 mm above it, at least 5 mm from every other obstacle, with a verified IK solution at which the
 held object is clear, and free lines in and down (every straight move chosen certified as the stage will be).
-Sources: the primitives, and the workspace depth rig's cloud of the scene (``bench.cloud.rig_cloud``; the target's
+Sources: the primitives, and the workspace depth rig's views of the scene (``bench.cloud.rig_views``; the target's
 points within 5 mm of it, or within the certificate radius r + 2 mm, removed at the attach, samples of it added at
 the place). Every stage's executed trajectory is judged at every 100 Hz sample by the exact geometry with
 the object attached, against the true primitives. Side by side: the same sequence with the object ignored while
@@ -45,6 +45,7 @@ from ..world.attached import attach_from_scene
 from ..world.cloud import estimate_radius
 from ..world.collision import SceneCollision
 from ..world.scene import Problem, Scene, load_mbm_family, mbm_families
+from ..world.surface import split_views
 from .common import machine
 from .generate import GENERATED_PREFIX, generated_by_family
 
@@ -316,9 +317,11 @@ class _CloudMargin:
     the margin (a straight move chosen on it can be certified from it)."""
 
     def __init__(self, robot, cloud, radius: float | None = None):
-        self.radius = estimate_radius(cloud) if radius is None else radius
+        points, views = split_views(cloud)  # (N, 3), or DepthViews (with arrays), as ``solve`` takes them
+        self.radius = estimate_radius(points) if radius is None else radius
         # with the sensed surface, as the stages certify (``CloudSettings.surface``, on by default)
-        self.checker = PathChecker(robot, None, cloud, cloud_radius=self.radius, surface=PlanOptions().cloud.surface)
+        surface = PlanOptions().cloud.surface
+        self.checker = PathChecker(robot, None, points, cloud_radius=self.radius, surface=surface, views=views)
 
     def valid(self, q) -> bool:  # half of r: the certificate asks half an endpoint's clearance near it
         return self.checker.valid(q, 0.5 * self.radius)
@@ -385,7 +388,7 @@ def pick_and_place(
 ) -> dict:
     """The whole sequence on one problem (module docstring): per stage success, status, time and the judge's
     verdict; ``ignore_object``: plan the held stages as if the hand were empty (what a user had before)."""
-    from .cloud import rig_cloud
+    from .cloud import flatten, rig_views
 
     model = shared_model(problem.robot)
     arm = model.robot
@@ -394,16 +397,17 @@ def pick_and_place(
     name = grasp_target(problem, arm)
     target = next(o for o in world if o.name == name)
     options = options or PlanOptions()
-    cloud = None
+    cloud = views = None  # the points the planner is given, and the rig's DepthViews they are the valid pixels of
     if source == "rig":
-        from ..world.cloud import filter_robot
+        from ..world.cloud import robot_points
 
-        cloud = filter_robot(rig_cloud(problem, seed), arm, problem.start, 0.02)
+        views = _kept(rig_views(problem, seed), lambda points: ~robot_points(points, arm, problem.start, 0.02))
+        cloud = flatten(views)
     out = {"problem": problem.name, "target": name, "source": source, "object_ignored": ignore_object, "stages": {}}
     stages = out["stages"]
 
-    def plan_world(obstacles, pts):
-        return {"scene": Scene(obstacles)} if pts is None else {"pointcloud": pts}
+    def plan_world(obstacles, given):
+        return {"scene": Scene(obstacles)} if given is None else {"pointcloud": given}
 
     def record(stage, result, judged_robot, obstacles, seen=None, **judge_kw) -> bool:
         row = {"success": bool(result.success), "status": result.status, "time_s": float(result.timings["total"])}
@@ -423,7 +427,7 @@ def pick_and_place(
     t_all = time.perf_counter()
     # 1. approach, the target still in the world
     chooser = PathChecker(arm, world)
-    found = approach_axis(arm, chooser, problem.goal, None if cloud is None else _CloudMargin(arm, cloud))
+    found = approach_axis(arm, chooser, problem.goal, None if views is None else _CloudMargin(arm, views))
     if found is None:
         out["failed_at"], out["why"] = "approach", "no free straight approach into the grasp"
         return _done(out, t_all)
@@ -432,7 +436,7 @@ def pick_and_place(
     r = solve(
         problem.start,
         problem.goal,
-        cloud,
+        views,
         robot=model,
         options=options,
         approach=move,
@@ -444,10 +448,11 @@ def pick_and_place(
     # 2. grasp + attach: the target leaves the world
     held, rest = attach_from_scene(Scene(world), name, q_grasp, robot=arm)
     world_rest = list(rest.obstacles)
-    cloud_rest = None
-    if cloud is not None:
+    cloud_rest = views_rest = None
+    if views is not None:
         own = max(TARGET_POINTS, estimate_radius(cloud) + TARGET_BEYOND_RADIUS)
-        cloud_rest = cloud[target.signed_distance(cloud) > own]
+        views_rest = _kept(views, lambda points: target.signed_distance(points) > own)
+        cloud_rest = flatten(views_rest)
         # the cloud holds no robot point (filtered at the capture): no stage filters it again, which would also
         # blind it to the support beside the held object
         options = replace(options, cloud=replace(options.cloud, self_filter=False))
@@ -457,7 +462,7 @@ def pick_and_place(
     clean = replace(held, allowed_obstacles=())
     radius_rest = None if cloud_rest is None else estimate_radius(cloud_rest)  # r of what every later stage sees
     lifting_check, carrying_check = (
-        _chooser(holding(arm, (h,)), world_rest, cloud_rest, radius_rest) for h in (held, clean)
+        _chooser(holding(arm, (h,)), world_rest, views_rest, radius_rest) for h in (held, clean)
     )
     lift = lift_height(arm, lifting_check, carrying_check, q_grasp, sink, -move.distance * direction)
     out["sink_mm"], out["lift_mm"] = sink * 1e3, lift * 1e3
@@ -466,7 +471,7 @@ def pick_and_place(
     T_up = T.copy()
     T_up[2, 3] += lift
     r = solve_cartesian(
-        q_grasp, [T_up], robot=model, attached=lifting, options=options, **plan_world(world_rest, cloud_rest)
+        q_grasp, [T_up], robot=model, attached=lifting, options=options, **plan_world(world_rest, views_rest)
     )
     if r.status == "partial" and len(r.q):  # a joint limit on the way up: enough once the object is clear by 1 cm
         rise = arm.frame_pose(r.q[-1])[2, 3] - T[2, 3]
@@ -485,7 +490,7 @@ def pick_and_place(
     out["retreat_move_m"] = None if away is None else away.tolist()
     out_len = move.distance if away is None or abs(np.dot(away, direction)) < 1e-9 else float(np.linalg.norm(away))
     r = solve_cartesian(
-        q, [T_out], robot=model, attached=carried, options=options, **plan_world(world_rest, cloud_rest)
+        q, [T_out], robot=model, attached=carried, options=options, **plan_world(world_rest, views_rest)
     )
     if not record("retreat", r, holding_robot, world_rest, cloud_rest, line=_line_of(arm, q, r)):
         return _done(out, t_all, "retreat")
@@ -513,7 +518,7 @@ def pick_and_place(
             gap,
             tally,
             carrying_check,
-            cloud_rest,
+            views_rest,
             shifts,
         )
         if placed is not None:
@@ -531,7 +536,7 @@ def pick_and_place(
     r = solve(
         q_carry,
         q_above,
-        cloud_rest,
+        views_rest,
         robot=model,
         options=options,
         attached=carried,
@@ -550,7 +555,7 @@ def pick_and_place(
     T_in = T_place.copy()
     T_in[2, 3] += lift
     r = solve_cartesian(
-        q_above, [T_in, T_place], robot=model, attached=carried, options=options, **plan_world(world_rest, cloud_rest)
+        q_above, [T_in, T_place], robot=model, attached=carried, options=options, **plan_world(world_rest, views_rest)
     )
     if not record("place", r, holding_robot, world_rest, cloud_rest):
         return _done(out, t_all, "place")
@@ -558,22 +563,30 @@ def pick_and_place(
     # 6. detach: the object stands at its place pose; 7. retreat out of it
     obj = clean.as_obstacle(T_obj)
     world_after = world_rest + [obj]
-    cloud_after = None
-    if cloud_rest is not None:
-        cloud_after = with_samples(cloud_rest, obj, seed)
+    cloud_after = given_after = None
+    if views_rest is not None:
+        given_after = with_samples(views_rest, obj, seed)
+        cloud_after = flatten(given_after)
     T_back = arm.frame_pose(q_placed)
     T_back[:3, 3] -= out["place_line_m"] * into
-    r = solve_cartesian(q_placed, [T_back], robot=model, options=options, **plan_world(world_after, cloud_after))
+    r = solve_cartesian(q_placed, [T_back], robot=model, options=options, **plan_world(world_after, given_after))
     record("release", r, arm, world_after, cloud_after, line=_line_of(arm, q_placed, r))
     return _done(out, t_all, None if stages["release"]["ok"] else "release")
 
 
-def with_samples(cloud: np.ndarray, obstacle, seed: int = 0) -> np.ndarray:
-    """The cloud and a placed object's surface on a grid of 20,000 points/m^2 (what a rig would see of it)."""
+def _kept(views: list, keep) -> list:
+    """The views with only the pixels whose points ``keep`` (N, 3) -> (N,) bool keeps; a view left with none goes."""
+    masks = [keep(v.flat()) for v in views]
+    return [v.keep(m) for v, m in zip(views, masks) if m.any()]
+
+
+def with_samples(views: list, obstacle, seed: int = 0) -> list:
+    """The rig's views and a placed object's surface on a grid of 20,000 points/m^2 (what a rig would see of it), as
+    ``solve`` takes them: the views, then the samples (N, 3)."""
     from ..world.scene import surface_area
 
     grid = obstacle.sample_surface(int(20000 * surface_area(obstacle)), np.random.default_rng(seed), "grid")
-    return np.vstack([cloud, grid])
+    return [*views, grid]
 
 
 def _done(out: dict, t_all: float, failed: str | None = None) -> dict:

@@ -21,6 +21,7 @@ import pinocchio as pin
 
 from .. import validate
 from ..errors import InputError
+from ..world.surface import split_views
 from .constraints import Line, as_constraints, check_path
 from .result import PlanResult, path_cost
 from .timing import Trajectory, chord_bounds, curve_check, time_trajectory
@@ -232,9 +233,10 @@ def _joint_q(model, goal, start, pointcloud, scene):
     return validate.configuration(goal, model.robot.n, "goal")
 
 
-def judged_world(arm, attached: tuple, constraints: tuple, scene, pointcloud, start, goal, options):
+def judged_world(arm, attached: tuple, constraints: tuple, scene, pointcloud, start, goal, options, views=()):
     """(the exact checker of the arm holding ``attached`` among the scene and the prepared cloud, the info dict
-    begun, the endpoints' (status, message) failure or None): what both straight-move entry points start from."""
+    begun, the endpoints' (status, message) failure or None): what both straight-move entry points start from.
+    ``views``: the ``DepthView`` s the cloud came from (``split_views``), for the surface certificate's grid."""
     from ..world.scene import as_scene
     from .solver import endpoint_failure, holding, prepare_cloud
 
@@ -247,7 +249,11 @@ def judged_world(arm, attached: tuple, constraints: tuple, scene, pointcloud, st
         info["constraints"] = [c.describe() for c in constraints]
     cloud, radius, _, tree = prepare_cloud(rob, validate.cloud(pointcloud, "pointcloud"), start, options, info)
     obstacles = scene.obstacles if scene is not None else None
-    checker = PathChecker(rob, obstacles, cloud, cloud_radius=radius, cloud_tree=tree, surface=options.cloud.surface)
+    checker = PathChecker(
+        rob, obstacles, cloud, cloud_radius=radius, cloud_tree=tree, surface=options.cloud.surface, views=views
+    )
+    if checker.surface_edge:  # which surface the lines are certified against, as ``solve`` says
+        info["surface_edge"], info["surface"] = checker.surface_edge, checker.surface_source
     return checker, info, endpoint_failure(rob, checker, start, goal, radius, info, constraints)
 
 
@@ -265,8 +271,9 @@ def solve_cartesian(
     settings: CartesianSettings | None = None,
 ) -> PlanResult:
     """A straight tool path from ``start`` (n,) through ``poses`` (each a ``Pose`` or 4x4 world-from-tool) among
-    ``pointcloud`` (N, 3) and/or ``scene``, certified: no contact (held objects included) and the tool within
-    ``settings``' tolerances of each line. ``step`` (m): the tracked targets' spacing (``settings.step``).
+    ``pointcloud`` (N, 3) or ``DepthView`` s as ``solve`` takes them, and/or ``scene``, certified: no contact (held
+    objects included) and the tool within ``settings``' tolerances of each line. ``step`` (m): the tracked targets'
+    spacing (``settings.step``).
 
     ``success`` when the whole path was tracked and certified; otherwise status ``partial`` with the part that was
     (``info["fraction"]`` of the total tool length), or ``invalid_start``. The trajectory rests at each pose."""
@@ -288,8 +295,9 @@ def solve_cartesian(
     if not targets:
         raise InputError("solve_cartesian needs at least one pose")
     constraints = as_constraints(constraints)
+    pointcloud, views = split_views(pointcloud)
     checker, info, failure = judged_world(
-        arm, as_attached(attached), constraints, scene, pointcloud, start, start, options
+        arm, as_attached(attached), constraints, scene, pointcloud, start, start, options, views
     )
     if failure:
         return PlanResult.failure(
@@ -412,11 +420,12 @@ def solve_with_lines(
     arm = model.robot
     start = validate.configuration(start, arm.n, "start")
     scene = as_scene(scene)
+    given, (pointcloud, views) = pointcloud, split_views(pointcloud)  # the middle plan gets the views as given
     q_goal = _joint_q(model, goal, start, pointcloud, scene)
     if q_goal is None:
         return PlanResult.failure("ik_failed", "no verified IK solution for the goal pose", arm.joint_names)
     attached, constraints = as_attached(attached), as_constraints(constraints)
-    checker, info, failure = judged_world(arm, attached, constraints, scene, pointcloud, start, q_goal, options)
+    checker, info, failure = judged_world(arm, attached, constraints, scene, pointcloud, start, q_goal, options, views)
     if failure:
         return PlanResult.failure(*failure, arm.joint_names, {"total": time.perf_counter() - t0}, info)
 
@@ -450,9 +459,7 @@ def solve_with_lines(
             return failed(f"approach: {reason}")
         tail = ("approach", part)
         b = part.q[0]
-    middle = solve(
-        a, b, pointcloud, robot=model, scene=scene, options=options, attached=attached, constraints=constraints
-    )
+    middle = solve(a, b, given, robot=model, scene=scene, options=options, attached=attached, constraints=constraints)
     info.update({f"middle_{k}": v for k, v in middle.info.items() if k in ("source", "seeds", "solves", "task_check")})
     if not middle.success:
         middle.info.update(info)

@@ -16,7 +16,7 @@ expressions; for instance the tool height above 0.3 m::
 
     q = casadi.SX.sym("q", robot.n)
     height = casadi.Function("height", [q], [robot.tool_fk_casadi(q)[2, 3]])
-    planner.constraints.Custom(height, lower=[0.3], upper=[np.inf], lipschitz=planner.constraints.tool_levers(robot))
+    planner.constraints.Custom(height, lower=[0.3], upper=[np.inf], lipschitz_bound=planner.constraints.tool_levers(robot))
 """
 
 from __future__ import annotations
@@ -48,6 +48,13 @@ def tool_levers(robot) -> np.ndarray:
         reach += float(np.linalg.norm(chain.T_parent_joint[j][:3, 3]))
         j = chain.parents[j]
     return np.where(np.array(chain.revolute), lever, 1.0)
+
+
+def tool_poses(robot, Q) -> np.ndarray:
+    """(B, 4, 4) world-from-tool at each configuration of Q (B, n): the symbolic FK in one CasADi call over the
+    columns (3 us a configuration, against 11 us for Pinocchio's FK one call at a time)."""
+    Q = np.atleast_2d(np.asarray(Q, float))
+    return np.asarray(robot.tool_fk_casadi(Q.T)).reshape(4, len(Q), 4).transpose(1, 0, 2)
 
 
 def _turns(robot) -> np.ndarray:
@@ -91,8 +98,13 @@ class Orientation:
         return ca.Function(self.name, [q], [g]), np.array([np.cos(ROW_SHARE * self.tolerance)]), np.array([np.inf])
 
     def value(self, robot, q) -> np.ndarray:
-        R = robot.frame_pose(q)[:3, :3]
-        return np.array([_angle(R @ self.tool_axis, self.world_axis)])
+        return self.values(robot, np.asarray(q, float)[None])[0]
+
+    def values(self, robot, Q) -> np.ndarray:
+        """(B, 1) rad: the angle between the tool axis and the world axis at each configuration of Q (B, n)."""
+        axis = tool_poses(robot, Q)[:, :3, :3] @ self.tool_axis
+        cross = np.linalg.norm(np.cross(axis, self.world_axis), axis=1)
+        return np.arctan2(cross, axis @ self.world_axis)[:, None]
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         return np.array([-np.inf]), np.array([self.tolerance])
@@ -130,7 +142,11 @@ class PositionBox:
         return fn, self.lower + room, self.upper - room
 
     def value(self, robot, q) -> np.ndarray:
-        return robot.frame_pose(q)[:3, 3]
+        return self.values(robot, np.asarray(q, float)[None])[0]
+
+    def values(self, robot, Q) -> np.ndarray:
+        """(B, 3) m: the tool point at each configuration of Q (B, n)."""
+        return tool_poses(robot, Q)[:, :3, 3]
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         return self.lower, self.upper
@@ -189,6 +205,11 @@ class Custom:
     def value(self, robot, q) -> np.ndarray:
         return np.asarray(self.fn(np.asarray(q, float))).ravel()
 
+    def values(self, robot, Q) -> np.ndarray:
+        """(B, m): ``fn`` at each configuration of Q (B, n), in one call (CasADi maps it over the columns)."""
+        Q = np.atleast_2d(np.asarray(Q, float))
+        return np.asarray(self.fn(Q.T)).reshape(self._m, len(Q)).T
+
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         return self.lower, self.upper
 
@@ -225,12 +246,17 @@ class Line:
     name: str = "line"
 
     def value(self, robot, q) -> np.ndarray:
-        T = robot.frame_pose(q)
-        off = T[:3, 3] - self.origin
-        across = off - np.dot(off, self.direction) * self.direction
-        R = self.rotation.T @ T[:3, :3]
-        angle = float(np.arccos(np.clip(0.5 * (np.trace(R) - 1.0), -1.0, 1.0)))
-        return np.array([np.linalg.norm(across), angle])
+        return self.values(robot, np.asarray(q, float)[None])[0]
+
+    def values(self, robot, Q) -> np.ndarray:
+        """(B, 2): the tool point's distance from the line (m) and the tool's rotation from ``rotation`` (rad) at each
+        configuration of Q (B, n)."""
+        T = tool_poses(robot, Q)
+        off = T[:, :3, 3] - self.origin
+        across = off - (off @ self.direction)[:, None] * self.direction
+        trace = np.einsum("ij,bij->b", self.rotation, T[:, :3, :3])  # trace(rotation^T R)
+        angle = np.arccos(np.clip(0.5 * (trace - 1.0), -1.0, 1.0))
+        return np.stack([np.linalg.norm(across, axis=1), angle], axis=1)
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         return np.array([-np.inf, -np.inf]), np.array([self.position_tolerance, self.angle_tolerance])
@@ -283,44 +309,95 @@ def check_path(robot, constraints, path: np.ndarray, joint_bounds: np.ndarray | 
     if not constraints:
         return out
     for c in constraints:
-        lower, upper = c.bounds()
         W = c.lipschitz(robot)
         if W is None:  # a Custom without a bound: twice the largest Jacobian entries along the path
             q = ca.MX.sym("q", robot.n)
             J = ca.Function("J", [q], [ca.jacobian(c.fn(q), q)])
             W = 2.0 * np.max([np.abs(np.asarray(J(p))) for p in path], axis=0)
             out.certified = False
-        worst = np.full(len(lower), -np.inf)
-        for seg in range(max(len(path) - 1, 1)):
-            qa = path[seg]
-            qb = path[seg + 1] if len(path) > 1 else qa
-            dq = qb - qa
-            L = W @ np.abs(dq)  # (m,) value change bound over the whole segment
-            extra = W @ joint_bounds[seg] if joint_bounds is not None and len(path) > 1 else np.zeros(len(L))
-            s = 0.0
-            for _ in range(2000):
-                v = c.value(robot, qa + s * dq)
-                out.checks += 1
-                room = np.minimum(upper - v, v - lower) - extra  # (m,) how far from a bound, less the curve's
-                worst = np.maximum(worst, v)
-                if np.any(room <= 0):
-                    i = int(np.argmin(room))
-                    out.ok = False
-                    out.position = seg + s
-                    out.reason = f"{c.describe()} violated on segment {seg} at s={s:.3f}: value {v[i]:.5g}"
-                    out.worst[c.name] = worst.tolist()
-                    return out
-                with np.errstate(divide="ignore"):
-                    step = float(np.min(np.where(L > 0, room / L, np.inf)))
-                if s + step >= 1.0:
-                    break
-                s += max(step, 1e-4)
-            else:
-                out.ok, out.position = False, seg + s
-                out.reason = f"{c.describe()} too close to its bound to certify segment {seg}"
-                return out
-        out.worst[c.name] = worst.tolist()
+        if not _certify(robot, c, path, W, joint_bounds, out):
+            return out
     return out
+
+
+CERTIFY_SAMPLES = 200_000  # samples of one constraint along one path, at most: beyond, it is too close to certify
+
+
+def _certify(robot, c, path: np.ndarray, W: np.ndarray, joint_bounds, out: ConstraintCheck) -> bool:
+    """``check_path`` for one constraint, every segment at once. An interval [a, b] of a segment whose value changes by
+    at most L per unit of s holds when room(a) + room(b) > L (b - a), room being the distance to the nearer bound
+    (less the curve's allowance): the value cannot climb from both ends to a bound in between. Intervals that do not
+    hold yet are split where the rooms say, and all their new samples are valued in one batch per round."""
+    lower, upper = c.bounds()
+    single = len(path) == 1
+    starts, steps = (path, np.zeros_like(path)) if single else (path[:-1], np.diff(path, axis=0))
+    L = np.abs(steps) @ W.T  # (S, m): each row's change bound over each whole segment
+    extra = np.zeros_like(L) if joint_bounds is None or single else np.asarray(joint_bounds) @ W.T
+    worst = np.full(len(lower), -np.inf)
+
+    def valued(seg: np.ndarray, s: np.ndarray) -> np.ndarray | None:
+        """The values at s along the segments ``seg``, or None with ``out`` failed at the first sample off its band."""
+        nonlocal worst
+        v = c.values(robot, starts[seg] + s[:, None] * steps[seg])
+        out.checks += len(s)
+        worst = np.maximum(worst, v.max(axis=0))
+        bad = np.flatnonzero((room(v, seg) <= 0).any(axis=1))
+        if not len(bad):
+            return v
+        k = bad[np.argmin(seg[bad] + s[bad])]
+        i = int(np.argmin(room(v[k : k + 1], seg[k : k + 1])[0]))
+        out.ok, out.position = False, float(seg[k] + s[k])
+        out.reason = f"{c.describe()} violated on segment {seg[k]} at s={s[k]:.3f}: value {v[k, i]:.5g}"
+        out.worst[c.name] = worst.tolist()
+        return None
+
+    def room(v: np.ndarray, seg: np.ndarray) -> np.ndarray:
+        return np.minimum(upper - v, v - lower) - extra[seg]
+
+    ends = valued(np.r_[np.arange(len(starts)), len(starts) - 1], np.r_[np.zeros(len(starts)), 1.0])
+    if ends is None:
+        return False
+    seg = np.arange(len(starts))
+    sa, sb = np.zeros(len(seg)), np.ones(len(seg))
+    va, vb = ends[:-1], ends[1:]
+    if single:
+        va = vb = ends[:1]
+    while len(seg):
+        both = room(va, seg) + room(vb, seg)
+        need = L[seg] * (sb - sa)[:, None]
+        open_ = ~(both > need).all(axis=1)
+        seg, sa, sb, va, vb, both, need = (x[open_] for x in (seg, sa, sb, va, vb, both, need))
+        if not len(seg):
+            break
+        if out.checks > CERTIFY_SAMPLES or np.any(sb - sa < 1e-7):
+            k = int(np.argmin(sb - sa))
+            out.ok, out.position = False, float(seg[k] + sa[k])
+            out.reason = f"{c.describe()} too close to its bound to certify segment {seg[k]}"
+            out.worst[c.name] = worst.tolist()
+            return False
+        pieces = np.clip(np.ceil(2.0 * np.max(need / np.maximum(both, 1e-300), axis=1)), 2, 64).astype(int)
+        owner = np.repeat(np.arange(len(seg)), pieces - 1)  # the open interval each new interior sample splits
+        k = np.arange(len(owner)) - np.repeat(np.cumsum(pieces - 1) - (pieces - 1), pieces - 1) + 1
+        s_new = sa[owner] + (sb - sa)[owner] * k / pieces[owner]
+        v_new = valued(seg[owner], s_new)
+        if v_new is None:
+            return False
+        # the new intervals: each open one's samples in order, from its a end through the interior to its b end
+        first = np.cumsum(pieces) - pieces  # where each open interval's pieces begin among the new intervals
+        s_left = np.empty(pieces.sum())
+        v_left = np.empty((pieces.sum(), va.shape[1]))
+        s_left[first], v_left[first] = sa, va
+        inner = np.setdiff1d(np.arange(pieces.sum()), first)
+        s_left[inner], v_left[inner] = s_new, v_new
+        s_right = np.empty_like(s_left)
+        v_right = np.empty_like(v_left)
+        last = first + pieces - 1
+        s_right[last], v_right[last] = sb, vb
+        s_right[inner - 1], v_right[inner - 1] = s_new, v_new
+        seg = np.repeat(seg, pieces)
+        sa, sb, va, vb = s_left, s_right, v_left, v_right
+    out.worst[c.name] = worst.tolist()
+    return True
 
 
 def task_function(robot, constraints) -> tuple[ca.Function, np.ndarray, np.ndarray]:

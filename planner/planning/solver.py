@@ -83,10 +83,9 @@ def solve(
     ``scene``: a ``Scene``, or a list of ``Obstacle`` (wrapped in one). ``pointcloud``: finite points within
     ``validate.WORKSPACE_BOUND_M`` of the base (``load_cloud`` drops sensor sentinels; here they raise), as (N, 3),
     or one ``planner.DepthView`` or a list of them (with (N, 3) arrays, if any): their valid pixels are the cloud,
-    and the surface certificate uses their pixel grid instead of estimating the surface (``planner.world.surface``;
-    the approach and retreat lines and IK see the points alone).
+    and the surface certificate uses their pixel grid instead of estimating the surface (``planner.world.surface``,
+    the approach and retreat lines too; IK sees the points alone).
     """
-    pointcloud, views = split_views(pointcloud)
     if approach is not None or retreat is not None:
         from .cartesian import solve_with_lines
 
@@ -102,6 +101,7 @@ def solve(
             approach=approach,
             retreat=retreat,
         )
+    pointcloud, views = split_views(pointcloud)
     scene = as_scene(scene)
     if pointcloud is not None:  # None stays None: IK then samples the scene's primitives
         pointcloud = validate.cloud(pointcloud, "pointcloud")

@@ -19,6 +19,7 @@ from .obstacle import Obstacle
 
 if TYPE_CHECKING:
     from ..robot.arm import Robot
+    from .surface import DepthView
 
 _EPS = 1e-12  # smallest accepted hit distance along a ray (m) and the parallel-ray threshold
 _MESH_CHUNK = 1_000_000  # rays x triangles entries per Möller–Trumbore block (~8 MB per float64 array)
@@ -172,6 +173,18 @@ class DepthCamera:
         hit = np.isfinite(t)
         return self.position + t[hit, None] * dirs[hit]
 
+    def capture_view(
+        self, obstacles, robot: Robot | None = None, q=None, rng: np.random.Generator | None = None
+    ) -> DepthView:
+        """The capture as a ``DepthView``: the organized (height, width, 3) world points, NaN for no return, and this
+        camera's centre, what ``solve``'s surface certificate triangulates; its valid pixels, row by row, are
+        ``capture``'s points for the same ``rng`` draws. Arguments as ``depth_image``."""
+        from .surface import DepthView
+
+        t, dirs, _ = self._cast(obstacles, robot, q, rng)
+        points = self.position + t[:, None] * dirs  # NaN rows where t is: no return
+        return DepthView(points.reshape(self.height, self.width, 3), self.position)
+
 
 def camera_rig(center, radius: float, height: float, /, count: int = 4, **camera_kwargs) -> list[DepthCamera]:
     """``count`` cameras evenly spaced on a circle of ``radius`` (m) around ``center`` (3,) m, at world z = ``height``
@@ -209,6 +222,15 @@ def capture_cloud(
     rng = np.random.default_rng(seed)
     clouds = [camera.capture(obstacles, robot, q, rng) for camera in cameras]
     return np.concatenate(clouds, axis=0) if clouds else np.empty((0, 3))
+
+
+def capture_views(
+    cameras: Sequence[DepthCamera], obstacles, robot: Robot | None = None, q=None, seed: int = 0
+) -> list[DepthView]:
+    """Every camera's ``DepthView``, in camera order, the noise drawn as in ``capture_cloud`` (their valid pixels,
+    stacked, are its points): the organized form a real rig delivers, for ``solve``'s pixel-grid certificate."""
+    rng = np.random.default_rng(seed)
+    return [camera.capture_view(obstacles, robot, q, rng) for camera in cameras]
 
 
 # --- ray casting ------------------------------------------------------------------------------

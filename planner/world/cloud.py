@@ -27,6 +27,7 @@ representatives.
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass
 
 import coal
@@ -34,6 +35,7 @@ import numpy as np
 import pinocchio as pin
 from scipy.spatial import cKDTree
 
+from ..cache import Cache
 from ..errors import InputError
 from ..robot.arm import Robot
 from ..robot.geometry import bvh_of, lever_arms
@@ -95,10 +97,47 @@ def estimate_radius(
     90th percentile of the spacing stands for a where the sampling is sparser than average."""
     if len(points) < 2:
         return lower
+    return float(np.clip(0.75 * _SPACINGS(ByContent(points, sample, tree=tree)), lower, upper))
+
+
+class ByContent:
+    """A cloud (and the settings that go with it) as a cache key: equal when the points are, bit for bit (a 128-bit
+    BLAKE2 digest of their bytes, about 1 ms per 100k points). The stages of one task give each call the same cloud;
+    what depends on the points alone is then built once (``_nearest_spacing``, ``_point_shape``)."""
+
+    __slots__ = ("_digest", "extra", "points", "tree")
+
+    def __init__(self, points: np.ndarray, *extra, tree: cKDTree | None = None):
+        self.points = np.ascontiguousarray(points, dtype=float)
+        self.extra = extra
+        self.tree = tree  # a k-d tree over the points, if the caller has one (not part of the key)
+        digest = hashlib.blake2b(self.points.tobytes(), digest_size=16).digest()
+        self._digest = (digest, self.points.shape, extra)
+
+    def __hash__(self) -> int:
+        return hash(self._digest)
+
+    def __eq__(self, other) -> bool:
+        return isinstance(other, ByContent) and self._digest == other._digest
+
+    def kept(self) -> np.ndarray:
+        """The points as a read-only copy, for a cache entry: the caller may change its own array later."""
+        self.points = np.array(self.points)
+        self.points.flags.writeable = False
+        return self.points
+
+
+def _nearest_spacing(key: ByContent) -> float:
+    """The 90th percentile of nearest-neighbour distances (m) on at most ``sample`` of the points (fixed draw)."""
+    points, (sample,) = key.kept(), key.extra
     rng = np.random.default_rng(0)
     query = points if len(points) <= sample else points[rng.choice(len(points), sample, replace=False)]
-    d, _ = (point_tree(points) if tree is None else tree).query(query, k=2)
-    return float(np.clip(0.75 * np.percentile(d[:, 1], 90), lower, upper))
+    d, _ = (point_tree(points) if key.tree is None else key.tree).query(query, k=2)
+    key.tree = None  # the cache keeps the key: not the tree with it
+    return float(np.percentile(d[:, 1], 90))
+
+
+_SPACINGS: Cache[ByContent, float] = Cache(_nearest_spacing, "cloud spacings by content", maxsize=16)
 
 
 def filter_robot(cloud: np.ndarray, robot: Robot, q: np.ndarray, padding: float = 0.02) -> np.ndarray:
@@ -108,14 +147,20 @@ def filter_robot(cloud: np.ndarray, robot: Robot, q: np.ndarray, padding: float 
     from .. import validate
 
     cloud = validate.points(cloud, "cloud") if len(cloud) else np.zeros((0, 3))
+    return cloud[~robot_points(cloud, robot, q, padding)]
+
+
+def robot_points(cloud: np.ndarray, robot: Robot, q: np.ndarray, padding: float = 0.02) -> np.ndarray:
+    """(N,) bool: the points of ``cloud`` (N, 3) within ``padding`` (m) of the robot at q, which ``filter_robot``
+    removes (a mask, so that a ``DepthView`` can drop the same pixels: ``view.keep(~mask)``)."""
     q = robot.check_q(q, "q")
     if not padding >= 0:
         raise InputError(f"padding must be >= 0 m; got {padding}")
     near = near_bodies(robot, q, cloud, padding)
-    keep = np.ones(len(cloud), dtype=bool)
+    inside = np.zeros(len(cloud), dtype=bool)
     if near.any():
-        keep[near] = ~robot.geometry.within(q, cloud[near], padding)
-    return cloud[keep]
+        inside[near] = robot.geometry.within(q, cloud[near], padding)
+    return inside
 
 
 def within_reach(robot: Robot, points: np.ndarray, margin: float) -> np.ndarray:
@@ -223,6 +268,44 @@ class _Scratch:
     broadphase_security: float | None = None  # the margin last set on the broadphase requests
 
 
+@dataclass(frozen=True)
+class _PointShape:
+    """What ``CloudCollision`` builds from the points alone: the points its trees hold (the cloud, or one per voxel
+    cell with ``slack``), a k-d tree over them when they are not the cloud, their triangles (grouped by cell or not)
+    and the OBB tree of those (margin queries from any shape). Read-only, so calls and threads share it."""
+
+    points: np.ndarray
+    slack: float
+    tree: cKDTree | None
+    triangles: np.ndarray
+    grouped: bool
+    bvh: object | None
+
+
+def _point_shape(key: ByContent, with_bvh: bool = True) -> _PointShape:
+    cloud, (max_points, group_above) = key.kept(), key.extra
+    tree = key.tree if key.tree is not None else point_tree(cloud)
+    points, slack = cloud, 0.0
+    if len(points) > max_points:  # reduce, keeping a certified bound for every original point
+        spacing = estimate_radius(cloud, lower=1e-4, upper=1.0, tree=tree) / 0.75  # p90 spacing
+        cell = spacing * np.sqrt(len(points) / max_points)  # occupied cells ~ area / cell^2 on surfaces
+        while len(points) > max_points:
+            points, slack = voxel_representatives(cloud, cell)
+            cell *= 1.15
+    own_tree = None if points is cloud else point_tree(points)
+    cell = None
+    if len(points) > group_above:  # cells of about 5 points on a sampled surface
+        near = tree if own_tree is None else own_tree
+        cell = 2.0 * estimate_radius(points, lower=1e-4, upper=0.005, tree=near) / 0.75
+    triangles = point_triangles(points, cell)
+    bvh = bvh_of(points, triangles, coal.BVHModelOBB) if with_bvh else None
+    key.tree = None  # the cache keeps the key: not the caller's tree with it
+    return _PointShape(points, slack, own_tree, triangles, cell is not None, bvh)
+
+
+_POINT_SHAPES: Cache[ByContent, _PointShape] = Cache(_point_shape, "cloud BVHs by content", maxsize=8)
+
+
 class CloudCollision:
     """Exact clearance and validity of one robot against one point cloud (fixed in the world frame).
 
@@ -249,28 +332,21 @@ class CloudCollision:
         self.cloud = np.asarray(cloud, dtype=float)
         self.tree = point_tree(self.cloud) if tree is None else tree
         self.cutoff = cutoff  # m: beyond this an object's sphere bound stands in for its exact distance
-        points, slack = self.cloud, 0.0
-        if len(points) > max_points:  # reduce, keeping a certified bound for every original point
-            spacing = estimate_radius(self.cloud, lower=1e-4, upper=1.0, tree=self.tree) / 0.75  # p90 spacing
-            cell = spacing * np.sqrt(len(points) / max_points)  # occupied cells ~ area / cell^2 on surfaces
-            while len(points) > max_points:
-                points, slack = voxel_representatives(self.cloud, cell)
-                cell *= 1.15
-        self.points, self.slack = points, slack  # m: distances to ``points`` minus slack bound the cloud's
-        self._point_tree = self.tree if points is self.cloud else point_tree(points)
-        cell = None
-        if len(points) > group_above:  # cells of about 5 points on a sampled surface
-            cell = 2.0 * estimate_radius(points, lower=1e-4, upper=0.005, tree=self._point_tree) / 0.75
-        self._triangles = point_triangles(points, cell)  # (M, 3) indices into ``_vertices``
-        self._vertices = points
         self.surface_faces = 0 if surface is None else len(surface)
+        key = ByContent(self.cloud, max_points, group_above, tree=self.tree)
+        # the points alone: built once per cloud content (``_point_shape``); with a surface the tree holds both
+        shape = _point_shape(key, with_bvh=False) if self.surface_faces else _POINT_SHAPES(key)
+        points, slack, grouped = shape.points, shape.slack, shape.grouped
+        self.points, self.slack = points, slack  # m: distances to ``points`` minus slack bound the cloud's
+        self._point_tree = self.tree if points is self.cloud or shape.tree is None else shape.tree
+        self._triangles, self._vertices = shape.triangles, points  # (M, 3) indices into ``_vertices``
         if self.surface_faces:  # the surface's triangles after the points' (their corners are cloud points too)
             self._vertices = np.vstack([points, surface.vertices])
             faces = surface.faces + len(points)
             self._triangles = np.vstack([self._triangles, faces]) if points_in_tree else faces
         # a tree hit is a point within the query's margin
-        self.exact_hits = slack == 0.0 and cell is None and not self.surface_faces
-        self._shape = bvh_of(self._vertices, self._triangles, coal.BVHModelOBB)  # margin queries from any shape
+        self.exact_hits = slack == 0.0 and not grouped and not self.surface_faces
+        self._shape = shape.bvh if not self.surface_faces else bvh_of(self._vertices, self._triangles, coal.BVHModelOBB)
         self._identity = coal.Transform3s()
         objects = robot.collision_model.geometryObjects
         self._meshes = robot.geometry.obb_trees

@@ -107,6 +107,24 @@ class DepthView:
         """(N, 3) the valid pixels' points, row by row: the cloud ``solve`` plans against."""
         return self.points[self.valid]
 
+    def keep(self, mask) -> DepthView:
+        """This view with only the pixels ``mask`` keeps: (N,) bool over ``flat()``'s points, or (H, W) bool over the
+        pixels; the others become no return (e.g. an object taken out of the scene, the robot filtered out)."""
+        mask = np.asarray(mask)
+        n, shape = int(self.valid.sum()), self.valid.shape
+        if mask.dtype != bool or mask.shape not in ((n,), shape):
+            raise InputError(
+                f"DepthView.keep needs a bool mask of shape ({n},) (the valid pixels, as flat() orders them) or "
+                f"{shape} (the pixels); got {mask.dtype} of shape {mask.shape}"
+            )
+        kept = self.valid.copy()
+        if mask.shape == shape:
+            kept &= mask
+        else:
+            kept[self.valid] = mask
+        points = np.where(kept[..., None], self.points, np.nan)
+        return DepthView(points, self.origin)
+
 
 def split_views(pointcloud) -> tuple[object, tuple[DepthView, ...]]:
     """(points, views) of what ``solve`` takes as its cloud: a ``DepthView`` or a list / tuple of them (unorganized
