@@ -256,3 +256,7 @@ def test_views_flatten_to_the_captured_cloud():
     for view, camera in zip(views, cameras):
         assert view.points.shape == (30, 40, 3) and 0 < view.valid.sum() < 30 * 40
         np.testing.assert_array_equal(view.origin, camera.position)
+    away = DepthCamera(position=[2.0, 0.0, 0.3], target=[5.0, 0.0, 0.3], width=8, height=6)  # looks away
+    assert len(capture_views([*cameras, away], [box], seed=4)) == 3
+    with pytest.raises(InputError, match="no valid pixel"):
+        away.capture_view([box])

@@ -25,7 +25,7 @@ from ..planning.cloudsettings import CloudSettings
 from ..planning.solver import PlanOptions, solve
 from ..planning.verify import PathChecker
 from ..world.camera import DepthCamera, capture_views
-from ..world.cloud import CloudCollision
+from ..world.cloud import CloudCollision, forget_clouds
 from ..world.scene import Problem, load_mbm_family, mbm_families
 from ..world.surface import DepthView, SurfaceSettings, split_views
 from .common import machine
@@ -116,6 +116,7 @@ def _cloud_problem(
         if source != "primitives" and source not in clouds:
             clouds[source] = make_cloud(problem, source, seed=1000 + index)
         cloud = clouds.get(source)
+        forget_clouds()  # each run from scratch: the second certificate on a cloud gets no BVH the first built
         t = time.perf_counter()
         if cloud is None:
             result = solve(problem.start, problem.goal, robot=problem.robot, scene=problem.scene)

@@ -42,7 +42,7 @@ from ..planning.ik import IKSettings, forget_solutions, ik
 from ..planning.solver import PlanOptions, holding, solve
 from ..planning.verify import PathChecker
 from ..world.attached import attach_from_scene
-from ..world.cloud import estimate_radius
+from ..world.cloud import estimate_radius, forget_clouds
 from ..world.collision import SceneCollision
 from ..world.scene import Problem, Scene, load_mbm_family, mbm_families
 from ..world.surface import split_views
@@ -393,6 +393,7 @@ def pick_and_place(
     model = shared_model(problem.robot)
     arm = model.robot
     forget_solutions()
+    forget_clouds()  # each task from scratch; its stages share what they build from the same cloud, as a user's would
     world = list(problem.scene.obstacles)
     name = grasp_target(problem, arm)
     target = next(o for o in world if o.name == name)

@@ -16,7 +16,8 @@ expressions; for instance the tool height above 0.3 m::
 
     q = casadi.SX.sym("q", robot.n)
     height = casadi.Function("height", [q], [robot.tool_fk_casadi(q)[2, 3]])
-    planner.constraints.Custom(height, lower=[0.3], upper=[np.inf], lipschitz_bound=planner.constraints.tool_levers(robot))
+    levers = planner.constraints.tool_levers(robot)
+    planner.constraints.Custom(height, lower=[0.3], upper=[np.inf], lipschitz_bound=levers)
 """
 
 from __future__ import annotations

@@ -178,7 +178,8 @@ class DepthCamera:
     ) -> DepthView:
         """The capture as a ``DepthView``: the organized (height, width, 3) world points, NaN for no return, and this
         camera's centre, what ``solve``'s surface certificate triangulates; its valid pixels, row by row, are
-        ``capture``'s points for the same ``rng`` draws. Arguments as ``depth_image``."""
+        ``capture``'s points for the same ``rng`` draws. Arguments as ``depth_image``; a capture with no return at all
+        is an ``InputError`` (``capture_views`` leaves such a camera out)."""
         from .surface import DepthView
 
         t, dirs, _ = self._cast(obstacles, robot, q, rng)
@@ -228,9 +229,18 @@ def capture_views(
     cameras: Sequence[DepthCamera], obstacles, robot: Robot | None = None, q=None, seed: int = 0
 ) -> list[DepthView]:
     """Every camera's ``DepthView``, in camera order, the noise drawn as in ``capture_cloud`` (their valid pixels,
-    stacked, are its points): the organized form a real rig delivers, for ``solve``'s pixel-grid certificate."""
+    stacked, are its points): the organized form a real rig delivers, for ``solve``'s pixel-grid certificate. A
+    camera that saw nothing within its range gives no view (a ``DepthView`` holds at least one return)."""
+    from .surface import DepthView
+
     rng = np.random.default_rng(seed)
-    return [camera.capture_view(obstacles, robot, q, rng) for camera in cameras]
+    views = []
+    for camera in cameras:
+        t, dirs, _ = camera._cast(obstacles, robot, q, rng)
+        if np.isfinite(t).any():
+            points = camera.position + t[:, None] * dirs
+            views.append(DepthView(points.reshape(camera.height, camera.width, 3), camera.position))
+    return views
 
 
 # --- ray casting ------------------------------------------------------------------------------

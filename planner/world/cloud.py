@@ -306,6 +306,13 @@ def _point_shape(key: ByContent, with_bvh: bool = True) -> _PointShape:
 _POINT_SHAPES: Cache[ByContent, _PointShape] = Cache(_point_shape, "cloud BVHs by content", maxsize=8)
 
 
+def forget_clouds() -> None:
+    """Drop what is kept per cloud content (spacings, BVHs): the next call on any cloud builds them afresh, as a new
+    process would (benchmarks that plan one cloud several ways time each from scratch)."""
+    _SPACINGS.clear()
+    _POINT_SHAPES.clear()
+
+
 class CloudCollision:
     """Exact clearance and validity of one robot against one point cloud (fixed in the world frame).
 
