@@ -402,3 +402,29 @@ def test_retreat_starts_on_a_straight_line_out_of_the_start(model):
     assert max(_off_the_line(arm, r.trajectory.q, T0[:3, 3], -T0[:3, 2], 0.05)[:20]) < 1e-3  # along the tool's -z
     with pytest.raises(planner.InputError, match="Retreat"):
         planner.solve(READY, goal, robot=model, retreat=planner.Approach(0.05))
+
+
+def test_the_benchmark_rule_offers_approaches_the_cloud_certifies_first():
+    """``approach_axes`` yields the rule's free lines in its order, those the certifier passes before those it
+    refuses; ``approach_axis`` is the first. A certifier refusing the first line puts it last."""
+    from types import SimpleNamespace
+
+    from planner.bench.manipulation import approach_axes, approach_axis
+    from planner.world.scene import load_mbm_family
+
+    problem = load_mbm_family("table_pick_panda")[0]
+    arm = planner.learned.model.shared_model("panda").robot
+    checker = PathChecker(arm, problem.scene.obstacles)
+    free = [m for m, _ in approach_axes(arm, checker, problem.goal)]
+    assert len(free) >= 2 and approach_axis(arm, checker, problem.goal)[0] is not None
+    key = [(m.distance, tuple(m.axis), m.frame) for m in free]
+    T = arm.frame_pose(problem.goal)
+    far = T[:3, 3] - free[0].offset(T)  # where the first line starts
+
+    class Refuse:
+        def verify(self, Q):  # Q runs from the line's far end into the grasp
+            return SimpleNamespace(ok=bool(np.linalg.norm(arm.frame_pose(Q[0])[:3, 3] - far) > 1e-4))
+
+    order = [(m.distance, tuple(m.axis), m.frame) for m, _ in approach_axes(arm, checker, problem.goal, Refuse())]
+    refused = key[0]
+    assert order[-1] == refused and sorted(order) == sorted(key)

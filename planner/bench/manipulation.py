@@ -15,7 +15,9 @@ The sequence (``pick_and_place``), each stage one public call, on every problem 
 6. detach: the object joins the world at its place pose; 7. retreat: straight back along the approach axis by d.
 
 Fixed rules: the approach axis is the first of tool +z, world -z, tool +-x, tool +-y along which the line of
-``APPROACH`` m (else ``APPROACH_SHORT``) out of the grasp is free and trackable; the place pose is the object's
+``APPROACHES`` m (8, else 5, else 3 cm) out of the grasp is free and trackable (from a cloud, first those the
+cloud's certificate passes); where the approach stage's certificate refuses that line, the next one is tried, up to
+``APPROACH_TRIES`` (every try's time counts); the place pose is the object's
 start pose moved 0.20, 0.15 or 0.25 m (in that order) along world +-x, +-y or a diagonal, standing on the top of the
 obstacle under it 1 mm above it, at least 5 mm from every other obstacle, with a verified IK solution at which the
 held object is clear, and free lines in and down (every straight move chosen certified as the stage will be).
@@ -51,6 +53,7 @@ from .generate import GENERATED_PREFIX, generated_by_family
 
 RETREATS = (0.2, 0.15, 0.1)  # m: the retreat out of the grasp and the line into the place, longest free first
 APPROACHES = (0.08, 0.05, 0.03)  # m: the straight approach into the grasp (and out of the place), longest first
+APPROACH_TRIES = 3  # approaches of the rule tried in turn while the stage's certificate refuses the line itself
 LIFTS = (0.03, 0.02, 0.01, 0.005)  # m above the object's start (beyond the depth it sits in its support), in order
 LIFT_ENOUGH = 0.002  # m: a lift cut short (a joint limit, a shelf above) still counts once the object is this far
 # above its support: the retreat that follows is certified clear of it
@@ -107,15 +110,22 @@ def _free_line(arm, checker, q, T, offset, settings) -> np.ndarray | None:
 
 
 def approach_axis(arm, checker, q_grasp, certifier=None) -> tuple[Approach, np.ndarray] | None:
-    """The approach (``Approach``) by the rule of the module docstring and its world direction (3,), or None.
-    ``certifier``: from a cloud, the cloud's certificate (``_CloudMargin``): the first free line it passes too is
-    taken (the rig's approaches failed the stage's certificate by hundredths of a millimetre beside boards), else the
-    first free one (the stage's certificate, with its endpoint allowances, passes lines this one refuses)."""
+    """The approach (``Approach``) by the rule of the module docstring and its world direction (3,), or None: the
+    first of ``approach_axes``."""
+    return next(approach_axes(arm, checker, q_grasp, certifier), None)
+
+
+def approach_axes(arm, checker, q_grasp, certifier=None):
+    """The approaches by the rule of the module docstring, in its order, each with its world direction (3,): a
+    generator, so each line is tracked and checked only when asked for. ``certifier``: from a cloud, the cloud's
+    certificate (``_CloudMargin``): the free lines it passes too come first (the rig's approaches failed the stage's
+    certificate by hundredths of a millimetre beside boards), then the other free ones (the stage's certificate, with
+    its endpoint allowances, passes lines this one refuses)."""
     T = arm.frame_pose(q_grasp)
     settings = CartesianSettings()
     candidates = [((0, 0, 1), "tool"), ((0, 0, -1), "world")]
     candidates += [(tuple(s * e), "tool") for e in np.eye(3)[:2] for s in (1, -1)]
-    first = None
+    refused = []
     for distance in APPROACHES:
         for axis, frame in candidates:
             move = Approach(distance, axis, frame)
@@ -124,9 +134,10 @@ def approach_axis(arm, checker, q_grasp, certifier=None) -> tuple[Approach, np.n
                 continue
             found = move, move.offset(T) / distance
             if certifier is None or certifier.verify(Q[::-1]).ok:
-                return found
-            first = first or found
-    return first
+                yield found
+            else:
+                refused.append(found)
+    yield from refused
 
 
 def lift_height(arm, lifting, carrying, q_grasp, sink: float, back: np.ndarray) -> float:
@@ -428,22 +439,30 @@ def pick_and_place(
     t_all = time.perf_counter()
     # 1. approach, the target still in the world
     chooser = PathChecker(arm, world)
-    found = approach_axis(arm, chooser, problem.goal, None if views is None else _CloudMargin(arm, views))
-    if found is None:
+    axes = approach_axes(arm, chooser, problem.goal, None if views is None else _CloudMargin(arm, views))
+    spent, tried = 0.0, 0  # a line the stage's certificate refuses: the next approach of the rule, as a user would
+    for found in itertools.islice(axes, APPROACH_TRIES):
+        move, direction = found
+        out["approach_axis"] = {"axis": move.axis.tolist(), "frame": move.frame, "distance": move.distance}
+        r = solve(
+            problem.start,
+            problem.goal,
+            views,
+            robot=model,
+            options=options,
+            approach=move,
+            **({"scene": Scene(world)} if cloud is None else {}),
+        )
+        spent, tried = spent + float(r.timings["total"]), tried + 1
+        if r.success or not r.message.startswith("approach:"):  # done, or the plan to the line's start failed
+            break
+    if not tried:
         out["failed_at"], out["why"] = "approach", "no free straight approach into the grasp"
         return _done(out, t_all)
-    move, direction = found
-    out["approach_axis"] = {"axis": move.axis.tolist(), "frame": move.frame, "distance": move.distance}
-    r = solve(
-        problem.start,
-        problem.goal,
-        views,
-        robot=model,
-        options=options,
-        approach=move,
-        **({"scene": Scene(world)} if cloud is None else {}),
-    )
-    if not record("approach", r, arm, world, cloud):
+    r.timings["total"] = spent  # every try counts in the stage's time
+    ok = record("approach", r, arm, world, cloud)
+    stages["approach"]["tries"] = tried
+    if not ok:
         return _done(out, t_all, "approach")
     q_grasp = problem.goal
     # 2. grasp + attach: the target leaves the world
