@@ -22,8 +22,8 @@ from .planning.verify import PathChecker
 from .robot.arm import Robot
 from .world.attached import Attached, attach_from_scene
 from .world.bags import read_bag_cloud, read_bag_depth, read_bag_trajectory, read_bag_view, write_bag_trajectory
-from .world.camera import DepthCamera, camera_rig, capture_cloud
-from .world.cloud import CloudCollision, estimate_radius, filter_robot, voxel_downsample
+from .world.camera import DepthCamera, camera_rig, capture_cloud, capture_views
+from .world.cloud import CloudCollision, estimate_radius, filter_robot, robot_points, voxel_downsample
 from .world.cloudio import load_cloud, save_cloud
 from .world.depth import cloud_from_depth, fuse_clouds
 from .world.obstacle import Obstacle
@@ -100,6 +100,7 @@ __all__ = [
     "attach_from_scene",
     "camera_rig",
     "capture_cloud",
+    "capture_views",
     "clear_caches",
     "cloud_from_depth",
     "constraints",
@@ -120,6 +121,7 @@ __all__ = [
     "read_bag_view",
     "reconstruct",
     "render_png",
+    "robot_points",
     "save_cloud",
     "solve",
     "solve_cartesian",
