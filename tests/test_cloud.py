@@ -204,6 +204,10 @@ def test_what_depends_on_the_points_alone_is_kept_by_content(robot):
     c = CloudCollision(robot, cloud)
     assert c._shape is not a._shape and c.points[:, 2].min() > a.points[:, 2].max()
     np.testing.assert_allclose(a.points, cloud - [0, 0, 1.0], atol=1e-12)  # the kept copy did not move with it
+    from planner.world import cloud as clouds
+
+    for cache in (clouds._SPACINGS, clouds._POINT_SHAPES):  # the keys compare by digest: they hold no cloud
+        assert len(cache) and all(key.points is None and key.tree is None for key in cache._values)
 
 
 def test_solve_from_a_cloud_is_certified_and_reports_r(robot):

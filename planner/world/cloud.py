@@ -121,19 +121,21 @@ class ByContent:
         return isinstance(other, ByContent) and self._digest == other._digest
 
     def kept(self) -> np.ndarray:
-        """The points as a read-only copy, for a cache entry: the caller may change its own array later."""
-        self.points = np.array(self.points)
-        self.points.flags.writeable = False
-        return self.points
+        """The points as a read-only copy, for a cache entry that holds them (the caller may change its own array
+        later). The key itself then lets go of them and of any tree: it compares by digest alone."""
+        points = np.array(self.points)
+        points.flags.writeable = False
+        self.points = self.tree = None
+        return points
 
 
 def _nearest_spacing(key: ByContent) -> float:
     """The 90th percentile of nearest-neighbour distances (m) on at most ``sample`` of the points (fixed draw)."""
-    points, (sample,) = key.kept(), key.extra
+    points, (sample,), tree = key.points, key.extra, key.tree
+    key.points = key.tree = None  # the cache keeps the key (its digest), not the cloud
     rng = np.random.default_rng(0)
     query = points if len(points) <= sample else points[rng.choice(len(points), sample, replace=False)]
-    d, _ = (point_tree(points) if key.tree is None else key.tree).query(query, k=2)
-    key.tree = None  # the cache keeps the key: not the tree with it
+    d, _ = (point_tree(points) if tree is None else tree).query(query, k=2)
     return float(np.percentile(d[:, 1], 90))
 
 
@@ -283,8 +285,9 @@ class _PointShape:
 
 
 def _point_shape(key: ByContent, with_bvh: bool = True) -> _PointShape:
+    given = key.tree
     cloud, (max_points, group_above) = key.kept(), key.extra
-    tree = key.tree if key.tree is not None else point_tree(cloud)
+    tree = given if given is not None else point_tree(cloud)
     points, slack = cloud, 0.0
     if len(points) > max_points:  # reduce, keeping a certified bound for every original point
         spacing = estimate_radius(cloud, lower=1e-4, upper=1.0, tree=tree) / 0.75  # p90 spacing
@@ -299,11 +302,11 @@ def _point_shape(key: ByContent, with_bvh: bool = True) -> _PointShape:
         cell = 2.0 * estimate_radius(points, lower=1e-4, upper=0.005, tree=near) / 0.75
     triangles = point_triangles(points, cell)
     bvh = bvh_of(points, triangles, coal.BVHModelOBB) if with_bvh else None
-    key.tree = None  # the cache keeps the key: not the caller's tree with it
     return _PointShape(points, slack, own_tree, triangles, cell is not None, bvh)
 
 
-_POINT_SHAPES: Cache[ByContent, _PointShape] = Cache(_point_shape, "cloud BVHs by content", maxsize=8)
+# a task's clouds: the scene's, less a picked object, with a placed one (a 600k-point BVH holds ~150 MB)
+_POINT_SHAPES: Cache[ByContent, _PointShape] = Cache(_point_shape, "cloud BVHs by content", maxsize=4)
 
 
 def forget_clouds() -> None:
