@@ -62,7 +62,7 @@ def rig_cloud(problem: Problem, seed: int = 0) -> np.ndarray:
 
 def flatten(cloud) -> np.ndarray:
     """(N, 3) points of a cloud as ``solve`` takes it: an array as it is, ``DepthView`` s' valid pixels stacked."""
-    return split_views(cloud)[0] if isinstance(cloud, list | DepthView) else cloud
+    return split_views(cloud)[0]
 
 
 def make_cloud(problem: Problem, source: str, seed: int) -> np.ndarray | list[DepthView]:

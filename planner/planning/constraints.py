@@ -71,10 +71,6 @@ def _unit(v, name: str) -> np.ndarray:
     return v / norm
 
 
-def _angle(a: np.ndarray, b: np.ndarray) -> float:
-    return float(np.arctan2(np.linalg.norm(np.cross(a, b)), np.dot(a, b)))
-
-
 @dataclass(frozen=True, eq=False)
 class Orientation:
     """The tool axis ``tool_axis`` (tool frame) within ``tolerance`` rad of ``world_axis`` along the whole path:
@@ -360,9 +356,7 @@ def _certify(robot, c, path: np.ndarray, W: np.ndarray, joint_bounds, out: Const
         return False
     seg = np.arange(len(starts))
     sa, sb = np.zeros(len(seg)), np.ones(len(seg))
-    va, vb = ends[:-1], ends[1:]
-    if single:
-        va = vb = ends[:1]
+    va, vb = ends[:-1], ends[1:]  # a single configuration: its value at both ends of its one zero-length segment
     while len(seg):
         both = room(va, seg) + room(vb, seg)
         need = L[seg] * (sb - sa)[:, None]

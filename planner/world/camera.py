@@ -182,9 +182,12 @@ class DepthCamera:
         is an ``InputError`` (``capture_views`` leaves such a camera out)."""
         from .surface import DepthView
 
+        return DepthView(self._organized(obstacles, robot, q, rng), self.position)
+
+    def _organized(self, obstacles, robot: Robot | None, q, rng: np.random.Generator | None) -> np.ndarray:
+        """(height, width, 3) world points of every pixel, NaN where there was no return (the noise as ``capture``)."""
         t, dirs, _ = self._cast(obstacles, robot, q, rng)
-        points = self.position + t[:, None] * dirs  # NaN rows where t is: no return
-        return DepthView(points.reshape(self.height, self.width, 3), self.position)
+        return (self.position + t[:, None] * dirs).reshape(self.height, self.width, 3)
 
 
 def camera_rig(center, radius: float, height: float, /, count: int = 4, **camera_kwargs) -> list[DepthCamera]:
@@ -236,10 +239,9 @@ def capture_views(
     rng = np.random.default_rng(seed)
     views = []
     for camera in cameras:
-        t, dirs, _ = camera._cast(obstacles, robot, q, rng)
-        if np.isfinite(t).any():
-            points = camera.position + t[:, None] * dirs
-            views.append(DepthView(points.reshape(camera.height, camera.width, 3), camera.position))
+        points = camera._organized(obstacles, robot, q, rng)
+        if np.isfinite(points).any():
+            views.append(DepthView(points, camera.position))
     return views
 
 
